@@ -1,0 +1,15 @@
+"""``python -m services.camera`` / ``biomow camera``."""
+
+import sys
+
+from services.camera.service import main
+from services.camera.settings import CameraSettings
+from shared.entrypoint import run_service
+
+
+def cli(argv=None) -> int:
+    return run_service("camera", "Publish camera frames as JPEG Frames on biomow/<robot>/camera/frame.", CameraSettings, main, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

@@ -1,0 +1,86 @@
+"""The camera service: read a source, JPEG-encode, publish Frames on ``camera/frame``."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import cv2
+
+from services.camera.settings import CameraSettings
+from services.camera.sources import SourceError, SourceExhausted, make_source
+from shared.messages import Frame
+from shared.runtime import Runtime
+
+
+class RateClock:
+    """Ticks at a fixed rate without drift; rate 0 means never wait."""
+
+    def __init__(self, hz: float) -> None:
+        self.period = 1.0 / hz if hz > 0 else 0.0
+        self._next = time.monotonic()
+
+    def wait(self, stop: threading.Event) -> bool:
+        """Sleep until the next tick; False if ``stop`` was set meanwhile."""
+        if self.period:
+            self._next += self.period
+            delay = self._next - time.monotonic()
+            if delay < -self.period:  # fell far behind: re-anchor instead of bursting
+                self._next = time.monotonic()
+            elif delay > 0 and stop.wait(delay):
+                return False
+        return not stop.is_set()
+
+
+def encode_jpeg(image, quality: int) -> bytes:
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise SourceError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
+    """Publish frames until ``stop`` is set, the source ends or ``max_frames`` is reached.
+
+    Returns:
+        The number of frames published.
+    """
+    stop = stop or threading.Event()
+    seq = 0
+    detail = lambda: {"seq": seq, "source": settings.source.type, "fps": settings.fps}  # noqa: E731
+    with Runtime("camera", settings, stop, detail=detail) as rt, make_source(settings.source) as source:
+        publish = rt.publisher(rt.keys.frame)
+        clock = RateClock(settings.fps)
+        while clock.wait(stop):
+            try:
+                image = source.read()
+                t0 = time.perf_counter()
+                data = encode_jpeg(image, settings.jpeg_quality)
+            except SourceExhausted as exc:
+                rt.log.info("%s; stopping", exc)
+                break
+            except SourceError as exc:
+                rt.counters.inc("source_errors")
+                rt.log.warning("%s", exc)
+                stop.wait(settings.retry_s)
+                continue
+            height, width = image.shape[:2]
+            publish(
+                Frame(
+                    robot_id=settings.robot_id,
+                    camera_id=settings.camera_id,
+                    seq=seq,
+                    capture_ns=time.time_ns(),
+                    capture_mono_ns=time.monotonic_ns(),
+                    width=width,
+                    height=height,
+                    data=data,
+                )
+            )
+            rt.counters.inc("processed")
+            rt.observe_latency((time.perf_counter() - t0) * 1e3)
+            seq += 1
+            if settings.max_frames is not None and seq >= settings.max_frames:
+                rt.log.info("published max_frames=%d; stopping", seq)
+                break
+    return seq

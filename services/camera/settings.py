@@ -1,0 +1,17 @@
+"""Camera publisher settings."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from services.camera.sources import SourceSettings, SyntheticSettings
+from shared.runtime import ServiceSettings
+
+
+class CameraSettings(ServiceSettings):
+    camera_id: str = Field(default="front", pattern=r"^[A-Za-z0-9_\-]{1,64}$")
+    source: SourceSettings = Field(default_factory=SyntheticSettings)
+    fps: float = Field(default=10.0, ge=0, le=240, description="publish rate; 0 = as fast as the source gives")
+    jpeg_quality: int = Field(default=90, ge=1, le=100)
+    max_frames: int | None = Field(default=None, ge=1, description="stop after this many frames (None: run on)")
+    retry_s: float = Field(default=0.5, gt=0, le=60, description="pause after a source error before retrying")

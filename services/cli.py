@@ -1,0 +1,43 @@
+"""The ``biomow`` command: one sub-command per service and tool."""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS = {
+    "router": ("services.router.__main__", "run the zenoh router the services connect to"),
+    "camera": ("services.camera.__main__", "publish camera frames (synthetic lawn by default)"),
+    "embedder": ("services.embedder.__main__", "turn frames into CNN embeddings"),
+    "density": ("services.density.__main__", "kNN density: mow or spare each frame"),
+    "actuator": ("services.actuator.__main__", "drive the blade relay, failing safe"),
+    "recorder": ("services.recorder.__main__", "record the bus to MCAP files"),
+    "tap": ("services.tap.__main__", "print messages or rates on a key (like ros2 topic echo/hz)"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: biomow COMMAND [options]   (biomow COMMAND --help for each)", "", "commands:"]
+    lines += [f"  {name:<10} {help_}" for name, (_, help_) in COMMANDS.items() if _available(name)]
+    return "\n".join(lines)
+
+
+def _available(name: str) -> bool:
+    return importlib.util.find_spec(COMMANDS[name][0].rsplit(".", 1)[0]) is not None
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in {"-h", "--help", "help"}:
+        print(usage())
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS or not _available(name):
+        print(f"biomow: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    return module.cli(rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

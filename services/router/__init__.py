@@ -1,0 +1,1 @@
+"""The board's zenoh router: every service finds the others through it (ARCHITECTURE §2)."""

@@ -1,0 +1,81 @@
+"""Command-line entry shared by every service: ``--config``, ``--set``, signals → stop event.
+
+A service package exposes ``main(settings, stop)`` and a settings model; this module parses
+arguments, validates settings before anything opens (exit code 2 with the field name on a bad
+value), and turns SIGTERM/SIGINT into the stop event so the service shuts down cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TypeVar
+
+from pydantic import BaseModel
+
+from shared.bus import BusError
+from shared.config import ConfigError, load_settings, set_overrides
+from shared.logs import setup_logging
+
+S = TypeVar("S", bound=BaseModel)
+
+
+def install_stop_signals(stop: threading.Event) -> None:
+    """SIGTERM and SIGINT set ``stop`` (main thread only)."""
+
+    def handler(signum: int, _frame: object) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def service_parser(name: str, description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=f"biomow {name}", description=description)
+    parser.add_argument("--config", type=Path, help="settings file (.toml or .json); built-in defaults without it")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one setting, e.g. --set fps=10 --set source.type=folder (repeatable)",
+    )
+    parser.add_argument("--print-config", action="store_true", help="print the resolved settings as JSON and exit")
+    return parser
+
+
+def run_service(
+    name: str,
+    description: str,
+    settings_model: type[S],
+    main: Callable[[S, threading.Event], object],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """Parse, validate, run ``main`` until a signal; returns the process exit code."""
+    parser = service_parser(name, description)
+    args = parser.parse_args(argv)
+    try:
+        settings = load_settings(
+            settings_model, args.config, env_prefix=f"BIOMOW_{name.upper()}", overrides=set_overrides(args.set)
+        )
+    except ConfigError as exc:
+        print(f"biomow {name}: {exc}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(settings.model_dump_json(indent=2))
+        return 0
+    setup_logging(getattr(settings, "log_level", "INFO"))
+    stop = threading.Event()
+    install_stop_signals(stop)
+    try:
+        main(settings, stop)
+    except BusError as exc:
+        if stop.is_set():
+            return 0
+        print(f"biomow {name}: {exc}", file=sys.stderr)
+        return 1
+    return 0

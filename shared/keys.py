@@ -1,0 +1,74 @@
+"""Every key expression of the bus, built in one place (ARCHITECTURE §2)."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+SERVICES = ("camera", "embedder", "density", "actuator", "recorder")
+_IDENT = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+def check_ident(value: str, what: str) -> str:
+    """Refuse ids that would break key expressions (``/``, ``*``, ``$``, spaces, empty)."""
+    if not _IDENT.match(value):
+        raise ValueError(f"{what} {value!r} must be 1–64 characters of letters, digits, '_' or '-'")
+    return value
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions under ``biomow/<robot_id>/``."""
+
+    robot_id: str = "mower"
+
+    def __post_init__(self) -> None:
+        check_ident(self.robot_id, "robot_id")
+
+    @property
+    def root(self) -> str:
+        return f"biomow/{self.robot_id}"
+
+    @property
+    def everything(self) -> str:
+        return f"{self.root}/**"
+
+    @property
+    def frame(self) -> str:
+        return f"{self.root}/camera/frame"
+
+    @property
+    def embedding(self) -> str:
+        return f"{self.root}/embedder/embedding"
+
+    @property
+    def decision(self) -> str:
+        return f"{self.root}/density/decision"
+
+    @property
+    def blade_state(self) -> str:
+        return f"{self.root}/blade/state"
+
+    @property
+    def density_control(self) -> str:
+        return f"{self.root}/density/control"
+
+    @property
+    def density_stats(self) -> str:
+        return self.stats("density")
+
+    def heartbeat(self, service: str) -> str:
+        return f"{self.root}/{check_ident(service, 'service')}/heartbeat"
+
+    def alive(self, service: str) -> str:
+        return f"{self.root}/{check_ident(service, 'service')}/alive"
+
+    def stats(self, service: str) -> str:
+        return f"{self.root}/{check_ident(service, 'service')}/stats"
+
+    def resolve(self, key: str) -> str:
+        """A user-typed key: absolute (``biomow/...``) as is, else relative to this robot."""
+        key = key.strip().strip("/")
+        if not key:
+            raise ValueError("empty key expression")
+        return key if key.startswith("biomow/") or key.startswith("*") else f"{self.root}/{key}"

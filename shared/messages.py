@@ -1,0 +1,198 @@
+"""The typed messages of the bus (ARCHITECTURE §3).
+
+Every model names its ``SCHEMA`` and ``VERSION``; the codec (:mod:`shared.codec`) wraps the
+body in an envelope carrying both, so a receiver can refuse what it does not understand.
+Everything downstream of a frame carries a :class:`FrameRef` (seq + capture times), which is
+how the actuator measures camera→blade latency and refuses stale decisions.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from shared.ndarray import NdArray
+
+Stage = Literal["patrol", "mow"]
+Action = Literal["mow", "spare"]
+BladeReason = Literal["decision", "deadman", "stale", "patrol", "startup", "shutdown", "fault", "liveliness", "heartbeat", "malformed", "spare"]
+
+#: identifiers (robot, camera, service) are also key-expression chunks: keep them plain.
+IDENT = r"^[A-Za-z0-9_\-]{1,64}$"
+
+
+class Message(BaseModel):
+    """Base of every bus message: frozen, strict about unknown fields."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, arbitrary_types_allowed=True)
+    SCHEMA: ClassVar[str]
+    VERSION: ClassVar[int]
+
+    def __eq__(self, other: object) -> bool:
+        # Compare serialised forms: arrays have no single truth value under ==.
+        return type(other) is type(self) and self.model_dump() == other.model_dump()  # type: ignore[union-attr]
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def summary(self) -> str:
+        """One human line, for ``biomow tap``."""
+        return " ".join(f"{k}={_short(v)}" for k, v in self.__dict__.items())
+
+
+def _short(value: Any) -> str:
+    if isinstance(value, bytes):
+        return f"<{len(value)} B>"
+    if isinstance(value, np.ndarray):
+        return f"<{value.dtype}{list(value.shape)}>"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, FrameRef):
+        return f"#{value.seq}"
+    if isinstance(value, dict):
+        return "{" + ",".join(f"{k}:{_short(v)}" for k, v in value.items()) + "}"
+    return str(value)
+
+
+class FrameRef(BaseModel):
+    """Which frame a downstream message is about, and when it was captured."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    robot_id: str = Field(pattern=IDENT)
+    camera_id: str = Field(pattern=IDENT)
+    seq: int = Field(ge=0)
+    capture_ns: int = Field(ge=0, description="wall clock (time.time_ns) at capture, for records")
+    capture_mono_ns: int = Field(ge=0, description="CLOCK_MONOTONIC at capture, for age on the board")
+
+    def age_ms(self, now_mono_ns: int | None = None) -> float:
+        """Milliseconds since capture on this board's monotonic clock."""
+        now = time.monotonic_ns() if now_mono_ns is None else now_mono_ns
+        return (now - self.capture_mono_ns) / 1e6
+
+
+class Frame(Message):
+    """One encoded camera image."""
+
+    SCHEMA: ClassVar[str] = "biomow.Frame"
+    VERSION: ClassVar[int] = 1
+    robot_id: str = Field(pattern=IDENT)
+    camera_id: str = Field(pattern=IDENT)
+    seq: int = Field(ge=0)
+    capture_ns: int = Field(ge=0)
+    capture_mono_ns: int = Field(ge=0)
+    encoding: Literal["jpeg"] = "jpeg"
+    width: int = Field(gt=0, le=16384)
+    height: int = Field(gt=0, le=16384)
+    data: bytes = Field(min_length=1)
+
+    @property
+    def ref(self) -> FrameRef:
+        return FrameRef(
+            robot_id=self.robot_id,
+            camera_id=self.camera_id,
+            seq=self.seq,
+            capture_ns=self.capture_ns,
+            capture_mono_ns=self.capture_mono_ns,
+        )
+
+
+class Embedding(Message):
+    """A frame's backbone embedding; ``weights_hash`` keeps banks from mixing backbones."""
+
+    SCHEMA: ClassVar[str] = "biomow.Embedding"
+    VERSION: ClassVar[int] = 1
+    frame: FrameRef
+    backbone: str = Field(min_length=1, max_length=64)
+    weights_hash: str = Field(min_length=1, max_length=128)
+    dim: int = Field(gt=0, le=65536)
+    vector: NdArray
+    inference_ms: float = Field(ge=0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _vector_matches_dim(self) -> Embedding:
+        if self.vector.dtype != np.float32 or self.vector.shape != (self.dim,):
+            raise ValueError(f"vector must be float32 of shape ({self.dim},), got {self.vector.dtype}{list(self.vector.shape)}")
+        return self
+
+
+class Decision(Message):
+    """Mow or spare for one frame, with the density and threshold behind it (ARCHITECTURE §4)."""
+
+    SCHEMA: ClassVar[str] = "biomow.Decision"
+    VERSION: ClassVar[int] = 1
+    frame: FrameRef
+    stage: Stage
+    density: float | None = Field(default=None, description="kNN density ρ; None during patrol")
+    tau: float | None = Field(default=None, description="threshold τ; None during patrol")
+    action: Action
+    reason: str = Field(max_length=200)
+
+    @model_validator(mode="after")
+    def _finite(self) -> Decision:
+        for name in ("density", "tau"):
+            value = getattr(self, name)
+            if value is not None and math.isnan(value):
+                raise ValueError(f"{name} is NaN")
+        return self
+
+
+class BladeState(Message):
+    """The relay's actual state, published on every change and at ≥ 1 Hz."""
+
+    SCHEMA: ClassVar[str] = "biomow.BladeState"
+    VERSION: ClassVar[int] = 1
+    robot_id: str = Field(pattern=IDENT)
+    on: bool
+    reason: BladeReason
+    time_ns: int = Field(ge=0)
+    frame: FrameRef | None = None
+    latency_ms: float | None = Field(default=None, allow_inf_nan=False)
+
+
+class Heartbeat(Message):
+    """A service's pulse (≥ 2 Hz): counters, queue depth and latency percentiles."""
+
+    SCHEMA: ClassVar[str] = "biomow.Heartbeat"
+    VERSION: ClassVar[int] = 1
+    service: str = Field(pattern=IDENT)
+    robot_id: str = Field(pattern=IDENT)
+    time_ns: int = Field(ge=0)
+    uptime_s: float = Field(ge=0)
+    state: str = Field(max_length=64)
+    counters: dict[str, int]
+    queue_depth: int = Field(ge=0)
+    latency_ms: dict[str, float] = Field(default_factory=dict, description="p50/p90/p99 of work latency")
+
+
+class Stats(Message):
+    """Reply of a ``<service>/stats`` queryable: the heartbeat plus service-specific detail."""
+
+    SCHEMA: ClassVar[str] = "biomow.Stats"
+    VERSION: ClassVar[int] = 1
+    heartbeat: Heartbeat
+    detail: dict[str, Any] = Field(default_factory=dict)
+
+
+class Command(Message):
+    """A request to a control queryable, e.g. ``{"op": "mow"}`` on ``density/control``."""
+
+    SCHEMA: ClassVar[str] = "biomow.Command"
+    VERSION: ClassVar[int] = 1
+    op: str = Field(pattern=r"^[a-z][a-z0-9_\-]{0,31}$")
+    args: dict[str, Any] = Field(default_factory=dict)
+
+
+class Reply(Message):
+    """Answer to a :class:`Command`."""
+
+    SCHEMA: ClassVar[str] = "biomow.Reply"
+    VERSION: ClassVar[int] = 1
+    ok: bool
+    message: str = ""
+    detail: dict[str, Any] = Field(default_factory=dict)
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (Frame, Embedding, Decision, BladeState, Heartbeat, Stats, Command, Reply)

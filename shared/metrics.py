@@ -1,0 +1,54 @@
+"""Thread-safe counters and latency windows that every heartbeat reports."""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+
+import numpy as np
+
+
+class Counters:
+    """Named monotonically increasing counts (received, processed, dropped, rejected, ...)."""
+
+    BASE = ("received", "processed", "dropped", "rejected")
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._values: dict[str, int] = {name: 0 for name in self.BASE}
+
+    def inc(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._values[name] = self._values.get(name, 0) + n
+
+    def get(self, name: str) -> int:
+        with self._lock:
+            return self._values.get(name, 0)
+
+    def snapshot(self) -> dict[str, int]:
+        with self._lock:
+            return dict(self._values)
+
+
+class LatencyWindow:
+    """The last ``size`` latencies (ms) and their percentiles."""
+
+    def __init__(self, size: int = 1000) -> None:
+        self._lock = threading.Lock()
+        self._values: deque[float] = deque(maxlen=size)
+
+    def observe(self, ms: float) -> None:
+        with self._lock:
+            self._values.append(float(ms))
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._values)
+
+    def percentiles(self, qs: tuple[int, ...] = (50, 90, 99)) -> dict[str, float]:
+        """``{"p50": ..., "p90": ..., "p99": ...}`` in ms; empty when nothing was observed."""
+        with self._lock:
+            values = np.fromiter(self._values, dtype=np.float64)
+        if values.size == 0:
+            return {}
+        return {f"p{q}": float(v) for q, v in zip(qs, np.percentile(values, qs))}
