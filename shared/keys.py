@@ -71,4 +71,4 @@ class Keys:
         key = key.strip().strip("/")
         if not key:
             raise ValueError("empty key expression")
-        return key if key.startswith("biomow/") or key.startswith("*") else f"{self.root}/{key}"
+        return key if key.startswith("biomow/") else f"{self.root}/{key}"

@@ -1,0 +1,107 @@
+"""Checking and preparing embeddings before they touch the bank."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import EmbeddingRejected
+from .settings import Metric
+
+__all__ = ["as_matrix", "as_vector", "search_form"]
+
+
+def as_vector(f: object, dim: int) -> np.ndarray:
+    """One embedding as a C-contiguous float32 vector.
+
+    Args:
+        f: Array-like of shape (d,) or (1, d).
+        dim: The bank's d.
+
+    Returns:
+        float32 array of shape (d,).
+
+    Raises:
+        EmbeddingRejected: wrong shape or dimension, or a NaN/inf entry.
+    """
+    x = _to_float32(f)
+    if x.ndim == 2 and x.shape[0] == 1:
+        x = x[0]
+    if x.ndim != 1:
+        msg = f"embedding must have shape ({dim},), got shape {x.shape}"
+        raise EmbeddingRejected(msg)
+    return as_matrix(x[None, :], dim)[0]
+
+
+def as_matrix(vectors: object, dim: int) -> np.ndarray:
+    """A batch of embeddings as a C-contiguous float32 matrix.
+
+    Args:
+        vectors: Array-like of shape (n, d), or (d,) for a single one.
+        dim: The bank's d.
+
+    Returns:
+        float32 array of shape (n, d).
+
+    Raises:
+        EmbeddingRejected: wrong shape or dimension, or a NaN/inf entry (the message names the row).
+    """
+    x = _to_float32(vectors)
+    if x.ndim == 1:
+        x = x[None, :]
+    if x.ndim != 2:
+        msg = f"embeddings must have shape (n, {dim}), got shape {x.shape}"
+        raise EmbeddingRejected(msg)
+    if x.shape[1] != dim:
+        msg = (
+            f"embedding dimension {x.shape[1]} does not match the bank's {dim}; the embedder's "
+            f"backbone differs from the one the bank was built with (rebuild the bank by patrolling "
+            f"again, or run the matching backbone)"
+        )
+        raise EmbeddingRejected(msg)
+    finite = np.isfinite(x).all(axis=1)
+    if not finite.all():
+        row = int(np.flatnonzero(~finite)[0])
+        msg = (
+            f"embedding row {row} holds NaN or inf ({int((~finite).sum())} of {len(x)} rows bad); "
+            f"the embedder produced invalid output (or a float64 value overflowed float32)"
+        )
+        raise EmbeddingRejected(msg)
+    return np.ascontiguousarray(x)
+
+
+def search_form(x: np.ndarray, metric: Metric) -> np.ndarray:
+    """The vectors the L2 index searches: the embeddings (l2) or their unit vectors (cosine).
+
+    For unit vectors ‖a − b‖² = 2 (1 − cos(a, b)), so an L2 scan ranks neighbours by cosine distance.
+
+    Args:
+        x: float32 array (n, d), already validated.
+        metric: ``l2`` or ``cosine``.
+
+    Returns:
+        float32 array (n, d); ``x`` itself for l2.
+
+    Raises:
+        EmbeddingRejected: a zero vector under cosine (it has no direction).
+    """
+    if metric == "l2":
+        return x
+    norms = np.linalg.norm(x, axis=1, keepdims=True)
+    if (norms == 0).any():
+        row = int(np.flatnonzero(norms[:, 0] == 0)[0])
+        msg = f"embedding row {row} is all zeros, which has no cosine distance to anything"
+        raise EmbeddingRejected(msg)
+    return np.ascontiguousarray(x / norms, dtype=np.float32)
+
+
+def _to_float32(values: object) -> np.ndarray:
+    try:
+        x = np.asarray(values)
+    except (TypeError, ValueError) as exc:
+        msg = f"embedding is not a numeric array: {exc}"
+        raise EmbeddingRejected(msg) from exc
+    if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):
+        msg = f"embedding must be a float array, got dtype {x.dtype}"
+        raise EmbeddingRejected(msg)
+    with np.errstate(over="ignore"):
+        return x.astype(np.float32, copy=False)

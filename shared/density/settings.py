@@ -1,0 +1,154 @@
+"""Typed settings of the density core (ARCHITECTURE §4), validated before anything is built.
+
+One frozen pydantic model, :class:`DensitySettings`, with two tagged unions: the τ rule (tag
+``rule``) and the neighbour index (tag ``type``; a bare string such as ``"pca"`` is accepted as
+shorthand for that index with its defaults).
+
+Defaults and why:
+
+* ``metric="l2"``: the paper's formula (eq. for ρ, §III-B) is Euclidean, and so is σ_D, so ρ and
+  σ_D share one geometry and unit. ``"cosine"`` reproduces the authors' code (scikit-learn
+  ``metric="cosine"``); its distances are reported as the cosine distance 1 − cos(a, b), exactly
+  what scikit-learn returns, so a τ tuned with their code carries over.
+* ``k=10``: one of the two values the paper used (10 and 50).
+* ``tau=patrol-mean``: the authors' rule; needs no tuning per lawn.
+* ``update="replace-oldest"`` with ``window="patrol"``: the paper text ("the new embedding replaces
+  the older one"), keeping the bank at its patrol size so that densities stay on the scale τ was
+  calibrated on (kNN distances shrink as a bank grows).
+* ``capacity=20000``: the paper's whole 20,840-frame collection rounded down; 164 MB at d=2048.
+* ``index="flat"``: exact. ``"pca"`` / ``"ivf"`` are the faster approximate options measured in
+  docs/bench-density.md.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+__all__ = [
+    "DensitySettings",
+    "FixedRule",
+    "FlatIndexSettings",
+    "IndexSettings",
+    "IvfIndexSettings",
+    "Metric",
+    "PatrolMeanRule",
+    "PcaIndexSettings",
+    "SpareShareRule",
+    "TauRule",
+    "UpdatePolicy",
+]
+
+Metric = Literal["l2", "cosine"]
+UpdatePolicy = Literal["replace-oldest", "mow-removes-nearest", "none"]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PatrolMeanRule(_Frozen):
+    """τ = mean kNN density of the patrol points, each excluding itself (the authors' code)."""
+
+    rule: Literal["patrol-mean"] = "patrol-mean"
+
+
+class FixedRule(_Frozen):
+    """τ = a hand-tuned value, as in the paper's mock-up experiment (units: 1/distance)."""
+
+    rule: Literal["fixed"] = "fixed"
+    value: float = Field(gt=0, allow_inf_nan=False)
+
+
+class SpareShareRule(_Frozen):
+    """τ such that ``share`` of the patrol points would be spared (ρ ≤ τ).
+
+    An adaptive rewilding share: "spare about 15 % of my lawn" is ``share=0.15``.
+    """
+
+    rule: Literal["spare-share"] = "spare-share"
+    share: float = Field(gt=0, lt=1)
+
+
+TauRule = Annotated[PatrolMeanRule | FixedRule | SpareShareRule, Field(discriminator="rule")]
+
+
+class FlatIndexSettings(_Frozen):
+    """Exact search: a FAISS flat L2 scan over the whole bank."""
+
+    type: Literal["flat"] = "flat"
+
+
+class PcaIndexSettings(_Frozen):
+    """Approximate: flat scan in a PCA subspace fitted at calibration, then exact re-ranking.
+
+    ``refine × k`` candidates are taken from the ``dim``-dimensional scan and their exact distances
+    in the full space decide the k neighbours, so a reported ρ always uses true distances.
+    """
+
+    type: Literal["pca"] = "pca"
+    dim: int = Field(128, ge=1)
+    refine: int = Field(8, ge=1)
+
+
+class IvfIndexSettings(_Frozen):
+    """Approximate: FAISS IVF-Flat (k-means cells fitted at calibration), ``nprobe`` cells scanned.
+
+    ``nlist=None`` picks min(4·√N, N/39) cells for a bank of N points at calibration.
+    """
+
+    type: Literal["ivf"] = "ivf"
+    nlist: int | None = Field(None, ge=1)
+    nprobe: int = Field(16, ge=1)
+
+
+IndexSettings = Annotated[
+    FlatIndexSettings | PcaIndexSettings | IvfIndexSettings, Field(discriminator="type")
+]
+
+
+class DensitySettings(_Frozen):
+    """Everything that decides a density, a τ and a bank update (ARCHITECTURE §4).
+
+    Attributes:
+        k: Neighbours in ρ(f) = k / (Σ_{j∈N_k} d(f, f_j) + ε) (paper §III-B).
+        metric: ``l2`` (paper text) or ``cosine`` (authors' code, distance 1 − cos).
+        eps: ε of the density formula; > 0 so duplicates give a finite ρ.
+        tau: How τ is set after patrol.
+        update: How the bank follows the lawn in the mow stage (see ``policies``).
+        window: Size the ``replace-oldest`` ring keeps in the mow stage: ``patrol`` = the bank size
+            at calibration (paper: each new embedding replaces an older one), ``capacity`` = grow
+            to ``capacity`` first, then replace the oldest.
+        capacity: Hard bound on the points held, in every stage and policy.
+        index: Neighbour search backend.
+    """
+
+    k: int = Field(10, ge=1)
+    metric: Metric = "l2"
+    eps: float = Field(1e-8, gt=0, allow_inf_nan=False)
+    tau: TauRule = PatrolMeanRule()
+    update: UpdatePolicy = "replace-oldest"
+    window: Literal["patrol", "capacity"] = "patrol"
+    capacity: int = Field(20_000, ge=2)
+    index: IndexSettings = FlatIndexSettings()
+
+    @field_validator("index", mode="before")
+    @classmethod
+    def _index_shorthand(cls, value: Any) -> Any:
+        return {"type": value} if isinstance(value, str) else value
+
+    @field_validator("tau", mode="before")
+    @classmethod
+    def _tau_shorthand(cls, value: Any) -> Any:
+        return {"rule": value} if isinstance(value, str) else value
+
+    @model_validator(mode="after")
+    def _capacity_holds_k(self) -> DensitySettings:
+        if self.capacity < self.k + 1:
+            msg = (
+                f"capacity={self.capacity} cannot hold k+1={self.k + 1} points, which calibration "
+                f"needs (each patrol point's k neighbours exclude itself); raise capacity or lower k"
+            )
+            raise ValueError(msg)
+        return self

@@ -1,0 +1,187 @@
+"""Test harness: real zenoh sessions on loopback, services in threads or subprocesses.
+
+Everything synchronises on events with timeouts; nothing sleeps to "let things settle".
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from shared.bus import BusSettings, free_tcp_port, open_session
+from shared.codec import DecodeError, decode
+from shared.messages import Message
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float = 10.0, interval: float = 0.01, what: str = "condition") -> None:
+    """Poll ``predicate`` until true; fail the test with ``what`` after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def wait_matched(publisher: zenoh.Publisher, timeout: float = 10.0) -> zenoh.Publisher:
+    """Block until ``publisher`` has at least one matching subscriber."""
+    wait_until(lambda: publisher.matching_status.matching, timeout, what="a matching subscriber")
+    return publisher
+
+
+class Router:
+    """An in-process zenoh router on an ephemeral loopback port."""
+
+    def __init__(self, port: int | None = None) -> None:
+        self.port = port or free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.session: zenoh.Session | None = None
+
+    def start(self) -> Router:
+        self.session = open_session(BusSettings(mode="router", listen=[self.endpoint], connect=[]))
+        return self
+
+    def stop(self) -> None:
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+    def client_settings(self) -> BusSettings:
+        return BusSettings(mode="client", connect=[self.endpoint], open_timeout_s=10)
+
+
+class Collector:
+    """Subscribes a key and keeps what arrives, decoded; ``wait_for(n)`` blocks until n arrived."""
+
+    def __init__(self, session: zenoh.Session, key: str, expected: type[Message] | None = None) -> None:
+        self.messages: list[Any] = []
+        self.raw: list[tuple[str, bytes]] = []
+        self.errors: list[DecodeError] = []
+        self._cond = threading.Condition()
+        self._expected = expected
+        self._sub = session.declare_subscriber(key, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        with self._cond:
+            self.raw.append((str(sample.key_expr), payload))
+            try:
+                self.messages.append(decode(payload, self._expected))
+            except DecodeError as exc:
+                self.errors.append(exc)
+            self._cond.notify_all()
+
+    def wait_for(self, n: int, timeout: float = 10.0) -> list[Any]:
+        with self._cond:
+            if not self._cond.wait_for(lambda: len(self.messages) >= n, timeout):
+                raise AssertionError(f"got {len(self.messages)} of {n} messages within {timeout} s")
+            return list(self.messages)
+
+    def wait_where(self, predicate: Callable[[Any], bool], timeout: float = 10.0) -> Any:
+        with self._cond:
+            found: list[Any] = []
+
+            def check() -> bool:
+                found[:] = [m for m in self.messages if predicate(m)]
+                return bool(found)
+
+            if not self._cond.wait_for(check, timeout):
+                raise AssertionError(f"no matching message within {timeout} s (got {len(self.messages)})")
+            return found[0]
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+class ServiceThread:
+    """Runs a service ``main(settings, stop)`` in a thread of this process."""
+
+    def __init__(self, main: Callable[..., Any], settings: Any) -> None:
+        self.stop = threading.Event()
+        self.result: Any = None
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(main, settings), daemon=True)
+
+    def _run(self, main: Callable[..., Any], settings: Any) -> None:
+        try:
+            self.result = main(settings, self.stop)
+        except BaseException as exc:  # surfaced by join()
+            self.error = exc
+
+    def start(self) -> ServiceThread:
+        self._thread.start()
+        return self
+
+    def join(self, timeout: float = 5.0) -> Any:
+        self._thread.join(timeout)
+        if self._thread.is_alive():
+            raise AssertionError(f"service thread still running after {timeout} s")
+        if self.error is not None:
+            raise self.error
+        return self.result
+
+    def shutdown(self, timeout: float = 5.0) -> Any:
+        self.stop.set()
+        return self.join(timeout)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+
+class ServiceProcess:
+    """A real service subprocess: ``python -m services.<name> --config FILE``."""
+
+    def __init__(self, name: str, config: Path | None = None, args: list[str] | None = None, env: dict[str, str] | None = None) -> None:
+        cmd = [sys.executable, "-m", f"services.{name}"]
+        if config is not None:
+            cmd += ["--config", str(config)]
+        cmd += args or []
+        full_env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self.cmd = cmd
+        self.proc = subprocess.Popen(cmd, cwd=REPO, env=full_env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def signal(self, signum: int) -> None:
+        self.proc.send_signal(signum)
+
+    def wait(self, timeout: float) -> int:
+        return self.proc.wait(timeout)
+
+    def output(self) -> str:
+        if self.proc.poll() is None:
+            return "<still running>"
+        return self.proc.stdout.read() if self.proc.stdout else ""
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+            self.proc.wait(5)
+        if self.proc.stdout:
+            self.proc.stdout.close()
+
+
+@contextmanager
+def service_process(name: str, config: Path | None = None, **kwargs: Any):
+    proc = ServiceProcess(name, config, **kwargs)
+    try:
+        yield proc
+    finally:
+        proc.close()
+
+
+def write_config(path: Path, settings: Any) -> Path:
+    """Write a settings model as a JSON config file."""
+    path.write_text(settings.model_dump_json(indent=2))
+    return path

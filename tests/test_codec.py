@@ -1,0 +1,177 @@
+"""Codec: every message round-trips; every kind of bad input raises DecodeError, never crashes."""
+
+from __future__ import annotations
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from shared.codec import MAX_PAYLOAD_BYTES, DecodeError, decode, encode, peek_schema
+from shared.messages import BladeState, Decision, Embedding, Frame, FrameRef, Heartbeat
+
+idents = st.from_regex(r"\A[A-Za-z0-9_\-]{1,16}\Z")
+u63 = st.integers(min_value=0, max_value=2**63 - 1)
+finite = st.floats(allow_nan=False, allow_infinity=False, width=32)
+
+refs = st.builds(FrameRef, robot_id=idents, camera_id=idents, seq=u63, capture_ns=u63, capture_mono_ns=u63)
+frames = st.builds(
+    Frame,
+    robot_id=idents,
+    camera_id=idents,
+    seq=u63,
+    capture_ns=u63,
+    capture_mono_ns=u63,
+    width=st.integers(1, 16384),
+    height=st.integers(1, 16384),
+    data=st.binary(min_size=1, max_size=2048),
+)
+
+
+@st.composite
+def embeddings(draw):
+    dim = draw(st.integers(1, 64))
+    vector = np.asarray(draw(st.lists(finite, min_size=dim, max_size=dim)), dtype=np.float32)
+    return Embedding(
+        frame=draw(refs), backbone="efficientnet-lite0", weights_hash=draw(st.text("0123456789abcdef", min_size=1, max_size=16)),
+        dim=dim, vector=vector, inference_ms=draw(st.floats(0, 1e4)),
+    )
+
+
+decisions = st.builds(
+    Decision, frame=refs, stage=st.sampled_from(["patrol", "mow"]), density=st.none() | finite, tau=st.none() | finite,
+    action=st.sampled_from(["mow", "spare"]), reason=st.text(max_size=50),
+)
+blades = st.builds(BladeState, robot_id=idents, on=st.booleans(), reason=st.sampled_from(["decision", "deadman", "stale"]), time_ns=u63, frame=st.none() | refs)
+heartbeats = st.builds(
+    Heartbeat, service=idents, robot_id=idents, time_ns=u63, uptime_s=st.floats(0, 1e6), state=st.just("running"),
+    counters=st.dictionaries(st.text(min_size=1, max_size=10), st.integers(0, 2**40), max_size=5), queue_depth=st.integers(0, 1000),
+    latency_ms=st.dictionaries(st.sampled_from(["p50", "p90", "p99"]), st.floats(0, 1e3)),
+)
+
+
+@given(st.one_of(frames, embeddings(), decisions, blades, heartbeats))
+@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+def test_every_message_round_trips(message):
+    data = encode(message)
+    back = decode(data)
+    assert type(back) is type(message)
+    assert back == message
+    assert peek_schema(data) == message.SCHEMA
+
+
+def test_embedding_vector_round_trips_bit_exact():
+    vector = np.random.default_rng(0).standard_normal(1280).astype(np.float32)
+    ref = FrameRef(robot_id="r", camera_id="c", seq=7, capture_ns=1, capture_mono_ns=2)
+    back = decode(encode(Embedding(frame=ref, backbone="b", weights_hash="h", dim=1280, vector=vector, inference_ms=3.0)))
+    assert back.vector.dtype == np.float32 and back.vector.shape == (1280,)
+    assert back.vector.tobytes() == vector.tobytes()
+
+
+def test_big_endian_vector_travels_as_little_endian():
+    vector = np.arange(4, dtype=">f4")
+    ref = FrameRef(robot_id="r", camera_id="c", seq=0, capture_ns=0, capture_mono_ns=0)
+    msg = Embedding(frame=ref, backbone="b", weights_hash="h", dim=4, vector=vector.astype(np.float32), inference_ms=0)
+    body = msgpack.unpackb(encode(msg))["body"]
+    assert body["vector"]["dtype"] == "<f4"
+    np.testing.assert_array_equal(decode(encode(msg)).vector, [0, 1, 2, 3])
+
+
+@given(st.binary(max_size=512))
+@settings(max_examples=500)
+def test_random_bytes_never_crash_the_decoder(data):
+    try:
+        decode(data)
+    except DecodeError as exc:
+        assert str(exc)
+        assert exc.reason in {"malformed", "schema", "version", "invalid", "unexpected", "oversized"}
+
+
+@given(frames, st.data())
+@settings(max_examples=100)
+def test_truncated_payloads_raise_decode_error(frame, data):
+    payload = encode(frame)
+    cut = data.draw(st.integers(0, len(payload) - 1))
+    with pytest.raises(DecodeError):
+        decode(payload[:cut])
+
+
+def _frame() -> Frame:
+    return Frame(robot_id="r", camera_id="c", seq=1, capture_ns=1, capture_mono_ns=1, width=2, height=2, data=b"\xff\xd8")
+
+
+def _envelope(**changes) -> bytes:
+    env = msgpack.unpackb(encode(_frame()))
+    env.update(changes)
+    return msgpack.packb(env, use_bin_type=True)
+
+
+def _body(**changes) -> bytes:
+    env = msgpack.unpackb(encode(_frame()))
+    env["body"].update(changes)
+    return msgpack.packb(env, use_bin_type=True)
+
+
+@pytest.mark.parametrize(
+    "payload, reason, words",
+    [
+        pytest.param(b"", "malformed", "empty", id="empty"),
+        pytest.param(b"\xc1garbage", "malformed", "msgpack", id="garbage"),
+        pytest.param(msgpack.packb([1, 2, 3]), "malformed", "map", id="not-a-map"),
+        pytest.param(encode(_frame()) + b"\x00", "malformed", "trailing", id="trailing-bytes"),
+        pytest.param(_envelope(schema="biomow.Nope"), "schema", "unknown schema", id="unknown-schema"),
+        pytest.param(_envelope(schema=None), "schema", "unknown schema", id="missing-schema"),
+        pytest.param(_envelope(version=99), "version", "version 99", id="unknown-version"),
+        pytest.param(_envelope(body=[1]), "malformed", "body must be a map", id="body-not-map"),
+        pytest.param(_body(seq="seven"), "invalid", "seq", id="wrong-type"),
+        pytest.param(_body(seq=-1), "invalid", "seq", id="negative-seq"),
+        pytest.param(_body(extra_field=1), "invalid", "extra_field", id="unknown-field"),
+        pytest.param(_body(robot_id="a/b"), "invalid", "robot_id", id="slash-in-id"),
+    ],
+)
+def test_bad_payloads_say_what_is_wrong(payload, reason, words):
+    with pytest.raises(DecodeError) as info:
+        decode(payload)
+    assert info.value.reason == reason
+    assert words in str(info.value)
+
+
+def test_oversized_payload_is_refused_before_parsing():
+    with pytest.raises(DecodeError, match="exceeds the limit") as info:
+        decode(b"\x00" * (MAX_PAYLOAD_BYTES + 1))
+    assert info.value.reason == "oversized"
+    with pytest.raises(DecodeError, match="exceeds"):
+        decode(encode(_frame()), max_bytes=10)
+
+
+def test_unexpected_message_type_is_refused():
+    with pytest.raises(DecodeError, match="expected biomow.Embedding, got biomow.Frame") as info:
+        decode(encode(_frame()), Embedding)
+    assert info.value.reason == "unexpected"
+
+
+@pytest.mark.parametrize(
+    "vector, words",
+    [
+        pytest.param({"dtype": "<f4", "shape": [4], "data": b"\x00" * 15}, "15 bytes", id="short-data"),
+        pytest.param({"dtype": "|O", "shape": [1], "data": b"\x00" * 8}, "not allowed", id="object-dtype"),
+        pytest.param({"dtype": "<f4", "shape": [-1], "data": b""}, "shape", id="negative-shape"),
+        pytest.param({"dtype": "<f4", "shape": [2]}, "exactly the keys", id="missing-data"),
+        pytest.param({"dtype": "<f8", "shape": [4], "data": b"\x00" * 32}, "float32", id="float64-vector"),
+        pytest.param({"dtype": "<f4", "shape": [5], "data": b"\x00" * 20}, r"shape \(4,\)", id="dim-mismatch"),
+    ],
+)
+def test_bad_arrays_are_refused(vector, words):
+    ref = FrameRef(robot_id="r", camera_id="c", seq=0, capture_ns=0, capture_mono_ns=0)
+    good = Embedding(frame=ref, backbone="b", weights_hash="h", dim=4, vector=np.zeros(4, np.float32), inference_ms=0)
+    env = msgpack.unpackb(encode(good))
+    env["body"]["vector"] = vector
+    with pytest.raises(DecodeError, match=words):
+        decode(msgpack.packb(env, use_bin_type=True))
+
+
+def test_deeply_nested_payload_is_a_decode_error():
+    payload = b"\x91" * 100_000 + b"\x00"
+    with pytest.raises(DecodeError):
+        decode(payload)

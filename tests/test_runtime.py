@@ -1,0 +1,123 @@
+"""Service runtime: lifecycle, liveliness, heartbeat counters, stats, bounded hand-off."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+import zenoh
+
+from services.camera.service import main as camera_main
+from services.camera.settings import CameraSettings
+from shared.codec import decode, encode
+from shared.keys import Keys
+from shared.messages import Command, Frame, Heartbeat, Reply, Stats
+from shared.runtime import Runtime, RuntimeStateError, ServiceSettings
+from tests.harness import Collector, ServiceThread, wait_matched, wait_until
+
+KEYS = Keys()
+
+
+def _frame(seq: int) -> Frame:
+    return Frame(robot_id="mower", camera_id="c", seq=seq, capture_ns=1, capture_mono_ns=1, width=1, height=1, data=b"x")
+
+
+def test_stop_event_ends_a_service_within_two_seconds_and_drops_liveliness(bus, client):
+    events: list[zenoh.SampleKind] = []
+    token_sub = client.liveliness().declare_subscriber(KEYS.alive("camera"), lambda s: events.append(s.kind), history=True)
+    camera = ServiceThread(camera_main, CameraSettings(bus=bus, fps=50)).start()
+    wait_until(lambda: zenoh.SampleKind.PUT in events, what="liveliness token")
+    t0 = time.monotonic()
+    camera.shutdown(timeout=2.0)
+    assert time.monotonic() - t0 < 2.0
+    wait_until(lambda: zenoh.SampleKind.DELETE in events, what="liveliness token withdrawn")
+    token_sub.undeclare()
+
+
+def test_heartbeat_counts_received_processed_and_rejected(bus, client):
+    heartbeats = Collector(client, KEYS.heartbeat("probe"), Heartbeat)
+    settings = ServiceSettings(bus=bus, heartbeat_hz=10)
+    with Runtime("probe", settings) as rt:
+        box = rt.inbox("test/in", maxsize=100)
+        pub = client.declare_publisher("test/in")
+        wait_matched(pub)
+        base = rt.counters.snapshot()
+        for i in range(5):
+            pub.put(encode(_frame(i)))
+        pub.put(b"not msgpack")
+        pub.put(encode(Reply(ok=True)))
+        processed = 0
+        while processed + rt.counters.get("rejected") < 7:
+            item = box.get(5)
+            assert item is not None
+            if rt.decode(item, Frame) is not None:
+                rt.counters.inc("processed")
+                processed += 1
+        hb = heartbeats.wait_where(lambda h: h.counters["received"] - base["received"] == 7 and h.counters.get("processed", 0) == 5)
+        assert hb.counters["rejected"] == 2
+        assert hb.counters["rejected_malformed"] == 1 and hb.counters["rejected_unexpected"] == 1
+        assert hb.service == "probe" and hb.state == "running"
+        pub.undeclare()
+    heartbeats.close()
+
+
+def test_heartbeat_rate_is_at_least_two_hz(bus, client):
+    heartbeats = Collector(client, KEYS.heartbeat("probe"), Heartbeat)
+    with Runtime("probe", ServiceSettings(bus=bus)):
+        heartbeats.wait_for(1)
+        t0 = time.monotonic()
+        heartbeats.wait_for(5, timeout=5)
+        # 4 intervals at the default 4 Hz take ~1 s; anything under 2 s means ≥ 2 Hz.
+        assert time.monotonic() - t0 < 2.0
+    heartbeats.close()
+
+
+def test_heartbeat_rate_below_two_hz_is_refused():
+    with pytest.raises(ValueError, match="heartbeat_hz"):
+        ServiceSettings(heartbeat_hz=1)
+
+
+def test_drop_oldest_inbox_bounds_the_queue_under_a_flood(bus, client):
+    with Runtime("probe", ServiceSettings(bus=bus)) as rt:
+        box = rt.inbox("test/flood", maxsize=4, overflow="drop-oldest")
+        pub = client.declare_publisher("test/flood")
+        wait_matched(pub)
+        for i in range(1, 51):
+            pub.put(encode(_frame(i)))
+        wait_until(lambda: rt.heartbeat().counters["received"] == 50, what="flood received")
+        assert len(box) == 4
+        assert rt.heartbeat().queue_depth == 4
+        assert rt.counters.get("dropped") == 46
+        assert [rt.decode(box.get(0), Frame).seq for _ in range(4)] == [47, 48, 49, 50]
+        pub.undeclare()
+
+
+def test_stats_queryable_answers_and_bad_commands_get_an_error_reply(bus, client):
+    with Runtime("probe", ServiceSettings(bus=bus), detail=lambda: {"answer": 42}) as rt:
+        rt.serve("test/control", lambda cmd: Reply(ok=True, message=cmd.op))
+
+        def ask(key, payload=None):
+            replies = list(client.get(key, payload=payload, timeout=2.0))
+            return [decode(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+
+        wait_until(lambda: bool(ask(KEYS.stats("probe"))), interval=0.05, what="stats reply")
+        stats = ask(KEYS.stats("probe"))[0]
+        assert isinstance(stats, Stats) and stats.detail == {"answer": 42} and stats.heartbeat.service == "probe"
+        assert ask("test/control", encode(Command(op="mow"))) == [Reply(ok=True, message="mow")]
+        bad = ask("test/control", b"\xc1garbage")[0]
+        assert bad.ok is False and "msgpack" in bad.message
+        assert rt.counters.get("rejected") == 1
+
+
+def test_runtime_cannot_be_reused(bus):
+    rt = Runtime("probe", ServiceSettings(bus=bus))
+    with pytest.raises(RuntimeStateError, match="inside"):
+        rt.session
+    with rt:
+        with pytest.raises(RuntimeStateError, match="is open"):
+            rt.__enter__()
+    with pytest.raises(RuntimeStateError, match="closed"):
+        rt.session
+    with pytest.raises(RuntimeStateError, match="closed"):
+        rt.__enter__()
