@@ -6,6 +6,7 @@ import importlib
 import sys
 
 COMMANDS = {
+    "demo": ("services.demo.__main__", "the main job on built-in defaults (see README)"),
     "router": ("services.router.__main__", "run the zenoh router the services connect to"),
     "camera": ("services.camera.__main__", "publish camera frames (synthetic lawn by default)"),
     "embedder": ("services.embedder.__main__", "turn frames into CNN embeddings"),

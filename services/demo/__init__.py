@@ -1,0 +1,1 @@
+"""``biomow demo``: the main job on built-in defaults."""

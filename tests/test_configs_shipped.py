@@ -1,0 +1,15 @@
+"""Every settings file shipped in configs/ validates."""
+
+from pathlib import Path
+
+import pytest
+
+from services.camera.settings import CameraSettings
+from shared.config import load_settings
+
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("camera*.toml")), ids=lambda p: p.name)
+def test_camera_configs_validate(path):
+    load_settings(CameraSettings, path)

@@ -1,0 +1,60 @@
+"""``biomow tap``: one decoded line per message, undecodable payloads said as such, --hz rates."""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import sys
+import threading
+
+from services.tap.__main__ import describe, main, parse_args
+from services.tap.rates import RateTable
+from shared.codec import encode
+from shared.messages import Frame
+from tests.harness import REPO, ServiceThread, wait_matched
+
+FRAME = Frame(robot_id="mower", camera_id="c", seq=3, capture_ns=1, capture_mono_ns=1, width=4, height=2, data=b"abc")
+
+
+def test_describe_lines():
+    assert describe("k", encode(FRAME)).startswith("k biomow.Frame v1 ")
+    assert "seq=3" in describe("k", encode(FRAME))
+    assert "undecodable" in describe("k", b"\xc1")
+
+
+def test_tap_prints_messages_from_the_bus(router, client):
+    out = io.StringIO()
+    args = parse_args(["camera/frame", "--connect", router.endpoint, "--count", "3", "--timeout", "20"])
+    stop = threading.Event()
+    tap = threading.Thread(target=main, args=(args, stop, out))
+    tap.start()
+    pub = wait_matched(client.declare_publisher("biomow/mower/camera/frame"))
+    for seq in range(3):
+        pub.put(encode(FRAME.model_copy(update={"seq": seq})))
+    tap.join(20)
+    lines = out.getvalue().splitlines()
+    assert [line.split("seq=")[1].split()[0] for line in lines] == ["0", "1", "2"]
+
+
+def test_rate_table():
+    table = RateTable()
+    for i in range(11):
+        table.add("a", i * 0.1)
+    key, rate, lo, hi, std, n = table.rows()[0]
+    assert key == "a" and abs(rate - 10) < 1e-6 and n == 11
+
+
+def test_biomow_help_lists_commands():
+    out = subprocess.run([sys.executable, "-m", "services.cli", "--help"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0
+    for name in ("router", "camera", "tap"):
+        assert name in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "services.cli", "nope"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "unknown command" in bad.stderr
+
+
+def test_router_refuses_a_taken_endpoint(router):
+    out = subprocess.run(
+        [sys.executable, "-m", "services.router", "--listen", router.endpoint], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 1 and "taken" in out.stderr
