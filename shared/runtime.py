@@ -36,6 +36,7 @@ class ServiceSettings(BaseModel):
     robot_id: str = Field(default="mower", pattern=r"^[A-Za-z0-9_\-]{1,64}$")
     bus: BusSettings = Field(default_factory=BusSettings)
     heartbeat_hz: float = Field(default=4.0, ge=2.0, le=100.0, description="heartbeat rate (≥ 2 Hz)")
+    stall_s: float = Field(default=2.0, gt=0, le=60, description="heartbeat says 'stalled' if the worker loop made no turn for this long")
     log_level: str = Field(default="INFO", pattern=r"^(DEBUG|INFO|WARNING|ERROR)$")
 
 
@@ -71,6 +72,7 @@ class Runtime:
         self._phase = "new"
         self._started = time.monotonic()
         self._last_reject_log = 0.0
+        self._last_beat = time.monotonic()
 
     # -- lifecycle -------------------------------------------------------------------
     def __enter__(self) -> Runtime:
@@ -197,7 +199,22 @@ class Runtime:
             finally:
                 query.drop()
 
+    def own(self, entity: Any) -> Any:
+        """Undeclare ``entity`` (a zenoh subscriber, token, ...) when the runtime closes."""
+        self._declared.append(entity)
+        return entity
+
     # -- health --------------------------------------------------------------------
+    def beat(self) -> None:
+        """Called by the worker loop on every turn; a wedged worker turns the heartbeat 'stalled'."""
+        self._last_beat = time.monotonic()
+
+    @property
+    def health(self) -> str:
+        if self.state == "running" and time.monotonic() - self._last_beat > self.settings.stall_s:
+            return "stalled"
+        return self.state
+
     def observe_latency(self, ms: float) -> None:
         self.latency.observe(ms)
 
@@ -207,7 +224,7 @@ class Runtime:
             robot_id=self.settings.robot_id,
             time_ns=time.time_ns(),
             uptime_s=time.monotonic() - self._started,
-            state=self.state,
+            state=self.health,
             counters=self.counters.snapshot(),
             queue_depth=sum(len(b) for b in self._inboxes),
             latency_ms=self.latency.percentiles(),

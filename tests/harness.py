@@ -185,3 +185,57 @@ def write_config(path: Path, settings: Any) -> Path:
     """Write a settings model as a JSON config file."""
     path.write_text(settings.model_dump_json(indent=2))
     return path
+
+
+class Upstream:
+    """Plays the density and embedder on a real session: liveliness tokens, heartbeats, decisions.
+
+    Used to drive the actuator through every fail-safe condition without the CNN.
+    """
+
+    def __init__(self, session: zenoh.Session, robot_id: str = "mower", services: tuple[str, ...] = ("density", "embedder")) -> None:
+        from shared.keys import Keys
+
+        self.session = session
+        self.keys = Keys(robot_id)
+        self.robot_id = robot_id
+        self.tokens = {s: session.liveliness().declare_token(self.keys.alive(s)) for s in services}
+        self.beating = {s: True for s in services}
+        self.state = "running"
+        self._beat_pubs = {s: session.declare_publisher(self.keys.heartbeat(s)) for s in services}
+        self._decisions = session.declare_publisher(self.keys.decision)
+        self._seq = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._beat_loop, daemon=True)
+        self._thread.start()
+
+    def _beat_loop(self) -> None:
+        from shared.codec import encode
+        from shared.messages import Heartbeat
+
+        while not self._stop.wait(0.1):
+            for service, pub in self._beat_pubs.items():
+                if self.beating[service]:
+                    pub.put(encode(Heartbeat(service=service, robot_id=self.robot_id, time_ns=time.time_ns(), uptime_s=1.0,
+                                             state=self.state, counters={}, queue_depth=0)))
+
+    def decide(self, action: str = "mow", stage: str = "mow", age_s: float = 0.0) -> None:
+        from shared.codec import encode
+        from shared.messages import Decision, FrameRef
+
+        ref = FrameRef(robot_id=self.robot_id, camera_id="front", seq=self._seq, capture_ns=time.time_ns(),
+                       capture_mono_ns=time.monotonic_ns() - int(age_s * 1e9))
+        self._seq += 1
+        self._decisions.put(encode(Decision(frame=ref, stage=stage, density=2.0, tau=1.0, action=action, reason="test")))
+
+    def raw_decision(self, payload: bytes) -> None:
+        self._decisions.put(payload)
+
+    def kill_token(self, service: str) -> None:
+        self.tokens.pop(service).undeclare()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        for token in self.tokens.values():
+            token.undeclare()

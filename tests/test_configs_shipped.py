@@ -13,3 +13,9 @@ CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 @pytest.mark.parametrize("path", sorted(CONFIGS.glob("camera*.toml")), ids=lambda p: p.name)
 def test_camera_configs_validate(path):
     load_settings(CameraSettings, path)
+
+
+def test_actuator_config_validates():
+    from services.actuator.settings import ActuatorSettings
+
+    load_settings(ActuatorSettings, CONFIGS / "actuator.toml")

@@ -52,6 +52,7 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
         publish = rt.publisher(rt.keys.frame)
         clock = RateClock(settings.fps)
         while clock.wait(stop):
+            rt.beat()
             try:
                 image = source.read()
                 t0 = time.perf_counter()

@@ -1,0 +1,21 @@
+"""``python -m services.actuator`` / ``biomow actuator``."""
+
+import sys
+
+from services.actuator.service import main
+from services.actuator.settings import ActuatorSettings
+from shared.entrypoint import run_service
+
+
+def cli(argv=None) -> int:
+    return run_service(
+        "actuator",
+        "Drive the blade relay from density decisions; blades off unless a fresh mow decision says otherwise.",
+        ActuatorSettings,
+        main,
+        argv,
+    )
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

@@ -1,0 +1,99 @@
+"""The blade rule, as a pure state machine with an explicit clock (ARCHITECTURE §6).
+
+Blades off is the safe state. :class:`BladeRule` says ON only for a fresh ``mow`` decision in
+the mow stage while every watched upstream service is alive and heartbeating; everything else
+— silence past the deadman interval, a stale or malformed decision, a lost liveliness token, a
+missing heartbeat, patrol, start-up — says OFF, with the reason. OFF→ON may be held back by a
+minimum off time (to spare the relay); ON→OFF never is.
+
+All times are CLOCK_MONOTONIC nanoseconds, passed in by the caller, so the rule can be tested
+without waiting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from shared.messages import Decision
+
+NS = 1_000_000_000
+
+
+class SafetySettings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    deadman_s: float = Field(default=0.5, gt=0, le=10, description="blades off if no valid decision arrived for this long")
+    max_age_s: float = Field(default=0.5, gt=0, le=10, description="a decision whose frame is older than this is stale")
+    heartbeat_timeout_s: float = Field(default=1.5, gt=0, le=30, description="a watched service silent this long is lost")
+    min_off_s: float = Field(default=0.2, ge=0, le=60, description="minimum off time before blades may turn on again")
+    watch: list[str] = Field(default_factory=lambda: ["density", "embedder"], description="services whose health the blades depend on")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    on: bool
+    reason: str
+
+
+@dataclass
+class BladeRule:
+    """Tracks inputs and says what the relay must be now."""
+
+    settings: SafetySettings
+    started_ns: int
+    _decision: Decision | None = None
+    _decision_rx_ns: int | None = None
+    _malformed: bool = False
+    _alive: dict[str, bool] = field(default_factory=dict)
+    _heartbeat_ns: dict[str, int] = field(default_factory=dict)
+    _off_since_ns: int | None = None
+    _on: bool = False
+
+    # -- inputs ------------------------------------------------------------------------
+    def decision(self, decision: Decision, now_ns: int) -> None:
+        """A valid decision arrived."""
+        self._decision, self._decision_rx_ns, self._malformed = decision, now_ns, False
+
+    def malformed(self) -> None:
+        """Something undecodable arrived on the decision key: off until the next valid decision."""
+        self._malformed = True
+
+    def liveliness(self, service: str, alive: bool) -> None:
+        self._alive[service] = alive
+
+    def heartbeat(self, service: str, now_ns: int) -> None:
+        self._heartbeat_ns[service] = now_ns
+
+    # -- output ------------------------------------------------------------------------
+    def verdict(self, now_ns: int) -> Verdict:
+        """What the relay must be at ``now_ns``; records the result for the off-time hold."""
+        wanted = self._evaluate(now_ns)
+        if wanted.on and not self._on and self._off_since_ns is not None:
+            if now_ns - self._off_since_ns < self.settings.min_off_s * NS:
+                wanted = Verdict(False, "holdoff")
+        if not wanted.on and (self._on or self._off_since_ns is None):
+            self._off_since_ns = now_ns
+        self._on = wanted.on
+        return wanted
+
+    def _evaluate(self, now_ns: int) -> Verdict:
+        s = self.settings
+        for service in s.watch:
+            if not self._alive.get(service, False):
+                return Verdict(False, "liveliness")
+            seen = self._heartbeat_ns.get(service)
+            if seen is None or now_ns - seen > s.heartbeat_timeout_s * NS:
+                return Verdict(False, "heartbeat")
+        if self._malformed:
+            return Verdict(False, "malformed")
+        d = self._decision
+        if d is None or self._decision_rx_ns is None:
+            return Verdict(False, "startup")
+        if now_ns - self._decision_rx_ns > s.deadman_s * NS:
+            return Verdict(False, "deadman")
+        if now_ns - d.frame.capture_mono_ns > s.max_age_s * NS:
+            return Verdict(False, "stale")
+        if d.stage != "mow":
+            return Verdict(False, "patrol")
+        return Verdict(d.action == "mow", "decision")
