@@ -13,6 +13,8 @@ COMMANDS = {
     "density": ("services.density.__main__", "kNN density: mow or spare each frame"),
     "actuator": ("services.actuator.__main__", "drive the blade relay, failing safe"),
     "recorder": ("services.recorder.__main__", "record the bus to MCAP files"),
+    "replay": ("services.replay.__main__", "republish recordings, original timing or --speed X"),
+    "record": ("services.replay.info", "inspect recordings: biomow record info FILE"),
     "tap": ("services.tap.__main__", "print messages or rates on a key (like ros2 topic echo/hz)"),
 }
 
@@ -40,5 +42,12 @@ def main(argv: list[str] | None = None) -> int:
     return module.cli(rest)
 
 
+def run() -> None:
+    """Console-script entry: ``main`` then a clean exit (see shared.entrypoint.exit_now)."""
+    from shared.entrypoint import exit_now
+
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

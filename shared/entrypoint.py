@@ -8,6 +8,8 @@ value), and turns SIGTERM/SIGINT into the stop event so the service shuts down c
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import signal
 import sys
 import threading
@@ -22,6 +24,20 @@ from shared.config import ConfigError, load_settings, set_overrides
 from shared.logs import setup_logging
 
 S = TypeVar("S", bound=BaseModel)
+
+
+def exit_now(code: int) -> None:
+    """Flush output and leave without interpreter finalisation.
+
+    zenoh's background threads may still deliver a callback while CPython finalises; the thread
+    then cannot take the GIL, is unwound through Rust frames, and the process aborts ("FATAL:
+    exception not rethrown") instead of exiting with ``code``. Every biomow process has closed
+    its sessions and files by the time it gets here, so skipping finalisation loses nothing.
+    """
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def install_stop_signals(stop: threading.Event) -> None:
@@ -77,5 +93,10 @@ def run_service(
         if stop.is_set():
             return 0
         print(f"biomow {name}: {exc}", file=sys.stderr)
+        return 1
+    except (ValueError, OSError, RuntimeError) as exc:
+        # Start-up problems (weights, devices, files) are the user's to fix: say what, not a traceback.
+        logging.getLogger(f"biomow.{name}").debug("start-up failed", exc_info=True)
+        print(f"biomow {name}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 1
     return 0

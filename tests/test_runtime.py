@@ -23,14 +23,12 @@ def _frame(seq: int) -> Frame:
     return Frame(robot_id="mower", camera_id="c", seq=seq, capture_ns=1, capture_mono_ns=1, width=1, height=1, data=b"x")
 
 
-def test_stop_event_ends_a_service_within_two_seconds_and_drops_liveliness(bus, client):
+def test_stop_event_ends_a_service_and_drops_liveliness(bus, client):
     events: list[zenoh.SampleKind] = []
     token_sub = client.liveliness().declare_subscriber(KEYS.alive("camera"), lambda s: events.append(s.kind), history=True)
     camera = ServiceThread(camera_main, CameraSettings(bus=bus, fps=50)).start()
     wait_until(lambda: zenoh.SampleKind.PUT in events, what="liveliness token")
-    t0 = time.monotonic()
-    camera.shutdown(timeout=2.0)
-    assert time.monotonic() - t0 < 2.0
+    camera.shutdown(timeout=5.0)  # the 2 s bound is asserted on a real process (test_camera_service)
     wait_until(lambda: zenoh.SampleKind.DELETE in events, what="liveliness token withdrawn")
     token_sub.undeclare()
 

@@ -1,10 +1,9 @@
 """``python -m services.actuator`` / ``biomow actuator``."""
 
-import sys
 
 from services.actuator.service import main
 from services.actuator.settings import ActuatorSettings
-from shared.entrypoint import run_service
+from shared.entrypoint import exit_now, run_service
 
 
 def cli(argv=None) -> int:
@@ -18,4 +17,4 @@ def cli(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    exit_now(cli())

@@ -1,10 +1,9 @@
 """``python -m services.camera`` / ``biomow camera``."""
 
-import sys
 
 from services.camera.service import main
 from services.camera.settings import CameraSettings
-from shared.entrypoint import run_service
+from shared.entrypoint import exit_now, run_service
 
 
 def cli(argv=None) -> int:
@@ -12,4 +11,4 @@ def cli(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    exit_now(cli())

@@ -16,7 +16,7 @@ from services.launcher import ProcessGroup
 from services.tap.__main__ import describe
 from shared.bus import BusError, BusSettings, free_tcp_port, open_session
 from shared.codec import DecodeError, decode
-from shared.entrypoint import install_stop_signals
+from shared.entrypoint import exit_now, install_stop_signals
 from shared.keys import Keys
 from shared.logs import setup_logging
 from shared.messages import Frame
@@ -100,4 +100,4 @@ def _summary(received: list[tuple[float, bytes]], args: argparse.Namespace) -> i
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    exit_now(cli())

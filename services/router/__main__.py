@@ -11,7 +11,7 @@ from pydantic import Field
 
 from shared.bus import DEFAULT_ROUTER, BusError, BusSettings, open_session
 from shared.config import ConfigError, load_settings, set_overrides
-from shared.entrypoint import install_stop_signals
+from shared.entrypoint import exit_now, install_stop_signals
 from shared.logs import setup_logging
 from shared.runtime import ServiceSettings
 
@@ -67,4 +67,4 @@ def cli(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    exit_now(cli())

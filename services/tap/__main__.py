@@ -13,7 +13,7 @@ import zenoh
 from services.tap.rates import RateTable
 from shared.bus import DEFAULT_ROUTER, BusError, BusSettings, open_session
 from shared.codec import DecodeError, decode
-from shared.entrypoint import install_stop_signals
+from shared.entrypoint import exit_now, install_stop_signals
 from shared.keys import Keys
 
 
@@ -98,4 +98,4 @@ def cli(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(cli())
+    exit_now(cli())
