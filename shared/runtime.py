@@ -123,12 +123,26 @@ class Runtime:
         self._threads.append(thread)
 
     # -- input ---------------------------------------------------------------------
-    def inbox(self, key: str, maxsize: int = 8, overflow: Overflow = "drop-oldest") -> Inbox:
-        """Subscribe ``key`` into a bounded inbox of :class:`Received` samples."""
+    def inbox(
+        self,
+        key: str,
+        maxsize: int = 8,
+        overflow: Overflow = "drop-oldest",
+        item: Callable[[zenoh.Sample], object | None] | None = None,
+    ) -> Inbox:
+        """Subscribe ``key`` into a bounded inbox.
+
+        Args:
+            item: turns a zenoh sample into what is queued (must not block; None skips the
+                sample); by default a :class:`Received` with the monotonic receive time.
+        """
         box = Inbox(maxsize, overflow, self.counters)
+        make = item or _received
 
         def on_sample(sample: zenoh.Sample) -> None:
-            box.put(Received(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns()))
+            queued = make(sample)
+            if queued is not None:
+                box.put(queued)
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
         self._inboxes.append(box)
@@ -243,6 +257,10 @@ class Runtime:
                     return
             except Exception:
                 self.log.exception("heartbeat failed")
+
+
+def _received(sample: zenoh.Sample) -> Received:
+    return Received(str(sample.key_expr), sample.payload.to_bytes(), time.monotonic_ns())
 
 
 def _fmt_counts(counts: dict[str, int]) -> str:

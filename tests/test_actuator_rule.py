@@ -43,6 +43,7 @@ def test_fresh_mow_decision_turns_on():
         pytest.param(lambda r: r.decision(decision(stage="patrol"), T0), T0, "patrol", id="patrol-stage"),
         pytest.param(lambda r: r.decision(decision(), T0), T0 + int(0.6 * NS), "deadman", id="deadman"),
         pytest.param(lambda r: r.decision(decision(captured_ns=T0 - int(0.5 * NS)), T0), T0, "stale", id="stale"),
+        pytest.param(lambda r: r.decision(decision(captured_ns=T0 + NS), T0), T0, "stale", id="capture-in-the-future"),
         pytest.param(lambda r: (r.decision(decision(), T0), r.malformed()), T0, "malformed", id="malformed"),
         pytest.param(lambda r: (r.decision(decision(), T0), r.liveliness("density", False)), T0, "liveliness", id="density-lost"),
         pytest.param(lambda r: (r.decision(decision(), T0), r.liveliness("embedder", False)), T0, "liveliness", id="embedder-lost"),

@@ -92,7 +92,10 @@ class BladeRule:
             return Verdict(False, "startup")
         if now_ns - self._decision_rx_ns > s.deadman_s * NS:
             return Verdict(False, "deadman")
-        if now_ns - d.frame.capture_mono_ns > s.max_age_s * NS:
+        age_ns = now_ns - d.frame.capture_mono_ns
+        # A capture time in the future cannot come from this board's clock (e.g. a replayed
+        # recording from a longer-running boot): as untrustworthy as an old one.
+        if age_ns > s.max_age_s * NS or age_ns < 0:
             return Verdict(False, "stale")
         if d.stage != "mow":
             return Verdict(False, "patrol")

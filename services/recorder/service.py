@@ -1,0 +1,70 @@
+"""The recorder service: everything under ``biomow/<robot>/**`` into rotating MCAP files.
+
+The subscriber callback only stamps the receive time and enqueues (bounded, drop-newest by
+default), so a slow disk never back-pressures the bus; the loop below writes, and every drop is
+counted in the heartbeat and written into the file as a drop record.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import zenoh
+
+from services.recorder.mcapfile import Sample
+from services.recorder.series import RecordingSeries
+from services.recorder.settings import RecorderSettings
+from shared.metrics import Counters
+from shared.runtime import Runtime
+
+#: longest pause between looks at the stop event, whatever the flush interval.
+_POLL_S = 0.1
+
+
+def sample_of(counters: Counters):
+    """What the recorder keeps of a zenoh sample: zenoh timestamp and wall-clock receive time."""
+
+    def to_sample(sample: zenoh.Sample) -> Sample | None:
+        received = time.time_ns()
+        if sample.kind != zenoh.SampleKind.PUT:
+            counters.inc("ignored_deletes")
+            return None
+        stamp = sample.timestamp
+        published = stamp.get_time_as_ntp64().as_nanos() if stamp is not None else received
+        return Sample(str(sample.key_expr), sample.payload.to_bytes(), published, received)
+
+    return to_sample
+
+
+def main(settings: RecorderSettings, stop: threading.Event | None = None) -> int:
+    """Record until ``stop`` is set; the open file is closed with its summary.
+
+    Returns:
+        The number of samples written.
+
+    Raises:
+        RecorderError: the directory is unusable (before the bus opens) or a write failed.
+    """
+    stop = stop or threading.Event()
+    key = settings.record_key()
+    with RecordingSeries(settings) as files:
+        with Runtime("recorder", settings, stop, detail=files.detail) as rt:
+            box = rt.inbox(key, settings.queue_size, settings.overflow, item=sample_of(rt.counters))
+            rt.log.info("recording %s into %s/ (%s, %s when behind)", key, files.directory, settings.compression, settings.overflow)
+            while not stop.is_set():
+                rt.beat()
+                for sample in box.get_batch(256, timeout=min(_POLL_S, files.seconds_to_next_tick())):
+                    _write(rt, files, sample)
+                files.tick(rt.counters.get("dropped"))
+        # The session is closed: nothing more arrives. Keep what was already queued.
+        for sample in box.get_batch(box.maxsize, timeout=0):
+            _write(rt, files, sample)
+        files.tick(rt.counters.get("dropped"))
+    return files.messages
+
+
+def _write(rt: Runtime, files: RecordingSeries, sample: Sample) -> None:
+    files.write(sample)
+    rt.counters.inc("processed")
+    rt.observe_latency((time.time_ns() - sample.log_ns) / 1e6)

@@ -1,0 +1,1 @@
+"""Replay: recordings back onto the bus (`biomow replay`) and their summaries (`biomow record info`)."""
