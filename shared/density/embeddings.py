@@ -54,8 +54,8 @@ def as_matrix(vectors: object, dim: int) -> np.ndarray:
     if x.shape[1] != dim:
         msg = (
             f"embedding dimension {x.shape[1]} does not match the bank's {dim}; the embedder's "
-            f"backbone differs from the one the bank was built with (rebuild the bank by patrolling "
-            f"again, or run the matching backbone)"
+            f"backbone differs from the one the bank was built with (patrol again to rebuild the "
+            f"bank, or run the matching backbone)"
         )
         raise EmbeddingRejected(msg)
     finite = np.isfinite(x).all(axis=1)
@@ -72,7 +72,7 @@ def as_matrix(vectors: object, dim: int) -> np.ndarray:
 def search_form(x: np.ndarray, metric: Metric) -> np.ndarray:
     """The vectors the L2 index searches: the embeddings (l2) or their unit vectors (cosine).
 
-    For unit vectors ‖a − b‖² = 2 (1 − cos(a, b)), so an L2 scan ranks neighbours by cosine distance.
+    For unit vectors ‖a − b‖² = 2 (1 − cos(a, b)): an L2 scan ranks neighbours by cosine distance.
 
     Args:
         x: float32 array (n, d), already validated.

@@ -20,7 +20,7 @@ class DensityError(Exception):
 
 
 class EmbeddingRejected(DensityError, ValueError):
-    """An embedding has the wrong shape or dimension, or holds NaN/inf (or is all zero for cosine)."""
+    """An embedding has the wrong shape or dimension, holds NaN/inf, or is zero under cosine."""
 
 
 class BankTooSmall(DensityError, ValueError):

@@ -243,7 +243,9 @@ def make_index(settings: IndexSettings, dim: int, capacity: int) -> NeighbourInd
     raise TypeError(msg)
 
 
-def _top_components(centred: np.ndarray, r: int, oversample: int = 16, power: int = 3) -> np.ndarray:
+def _top_components(
+    centred: np.ndarray, r: int, oversample: int = 16, power: int = 3
+) -> np.ndarray:
     """Top-r principal directions of ``centred`` (n, d) by randomised SVD (Halko et al. 2011).
 
     Returns:

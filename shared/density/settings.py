@@ -100,7 +100,7 @@ class IvfIndexSettings(_Frozen):
 
     type: Literal["ivf"] = "ivf"
     nlist: int | None = Field(None, ge=1)
-    nprobe: int = Field(16, ge=1)
+    nprobe: int = Field(32, ge=1)
 
 
 IndexSettings = Annotated[
@@ -148,7 +148,8 @@ class DensitySettings(_Frozen):
         if self.capacity < self.k + 1:
             msg = (
                 f"capacity={self.capacity} cannot hold k+1={self.k + 1} points, which calibration "
-                f"needs (each patrol point's k neighbours exclude itself); raise capacity or lower k"
+                f"needs (each patrol point's k neighbours exclude itself); raise capacity or "
+                f"lower k"
             )
             raise ValueError(msg)
         return self

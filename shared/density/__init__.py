@@ -1,0 +1,53 @@
+"""Pure density core of biomow (ARCHITECTURE §4): memory bank, kNN density, τ, updates, snapshots.
+
+No zenoh and no services here; ``services/density`` wires this to the bus.
+"""
+
+from .bank import BankState, Decision, MemoryBank
+from .errors import (
+    BankTooSmall,
+    DensityError,
+    EmbeddingRejected,
+    NotCalibrated,
+    SnapshotError,
+)
+from .rules import Action, action_for, density_from_distances, tau_from_rule
+from .settings import (
+    DensitySettings,
+    FixedRule,
+    FlatIndexSettings,
+    IvfIndexSettings,
+    PatrolMeanRule,
+    PcaIndexSettings,
+    SpareShareRule,
+)
+from .snapshot import PatrolJournal, Snapshot, load, quarantine, save
+from .threads import limit_threads
+
+__all__ = [
+    "Action",
+    "BankState",
+    "BankTooSmall",
+    "Decision",
+    "DensityError",
+    "DensitySettings",
+    "EmbeddingRejected",
+    "FixedRule",
+    "FlatIndexSettings",
+    "IvfIndexSettings",
+    "MemoryBank",
+    "NotCalibrated",
+    "PatrolJournal",
+    "PatrolMeanRule",
+    "PcaIndexSettings",
+    "Snapshot",
+    "SnapshotError",
+    "SpareShareRule",
+    "action_for",
+    "density_from_distances",
+    "limit_threads",
+    "load",
+    "quarantine",
+    "save",
+    "tau_from_rule",
+]

@@ -1,0 +1,598 @@
+"""Unit and property tests of the pure density core (shared.density): bank, rules, policies."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from pydantic import ValidationError
+
+from shared.density import (
+    BankTooSmall,
+    DensitySettings,
+    EmbeddingRejected,
+    MemoryBank,
+    NotCalibrated,
+    action_for,
+    density_from_distances,
+    tau_from_rule,
+)
+from shared.density import reference as ref
+from shared.density.policies import UpdatePlan, plan_update
+from shared.density.settings import FixedRule, PatrolMeanRule, SpareShareRule
+
+EPS = 1e-8
+RTOL = 1e-6
+PROPERTY = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def make_bank(points, **kw) -> MemoryBank:
+    points = np.asarray(points, np.float32)
+    if points.ndim == 1:
+        points = points[:, None]
+    kw.setdefault("update", "none")
+    bank = MemoryBank(points.shape[1], DensitySettings(**kw))
+    bank.add(points)
+    return bank
+
+
+# ------------------------------------------------------------------ hand-computed cases
+
+
+def test_density_1d_by_hand():
+    bank = make_bank([0.0, 1.0, 3.0, 6.0], k=2)
+    # f = 2: distances 2, 1, 1, 4 -> two nearest sum to 2 -> rho = 2 / 2
+    assert bank.density([2.0]) == pytest.approx(1.0, rel=1e-7)
+    distances, ids = bank.knn([2.0])
+    np.testing.assert_allclose(distances, [1.0, 1.0])
+    assert sorted(ids.tolist()) == [1, 2]
+
+
+def test_patrol_densities_1d_by_hand():
+    bank = make_bank([0.0, 1.0, 3.0, 6.0], k=2)
+    # each point's two nearest others: 0 -> 1+3, 1 -> 1+2, 3 -> 2+3, 6 -> 3+5
+    np.testing.assert_allclose(bank.patrol_densities(), [2 / 4, 2 / 3, 2 / 5, 2 / 8], rtol=1e-7)
+
+
+def test_patrol_mean_tau_1d_by_hand():
+    bank = make_bank([0.0, 1.0, 3.0, 6.0], k=2)
+    assert bank.calibrate() == pytest.approx((1 / 2 + 2 / 3 + 2 / 5 + 2 / 8) / 4, rel=1e-7)
+
+
+def test_spare_share_tau_1d_by_hand():
+    bank = make_bank([0.0, 1.0, 3.0, 6.0], k=2, tau={"rule": "spare-share", "share": 0.5})
+    # sorted densities 0.25, 0.4, 0.5, 0.667: half of them (two) must satisfy rho <= tau
+    assert bank.calibrate() == pytest.approx(0.4, rel=1e-7)
+
+
+def test_density_2d_square_by_hand():
+    bank = make_bank([[0, 0], [1, 0], [0, 1], [1, 1]], k=2)
+    assert bank.density([0.5, 0.5]) == pytest.approx(2 / (2 * math.sqrt(0.5)), rel=1e-7)
+
+
+def test_cosine_density_by_hand():
+    bank = make_bank([[1, 0], [0, 1], [1, 1]], k=2, metric="cosine")
+    # cosine distances from (2, 0): 0, 1, 1 - 1/sqrt(2)
+    assert bank.density([2.0, 0.0]) == pytest.approx(2 / (1 - 1 / math.sqrt(2)), rel=1e-7)
+
+
+def test_sigma_d_by_hand():
+    bank = make_bank([[0, 0], [2, 0]], k=1)
+    assert bank.sigma_d() == pytest.approx(1.0)
+
+
+def test_sigma_d_is_euclidean_on_raw_embeddings_under_cosine():
+    points = [[0.0, 1.0], [0.0, 3.0]]
+    bank = make_bank(points, k=1, metric="cosine")
+    assert bank.sigma_d() == pytest.approx(1.0)
+
+
+def test_duplicates_exclude_exactly_one_self_entry():
+    # 25 points so the patrol search takes FAISS's batched (BLAS) path
+    rng = np.random.default_rng(3)
+    points = rng.normal(size=(25, 4)).astype(np.float32) * 10
+    points[1] = points[0]
+    points[2] = points[0]
+    bank = make_bank(points, k=2, eps=1e-3)
+    rho = bank.patrol_densities()
+    # points 0, 1, 2 each still see the other two copies at distance 0
+    np.testing.assert_allclose(rho[:3], 2 / 1e-3)
+    np.testing.assert_allclose(rho, ref.patrol_densities(points, 2, 1e-3, "l2"), rtol=RTOL)
+
+
+def test_density_of_query_equal_to_bank_point_counts_that_point():
+    bank = make_bank([0.0, 1.0, 3.0], k=1, eps=0.5)
+    assert bank.density([1.0]) == pytest.approx(1 / 0.5)
+
+
+# ------------------------------------------------------------------ against the reference
+
+
+@st.composite
+def banks(draw, metric=None):
+    k = draw(st.integers(1, 5))
+    n = draw(st.integers(k + 1, 60))
+    d = draw(st.integers(1, 12))
+    seed = draw(st.integers(0, 2**32 - 1))
+    grid = draw(st.booleans())  # small integer grids force ties and duplicates
+    rng = np.random.default_rng(seed)
+    if grid:
+        points = rng.integers(-2, 3, size=(n, d)).astype(np.float32)
+        queries = rng.integers(-2, 3, size=(5, d)).astype(np.float32)
+    else:
+        scale = draw(st.sampled_from([1e-3, 1.0, 30.0]))
+        points = (rng.normal(size=(n, d)) * scale + rng.normal()).astype(np.float32)
+        queries = (rng.normal(size=(5, d)) * scale).astype(np.float32)
+    metric = metric or draw(st.sampled_from(["l2", "cosine"]))
+    if metric == "cosine":  # zero vectors have no direction
+        points[np.all(points == 0, axis=1)] = 1.0
+        queries[np.all(queries == 0, axis=1)] = 1.0
+    return k, metric, points, queries
+
+
+@PROPERTY
+@given(banks())
+def test_patrol_densities_match_reference(case):
+    k, metric, points, _ = case
+    bank = make_bank(points, k=k, metric=metric)
+    np.testing.assert_allclose(
+        bank.patrol_densities(), ref.patrol_densities(points, k, EPS, metric), rtol=RTOL
+    )
+
+
+@PROPERTY
+@given(banks())
+def test_query_densities_match_reference(case):
+    k, metric, points, queries = case
+    bank = make_bank(points, k=k, metric=metric)
+    got = [bank.density(q) for q in queries]
+    np.testing.assert_allclose(got, ref.densities(queries, points, k, EPS, metric), rtol=RTOL)
+
+
+@PROPERTY
+@given(banks())
+def test_knn_distances_match_reference(case):
+    k, metric, points, queries = case
+    bank = make_bank(points, k=k, metric=metric)
+    distances, _ = bank.knn(queries[0])
+    np.testing.assert_allclose(
+        distances, ref.knn(queries[:1], points, k, metric)[0], rtol=RTOL, atol=1e-9
+    )
+
+
+@PROPERTY
+@given(banks(metric="l2"))
+def test_sigma_d_matches_reference(case):
+    _, _, points, _ = case
+    assert make_bank(points, k=1).sigma_d() == pytest.approx(
+        ref.sigma_d(points), rel=RTOL, abs=1e-9
+    )
+
+
+def test_densities_match_reference_at_embedding_size():
+    rng = np.random.default_rng(7)
+    points = (np.abs(rng.normal(size=(300, 1280))) * 0.5).astype(np.float32)
+    queries = (np.abs(rng.normal(size=(10, 1280))) * 0.5).astype(np.float32)
+    for metric in ("l2", "cosine"):
+        bank = make_bank(points, k=10, metric=metric)
+        np.testing.assert_allclose(
+            bank.patrol_densities(), ref.patrol_densities(points, 10, EPS, metric), rtol=RTOL
+        )
+        got = [bank.density(q) for q in queries]
+        np.testing.assert_allclose(got, ref.densities(queries, points, 10, EPS, metric), rtol=RTOL)
+
+
+# ------------------------------------------------------------------ approximate indices
+
+APPROX = [
+    pytest.param({"type": "pca", "dim": 4, "refine": 2}, id="pca"),
+    pytest.param({"type": "ivf", "nprobe": 1}, id="ivf"),
+]
+
+
+@pytest.mark.parametrize("index", APPROX)
+@pytest.mark.parametrize("metric", ["l2", "cosine"])
+def test_approximate_density_never_exceeds_exact(index, metric):
+    """Distances are exact, so a missed neighbour can only lower ρ (err towards spare)."""
+    rng = np.random.default_rng(11)
+    points = rng.normal(size=(600, 24)).astype(np.float32)
+    queries = rng.normal(size=(40, 24)).astype(np.float32)
+    exact = make_bank(points, k=5, metric=metric)
+    approx = make_bank(points, k=5, metric=metric, index=index)
+    exact.calibrate()
+    approx.calibrate()
+    assert np.all(approx.patrol_densities() <= exact.patrol_densities() * (1 + 1e-9))
+    for q in queries:
+        assert approx.density(q) <= exact.density(q) * (1 + 1e-9)
+
+
+@pytest.mark.parametrize(
+    "index",
+    [
+        pytest.param({"type": "pca", "dim": 16, "refine": 1}, id="pca-full-rank"),
+        pytest.param({"type": "ivf", "nlist": 4, "nprobe": 4}, id="ivf-all-cells"),
+    ],
+)
+def test_approximate_index_is_exact_when_it_scans_everything(index):
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(400, 16)).astype(np.float32)
+    queries = rng.normal(size=(20, 16)).astype(np.float32)
+    bank = make_bank(points, k=4, index=index)
+    bank.calibrate()
+    np.testing.assert_allclose(
+        bank.patrol_densities(), ref.patrol_densities(points, 4, EPS, "l2"), rtol=1e-5
+    )
+    got = [bank.density(q) for q in queries]
+    np.testing.assert_allclose(got, ref.densities(queries, points, 4, EPS, "l2"), rtol=1e-5)
+
+
+@pytest.mark.parametrize("index", APPROX)
+def test_approximate_index_follows_updates(index):
+    rng = np.random.default_rng(2)
+    points = rng.normal(size=(300, 8)).astype(np.float32)
+    bank = make_bank(
+        points, k=3, index=index, update="mow-removes-nearest", tau={"rule": "fixed", "value": 1e-9}
+    )
+    bank.calibrate()
+    for q in rng.normal(size=(50, 8)).astype(np.float32):
+        assert bank.step(q).action == "mow"
+    assert len(bank) == 250
+    # every remaining point is still found as its own nearest neighbour
+    for slot in range(0, len(bank), 25):
+        _, ids = bank.knn(bank.vectors[slot])
+        assert ids[0] == bank.ids[slot]
+
+
+# ------------------------------------------------------------------ rules
+
+
+def test_density_formula():
+    assert density_from_distances(np.array([1.0, 2.0, 3.0]), 0.5) == pytest.approx(3 / 6.5)
+
+
+def test_fixed_tau_needs_no_densities():
+    assert tau_from_rule(FixedRule(value=0.3), None) == 0.3
+
+
+def test_mean_tau_needs_densities():
+    with pytest.raises(BankTooSmall, match="patrol-mean"):
+        tau_from_rule(PatrolMeanRule(), np.array([]))
+
+
+@given(
+    st.lists(st.floats(0.01, 100), min_size=1, max_size=200, unique=True),
+    st.floats(0.01, 0.99),
+)
+def test_spare_share_spares_that_share_of_patrol_points(rho, share):
+    rho = np.array(rho)
+    tau = tau_from_rule(SpareShareRule(share=share), rho)
+    assert int((rho <= tau).sum()) == math.ceil(share * len(rho) - 1e-9)
+
+
+@pytest.mark.parametrize(
+    ("density", "tau", "action"),
+    [(2.0, 1.0, "mow"), (1.0, 2.0, "spare"), (1.0, 1.0, "spare")],
+    ids=["above-mows", "below-spares", "tie-spares"],
+)
+def test_action_rule(density, tau, action):
+    assert action_for(density, tau) == action
+
+
+# ------------------------------------------------------------------ policies (plans)
+
+
+@pytest.mark.parametrize(
+    ("policy", "action", "size", "expected"),
+    [
+        ("none", "mow", 5, UpdatePlan()),
+        ("replace-oldest", "mow", 4, UpdatePlan(store=True)),
+        ("replace-oldest", "spare", 5, UpdatePlan(store=True, overwrite=0)),
+        ("mow-removes-nearest", "mow", 5, UpdatePlan(delete=3)),
+        ("mow-removes-nearest", "mow", 2, UpdatePlan()),
+        ("mow-removes-nearest", "spare", 4, UpdatePlan(store=True)),
+        ("mow-removes-nearest", "spare", 5, UpdatePlan(store=True, overwrite=0)),
+    ],
+    ids=[
+        "none-freezes",
+        "replace-appends-below-limit",
+        "replace-overwrites-oldest-at-limit",
+        "mow-deletes-nearest",
+        "mow-keeps-k-points",
+        "spare-stores",
+        "spare-at-capacity-overwrites-oldest",
+    ],
+)
+def test_plan_update(policy, action, size, expected):
+    plan = plan_update(policy, action, size=size, limit=5, k=2, oldest=0, nearest=3)
+    assert plan == expected
+
+
+# ------------------------------------------------------------------ policies (bank)
+
+MOW_ALL = {"rule": "fixed", "value": 1e-12}
+SPARE_ALL = {"rule": "fixed", "value": 1e12}
+
+
+def line_bank(n=6, **kw) -> MemoryBank:
+    bank = make_bank(np.arange(n, dtype=np.float32), k=2, **kw)
+    bank.calibrate()
+    return bank
+
+
+def test_replace_oldest_keeps_patrol_size_and_drops_oldest_first():
+    bank = line_bank(update="replace-oldest", tau=MOW_ALL)
+    for x in (10.0, 11.0, 12.0):
+        bank.step([x])
+    assert len(bank) == 6
+    assert bank.ids.tolist() == [6, 7, 8, 3, 4, 5]  # slots overwritten in place, FIFO
+    np.testing.assert_array_equal(bank.vectors[:, 0], [10, 11, 12, 3, 4, 5])
+
+
+def test_replace_oldest_stores_spared_embeddings_too():
+    bank = line_bank(update="replace-oldest", tau=SPARE_ALL)
+    assert bank.step([10.0]).action == "spare"
+    assert 10.0 in bank.vectors[:, 0]
+
+
+def test_replace_oldest_capacity_window_grows_first():
+    bank = line_bank(update="replace-oldest", window="capacity", capacity=8, tau=MOW_ALL)
+    for x in (10.0, 11.0, 12.0):
+        bank.step([x])
+    assert len(bank) == 8
+    assert sorted(bank.ids.tolist()) == [1, 2, 3, 4, 5, 6, 7, 8]
+
+
+def test_mow_removes_nearest_drops_new_point_and_its_neighbour():
+    bank = line_bank(update="mow-removes-nearest", tau=MOW_ALL)
+    bank.step([4.2])
+    assert len(bank) == 5
+    assert 4.0 not in bank.vectors[:, 0]
+    assert 4.2 not in bank.vectors[:, 0]
+
+
+def test_mow_removes_nearest_keeps_spared_point():
+    bank = line_bank(update="mow-removes-nearest", tau=SPARE_ALL)
+    bank.step([4.2])
+    assert len(bank) == 7
+    assert np.float32(4.2) in bank.vectors[:, 0]
+
+
+def test_mow_removes_nearest_never_shrinks_below_k():
+    bank = line_bank(update="mow-removes-nearest", tau=MOW_ALL)
+    for x in range(10):
+        bank.step([float(x)])
+    assert len(bank) == 2
+    bank.decide([0.0])  # still computable
+
+
+def test_mow_removes_nearest_is_bounded_by_capacity():
+    bank = line_bank(update="mow-removes-nearest", capacity=7, tau=SPARE_ALL)
+    for x in (10.0, 11.0, 12.0):
+        bank.step([x])
+    assert len(bank) == 7
+    assert sorted(bank.ids.tolist()) == [2, 3, 4, 5, 6, 7, 8]
+
+
+def test_none_policy_freezes_bank():
+    bank = line_bank(update="none", tau=MOW_ALL)
+    before = bank.vectors.copy()
+    bank.step([10.0])
+    np.testing.assert_array_equal(bank.vectors, before)
+
+
+def test_decide_does_not_change_bank():
+    bank = line_bank(update="mow-removes-nearest", tau=MOW_ALL)
+    bank.decide([4.2])
+    assert len(bank) == 6
+
+
+@pytest.mark.parametrize("update", ["replace-oldest", "mow-removes-nearest"])
+def test_step_equals_decide_then_update_and_update_alone(update):
+    rng = np.random.default_rng(9)
+    points = rng.normal(size=(40, 3)).astype(np.float32)
+    stream = rng.normal(size=(30, 3)).astype(np.float32)
+    banks = [make_bank(points, k=3, update=update) for _ in range(3)]
+    for b in banks:
+        b.calibrate()
+    for f in stream:
+        d0 = banks[0].step(f)
+        d1 = banks[1].decide(f)
+        banks[1].update(f, d1.action)
+        d2 = banks[2].decide(f)
+        banks[2].decide(stream[0])  # invalidate the cached neighbour of f
+        banks[2].update(f, d2.action)
+        assert d0 == d1 == d2
+    np.testing.assert_array_equal(banks[0].vectors, banks[1].vectors)
+    np.testing.assert_array_equal(banks[0].vectors, banks[2].vectors)
+
+
+def test_decision_unpacks_as_density_tau_action():
+    bank = line_bank(tau=MOW_ALL)
+    density, tau, action = bank.decide([2.5])
+    assert (density > tau, action) == (True, "mow")
+
+
+# ------------------------------------------------------------------ patrol reservoir
+
+
+def test_patrol_beyond_capacity_keeps_uniform_reservoir_deterministically():
+    points = np.arange(200, dtype=np.float32)[:, None]
+    a = make_bank(points, k=2, capacity=20)
+    b = MemoryBank(1, DensitySettings(k=2, capacity=20, update="none"))
+    for p in points:  # one at a time gives the same bank as one batch
+        b.add(p)
+    assert len(a) == 20 and a.seen == 200
+    np.testing.assert_array_equal(a.vectors, b.vectors)
+    assert a.vectors[:, 0].min() < 20 < a.vectors[:, 0].max()  # not just the last 20
+
+
+def test_add_returns_ids_and_minus_one_when_not_kept():
+    bank = MemoryBank(1, DensitySettings(k=1, capacity=5))
+    out = bank.add(np.arange(100, dtype=np.float32)[:, None])
+    assert out[:5].tolist() == [0, 1, 2, 3, 4]
+    assert (out == -1).any()
+    assert set(bank.ids.tolist()) <= set(out[out >= 0].tolist())
+
+
+# ------------------------------------------------------------------ validation and errors
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        np.zeros(3),
+        np.zeros((2, 2, 4)),
+        np.array([1.0, np.nan, 0.0, 0.0]),
+        np.array([1.0, np.inf, 0.0, 0.0]),
+        np.array([1e300, 0.0, 0.0, 0.0]),
+        np.array(["a", "b", "c", "d"]),
+    ],
+    ids=["wrong-dim", "wrong-rank", "nan", "inf", "float32-overflow", "strings"],
+)
+def test_bad_embedding_rejected(bad):
+    bank = make_bank(np.random.default_rng(0).normal(size=(6, 4)), k=2)
+    bank.calibrate()
+    with pytest.raises(EmbeddingRejected):
+        bank.decide(bad)
+    with pytest.raises(EmbeddingRejected):
+        bank.add(bad)
+    assert len(bank) == 6
+
+
+def test_wrong_dimension_message_names_both_dims():
+    bank = make_bank(np.zeros((3, 4)), k=1)
+    with pytest.raises(EmbeddingRejected, match="dimension 3 does not match the bank's 4"):
+        bank.add(np.zeros(3))
+
+
+def test_batch_with_one_bad_row_adds_nothing():
+    bank = make_bank(np.zeros((3, 2)), k=1)
+    batch = np.ones((4, 2))
+    batch[2, 1] = np.nan
+    with pytest.raises(EmbeddingRejected, match="row 2"):
+        bank.add(batch)
+    assert len(bank) == 3
+
+
+def test_zero_vector_rejected_under_cosine():
+    with pytest.raises(EmbeddingRejected, match="all zeros"):
+        make_bank([[1.0, 0.0], [0.0, 0.0]], k=1, metric="cosine")
+
+
+def test_k_larger_than_bank_is_a_clear_error():
+    bank = make_bank(np.arange(3.0), k=5)
+    with pytest.raises(BankTooSmall, match="fewer than the 5"):
+        bank.density([1.0])
+    with pytest.raises(BankTooSmall, match="k\\+1=6"):
+        bank.calibrate()
+
+
+def test_sigma_d_of_empty_bank():
+    with pytest.raises(BankTooSmall):
+        MemoryBank(3).sigma_d()
+
+
+@pytest.mark.parametrize("call", ["decide", "update", "step"])
+def test_mow_stage_calls_need_calibration(call):
+    bank = make_bank(np.arange(5.0), k=2)
+    args = ([1.0], "mow") if call == "update" else ([1.0],)
+    with pytest.raises(NotCalibrated, match="calibrate"):
+        getattr(bank, call)(*args)
+
+
+def test_update_rejects_unknown_action():
+    with pytest.raises(ValueError, match="action"):
+        line_bank().update([1.0], "trim")
+
+
+def test_vectors_view_is_read_only():
+    bank = line_bank()
+    with pytest.raises(ValueError):
+        bank.vectors[0, 0] = 1.0
+
+
+# ------------------------------------------------------------------ settings
+
+
+def test_settings_defaults():
+    s = DensitySettings()
+    assert (s.k, s.metric, s.update, s.window, s.capacity, s.index.type, s.tau.rule) == (
+        10,
+        "l2",
+        "replace-oldest",
+        "patrol",
+        20_000,
+        "flat",
+        "patrol-mean",
+    )
+
+
+def test_settings_parse_tagged_unions_and_shorthands():
+    s = DensitySettings.model_validate(
+        {"tau": {"rule": "spare-share", "share": 0.15}, "index": "pca", "metric": "cosine"}
+    )
+    assert s.tau == SpareShareRule(share=0.15)
+    assert (s.index.type, s.index.dim, s.index.refine) == ("pca", 128, 8)
+    assert DensitySettings(tau="patrol-mean").tau == PatrolMeanRule()
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("k", 0),
+        ("metric", "manhattan"),
+        ("eps", 0.0),
+        ("update", "replace-newest"),
+        ("tau", {"rule": "spare-share", "share": 1.5}),
+        ("tau", {"rule": "fixed"}),
+        ("index", "hnsw"),
+        ("colour", "green"),
+    ],
+    ids=["k", "metric", "eps", "update", "share", "fixed-value", "index", "extra"],
+)
+def test_settings_reject_bad_values_naming_the_field(field, value):
+    with pytest.raises(ValidationError, match=field.split("_")[0]):
+        DensitySettings(**{field: value})
+
+
+def test_settings_capacity_must_hold_k_plus_one():
+    with pytest.raises(ValidationError, match="capacity"):
+        DensitySettings(k=10, capacity=10)
+
+
+def test_settings_are_frozen():
+    with pytest.raises(ValidationError):
+        DensitySettings().k = 3
+
+
+# ------------------------------------------------------------------ state
+
+
+@pytest.mark.parametrize("index", ["flat", {"type": "pca", "dim": 3}, {"type": "ivf", "nprobe": 2}])
+def test_state_round_trip_gives_identical_decisions(index):
+    rng = np.random.default_rng(4)
+    bank = make_bank(rng.normal(size=(400, 6)), k=4, index=index, update="mow-removes-nearest")
+    bank.calibrate()
+    stream = rng.normal(size=(60, 6)).astype(np.float32)
+    for f in stream[:30]:
+        bank.step(f)
+    twin = MemoryBank.from_state(bank.state())
+    np.testing.assert_array_equal(twin.vectors, bank.vectors)
+    np.testing.assert_array_equal(twin.ids, bank.ids)
+    assert (twin.tau, twin.limit, twin.seen) == (bank.tau, bank.limit, bank.seen)
+    for f in stream[30:]:
+        assert twin.step(f) == bank.step(f)
+    np.testing.assert_array_equal(twin.vectors, bank.vectors)
+
+
+def test_batch_densities_match_single_queries_and_reference():
+    rng = np.random.default_rng(8)
+    points = rng.normal(size=(200, 5)).astype(np.float32)
+    queries = rng.normal(size=(30, 5)).astype(np.float32)
+    bank = make_bank(points, k=3)
+    batch = bank.densities(queries)
+    np.testing.assert_allclose(batch, [bank.density(q) for q in queries], rtol=1e-12)
+    np.testing.assert_allclose(batch, ref.densities(queries, points, 3, EPS, "l2"), rtol=RTOL)
