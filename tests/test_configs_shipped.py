@@ -19,3 +19,10 @@ def test_actuator_config_validates():
     from services.actuator.settings import ActuatorSettings
 
     load_settings(ActuatorSettings, CONFIGS / "actuator.toml")
+
+
+def test_density_config_validates():
+    from services.density.settings import DensityServiceSettings
+
+    s = load_settings(DensityServiceSettings, CONFIGS / "density.toml")
+    assert s.density.tau.rule == "patrol-mean" and s.density.index.type == "flat"

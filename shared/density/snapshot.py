@@ -154,7 +154,7 @@ def save(
         write(f, _SNAP_PREFIX.pack(_SNAP_MAGIC, FORMAT_VERSION, len(header_bytes)))
         write(f, header_bytes)
         for arr in arrays.values():
-            write(f, memoryview(arr).cast("B"))
+            write(f, memoryview(arr).cast("B") if arr.size else b"")  # empty bank: no bytes
         f.write(digest.digest())
     return path
 

@@ -1,0 +1,1 @@
+"""Density service: patrol → mow decisions on the lawn's memory bank (ARCHITECTURE §4)."""

@@ -1,0 +1,20 @@
+"""``python -m services.density`` / ``biomow density``."""
+
+from services.density.service import main
+from services.density.settings import DensityServiceSettings
+from shared.entrypoint import exit_now, run_service
+
+
+def cli(argv=None) -> int:
+    return run_service(
+        "density",
+        "Judge each embedding against the lawn's memory bank: patrol to learn the lawn, then mow "
+        "(dense, common grass) or spare (rare plants). Control: biomow density-control mow|reset|status.",
+        DensityServiceSettings,
+        main,
+        argv,
+    )
+
+
+if __name__ == "__main__":
+    exit_now(cli())

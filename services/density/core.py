@@ -1,0 +1,218 @@
+"""The density service's state machine, without zenoh: patrol → mow on one memory bank.
+
+:class:`DensityCore` takes embeddings (vector + backbone identity + receive time) and returns
+what to publish; the service shell only decodes, calls and publishes. Every accepted embedding
+is journalled (fsync) before its decision is returned, and every stage change snapshots, so a
+restart resumes with the same bank, τ and counts (see :mod:`services.density.store`).
+Thread-safe: control commands arrive on another thread than embeddings.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from services.density.settings import DensityServiceSettings
+from services.density.store import BankStore
+from shared.density import BankTooSmall, MemoryBank
+
+log = logging.getLogger("biomow.density")
+
+Stage = Literal["patrol", "mow"]
+
+
+class Rejected(ValueError):
+    """An embedding the bank must not take; ``reason`` is the counter label."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What the core says about one embedding (the shell turns it into a Decision)."""
+
+    stage: Stage
+    action: Literal["mow", "spare"]
+    density: float | None
+    tau: float | None
+    reason: str
+
+
+class DensityCore:
+    """Patrol collects the lawn; mow compares each new embedding with it (paper §III)."""
+
+    def __init__(self, settings: DensityServiceSettings, store: BankStore) -> None:
+        self.settings = settings
+        self.store = store
+        self.stage: Stage = "patrol"
+        self.bank: MemoryBank | None = None
+        self.backbone: str | None = None
+        self.weights_hash: str | None = None
+        self.counts = {"patrol": 0, "mown": 0, "spared": 0}
+        self.patrol_started = time.monotonic()
+        self._last_patrol_add: float | None = None
+        self._dirty_since: float | None = None
+        self._lock = threading.RLock()
+
+    # -- start-up ------------------------------------------------------------------
+    def restore(self) -> list[str]:
+        """Resume from the state directory; returns the problems found (already moved aside)."""
+        with self._lock:
+            found = self.store.restore(self.settings.density)
+            if found.bank is not None:
+                meta = found.metadata
+                self.bank = found.bank
+                self.stage = meta.get("stage", "patrol")
+                self.backbone, self.weights_hash = meta.get("backbone"), meta.get("weights_hash")
+                self.counts.update({k: int(v) for k, v in meta.get("counts", {}).items() if k in self.counts})
+                self.store.open_journal(self.bank.dim, self._identity())
+                for vector in found.journal:
+                    self._apply(vector)
+                if found.journal:
+                    self._dirty_since = time.monotonic()
+                log.info(
+                    "resumed %s stage: bank %d × %d, τ=%s, %d journalled embeddings replayed",
+                    self.stage, len(self.bank), self.bank.dim, self.bank.tau, len(found.journal),
+                )
+            return found.problems
+
+    # -- the work ------------------------------------------------------------------
+    def accept(self, vector: np.ndarray, backbone: str, weights_hash: str, dim: int) -> Verdict:
+        """Judge one embedding (and learn from it); journalled before this returns.
+
+        Raises:
+            Rejected: wrong backbone, hash or dimension, or NaN/inf.
+        """
+        with self._lock:
+            self._check(vector, backbone, weights_hash, dim)
+            if self.bank is None:
+                self._create_bank(vector.shape[0], backbone, weights_hash)
+            if self.stage == "patrol":
+                now = time.monotonic()
+                interval = self.settings.patrol.min_interval_s
+                if self._last_patrol_add is not None and now - self._last_patrol_add < interval:
+                    return Verdict("patrol", "spare", None, None, "patrol (between samples)")
+                self._last_patrol_add = now
+            self.store.append(vector)
+            verdict = self._apply(vector)
+            self._dirty_since = self._dirty_since or time.monotonic()
+            return verdict
+
+    def _check(self, vector: np.ndarray, backbone: str, weights_hash: str, dim: int) -> None:
+        if vector.ndim != 1 or vector.shape[0] != dim:
+            raise Rejected(f"embedding says dim {dim} but carries shape {vector.shape}", "dim")
+        if self.bank is not None and dim != self.bank.dim:
+            raise Rejected(f"embedding is {dim}-d but the bank holds {self.bank.dim}-d embeddings", "dim")
+        if self.weights_hash is not None and (backbone, weights_hash) != (self.backbone, self.weights_hash):
+            raise Rejected(
+                f"embedding from {backbone}@{weights_hash} but the bank was built with "
+                f"{self.backbone}@{self.weights_hash}; reset the bank (control op 'reset') to start over",
+                "backbone",
+            )
+        if not np.all(np.isfinite(vector)):
+            raise Rejected("embedding holds NaN or inf", "nonfinite")
+
+    def _create_bank(self, dim: int, backbone: str, weights_hash: str) -> None:
+        self.bank = MemoryBank(dim, self.settings.density)
+        self.backbone, self.weights_hash = backbone, weights_hash
+        self.store.snapshot(self.bank, self._metadata())
+        log.info("new %d-d bank for %s@%s", dim, backbone, weights_hash)
+
+    def _apply(self, vector: np.ndarray) -> Verdict:
+        """Deterministic effect of one journalled embedding (also used for replay)."""
+        assert self.bank is not None
+        if self.stage == "patrol":
+            self.bank.add(vector)
+            self.counts["patrol"] += 1
+            return Verdict("patrol", "spare", None, None, "patrol")
+        density, tau, action = self.bank.step(vector)
+        self.counts["mown" if action == "mow" else "spared"] += 1
+        reason = "dense: ρ > τ" if action == "mow" else "rare: ρ ≤ τ"
+        return Verdict("mow", action, float(density), float(tau), reason)
+
+    # -- stage changes and persistence ----------------------------------------------
+    def patrol_done(self) -> bool:
+        """Whether the automatic patrol → mow switch is due."""
+        p = self.settings.patrol
+        if self.stage != "patrol" or self.bank is None:
+            return False
+        by_n = p.switch_after_n is not None and self.counts["patrol"] >= p.switch_after_n
+        by_t = p.switch_after_s is not None and time.monotonic() - self.patrol_started >= p.switch_after_s
+        return by_n or by_t
+
+    def start_mowing(self) -> float:
+        """End the patrol: calibrate τ on the bank and snapshot. Returns τ.
+
+        Raises:
+            BankTooSmall: fewer than k + 1 patrol embeddings.
+        """
+        with self._lock:
+            if self.stage == "mow":
+                assert self.bank is not None and self.bank.tau is not None
+                return self.bank.tau
+            if self.bank is None:
+                raise BankTooSmall("no patrol embeddings yet; patrol first")
+            tau = self.bank.calibrate()
+            self.stage = "mow"
+            self.store.snapshot(self.bank, self._metadata())
+            self._dirty_since = None
+            log.info("patrol done: %d embeddings, σ_D=%.4g, τ=%.4g; mowing", len(self.bank), self.bank.sigma_d(), tau)
+            return tau
+
+    def reset(self) -> list[str]:
+        """Back to an empty patrol; the old bank files are moved aside, not deleted."""
+        with self._lock:
+            moved = self.store.set_aside()
+            self.bank, self.backbone, self.weights_hash = None, None, None
+            self.stage = "patrol"
+            self.counts = {"patrol": 0, "mown": 0, "spared": 0}
+            self.patrol_started = time.monotonic()
+            self._dirty_since = None
+            return [p.name for p in moved]
+
+    def snapshot_if_due(self, force: bool = False) -> bool:
+        """Snapshot when the bank changed more than ``snapshot_every_s`` ago (or ``force``)."""
+        with self._lock:
+            if self.bank is None or self._dirty_since is None:
+                return False
+            if not force and time.monotonic() - self._dirty_since < self.settings.snapshot_every_s:
+                return False
+            self.store.snapshot(self.bank, self._metadata())
+            self._dirty_since = None
+            return True
+
+    def _identity(self) -> dict[str, Any]:
+        return {"backbone": self.backbone, "weights_hash": self.weights_hash}
+
+    def _metadata(self) -> dict[str, Any]:
+        return {**self._identity(), "stage": self.stage, "counts": dict(self.counts)}
+
+    # -- reporting -------------------------------------------------------------------
+    def stats(self) -> dict[str, Any]:
+        """``density/stats`` detail: stage, N, τ, σ_D, k, metric, policy, counts."""
+        with self._lock:
+            d = self.settings.density
+            bank = self.bank
+            sigma = bank.sigma_d() if bank is not None and len(bank) else None
+            return {
+                "stage": self.stage,
+                "n": len(bank) if bank is not None else 0,
+                "dim": bank.dim if bank is not None else None,
+                "tau": bank.tau if bank is not None else None,
+                "sigma_d": sigma,
+                "k": d.k,
+                "metric": d.metric,
+                "tau_rule": d.tau.rule,
+                "policy": d.update,
+                "index": d.index.type,
+                "backbone": self.backbone,
+                "weights_hash": self.weights_hash,
+                **self.counts,
+            }

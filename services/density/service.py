@@ -1,0 +1,84 @@
+"""The density service: Embeddings in, one Decision per Embedding out, in order.
+
+Load config, restore the bank, wire ``embedder/embedding`` to :class:`DensityCore`, answer
+``density/control`` (``mow``, ``reset``, ``snapshot``, ``status``) and ``density/stats``.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from services.density.core import DensityCore, Rejected
+from services.density.settings import DensityServiceSettings
+from services.density.store import BankStore
+from shared.density import BankTooSmall, limit_threads
+from shared.messages import Command, Decision, Embedding, Reply
+from shared.runtime import Runtime
+
+log = logging.getLogger("biomow.density")
+
+
+def main(settings: DensityServiceSettings, stop: threading.Event | None = None) -> None:
+    """Decide until ``stop`` is set; the bank is snapshotted on the way out."""
+    stop = stop or threading.Event()
+    limit_threads(settings.threads)
+    with BankStore(settings.state_dir) as store:
+        core = DensityCore(settings, store)
+        for problem in core.restore():
+            log.error("%s", problem)
+        with Runtime("density", settings, stop, detail=core.stats) as rt:
+            rt.serve(rt.keys.density_control, lambda cmd: control(core, cmd))
+            embeddings = rt.inbox(rt.keys.embedding, maxsize=settings.queue_size, overflow="drop-oldest")
+            publish = rt.publisher(rt.keys.decision, express=True)
+            try:
+                while not stop.is_set():
+                    rt.beat()
+                    for item in embeddings.get_batch(64, timeout=0.1):
+                        embedding = rt.decode(item, Embedding)
+                        if embedding is None:
+                            continue
+                        t0 = time.perf_counter()
+                        try:
+                            verdict = core.accept(embedding.vector, embedding.backbone, embedding.weights_hash, embedding.dim)
+                        except Rejected as exc:
+                            rt.reject(exc.reason, f"embedding of frame #{embedding.frame.seq}: {exc}")
+                            continue
+                        publish(
+                            Decision(
+                                frame=embedding.frame, stage=verdict.stage, density=verdict.density,
+                                tau=verdict.tau, action=verdict.action, reason=verdict.reason,
+                            )
+                        )
+                        rt.observe_latency((time.perf_counter() - t0) * 1e3)
+                        rt.counters.inc("processed")
+                    if core.patrol_done():
+                        try:
+                            tau = core.start_mowing()
+                            rt.log.info("automatic switch to mowing (τ=%.4g)", tau)
+                        except BankTooSmall as exc:
+                            rt.log.warning("%s", exc)
+                    core.snapshot_if_due()
+            finally:
+                core.snapshot_if_due(force=True)
+
+
+def control(core: DensityCore, command: Command | None) -> Reply:
+    """``density/control``: ``mow`` ends the patrol, ``reset`` starts over, ``snapshot``, ``status``."""
+    op = command.op if command is not None else "status"
+    if op == "mow":
+        try:
+            tau = core.start_mowing()
+        except BankTooSmall as exc:
+            return Reply(ok=False, message=str(exc), detail=core.stats())
+        return Reply(ok=True, message=f"mowing, τ={tau:.6g}", detail=core.stats())
+    if op == "reset":
+        moved = core.reset()
+        return Reply(ok=True, message=f"new patrol; old bank files moved aside: {moved or 'none'}", detail=core.stats())
+    if op == "snapshot":
+        written = core.snapshot_if_due(force=True)
+        return Reply(ok=True, message="snapshot written" if written else "nothing to snapshot", detail=core.stats())
+    if op == "status":
+        return Reply(ok=True, message=core.stage, detail=core.stats())
+    return Reply(ok=False, message=f"unknown op {op!r}; use mow, reset, snapshot or status")

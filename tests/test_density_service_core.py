@@ -1,0 +1,181 @@
+"""DensityCore without zenoh: stages, rejections, and resuming from the state directory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.density.core import DensityCore, Rejected
+from services.density.settings import DensityServiceSettings, PatrolSettings
+from services.density.store import BankStore
+from shared.density import BankTooSmall, DensitySettings, MemoryBank
+
+DIM = 16
+
+
+def lawn(n: int, seed: int = 0, rare_share: float = 0.1) -> np.ndarray:
+    """Embeddings of a lawn: a dominant grass cluster and a few rare plants far from it."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(0, 1, (n, DIM)).astype(np.float32)
+    rare = rng.random(n) < rare_share
+    x[rare] += rng.normal(6, 1, (int(rare.sum()), DIM)).astype(np.float32)
+    return x
+
+
+def settings(tmp_path, n=40, **density) -> DensityServiceSettings:
+    return DensityServiceSettings(
+        state_dir=tmp_path / "state", patrol=PatrolSettings(switch_after_n=n), density=DensitySettings(k=5, **density)
+    )
+
+
+def new_core(s: DensityServiceSettings) -> DensityCore:
+    core = DensityCore(s, BankStore(s.state_dir))
+    assert core.restore() == []
+    return core
+
+
+def feed(core: DensityCore, vectors: np.ndarray) -> list:
+    out = []
+    for v in vectors:
+        out.append(core.accept(v, "bb", "h1", DIM))
+        if core.patrol_done():
+            core.start_mowing()
+    return out
+
+
+def test_patrol_then_mow_matches_the_bank_directly(tmp_path):
+    s = settings(tmp_path)
+    core = new_core(s)
+    data = lawn(100)
+    verdicts = feed(core, data)
+    assert all(v.stage == "patrol" and v.action == "spare" for v in verdicts[:40])
+    assert all(v.stage == "mow" for v in verdicts[40:])
+    reference = MemoryBank(DIM, s.density)
+    reference.add(data[:40])
+    tau = reference.calibrate()
+    expected = [reference.step(v) for v in data[40:]]
+    assert [v.action for v in verdicts[40:]] == [e.action for e in expected]
+    np.testing.assert_allclose([v.density for v in verdicts[40:]], [e.density for e in expected])
+    assert verdicts[41].tau == pytest.approx(tau)
+    stats = core.stats()
+    assert stats["stage"] == "mow" and stats["patrol"] == 40 and stats["mown"] + stats["spared"] == 60
+    assert stats["sigma_d"] > 0 and stats["k"] == 5
+
+
+@pytest.mark.parametrize(
+    "vector, backbone, hsh, dim, reason",
+    [
+        pytest.param(np.full(DIM, np.nan, np.float32), "bb", "h1", DIM, "nonfinite", id="nan"),
+        pytest.param(np.full(DIM, np.inf, np.float32), "bb", "h1", DIM, "nonfinite", id="inf"),
+        pytest.param(np.ones(DIM + 1, np.float32), "bb", "h1", DIM + 1, "dim", id="wrong-dim"),
+        pytest.param(np.ones(DIM, np.float32), "other", "h1", DIM, "backbone", id="other-backbone"),
+        pytest.param(np.ones(DIM, np.float32), "bb", "h2", DIM, "backbone", id="other-weights"),
+    ],
+)
+def test_bad_embeddings_are_rejected_and_not_learned(tmp_path, vector, backbone, hsh, dim, reason):
+    core = new_core(settings(tmp_path))
+    feed(core, lawn(3))
+    with pytest.raises(Rejected) as info:
+        core.accept(vector, backbone, hsh, dim)
+    assert info.value.reason == reason
+    assert core.stats()["patrol"] == 3
+
+
+def test_mowing_needs_k_plus_one_patrol_embeddings(tmp_path):
+    core = new_core(settings(tmp_path, n=1000))
+    with pytest.raises(BankTooSmall):
+        core.start_mowing()
+    feed(core, lawn(5))
+    with pytest.raises(BankTooSmall, match="k\\+1"):
+        core.start_mowing()
+
+
+def test_restart_mid_patrol_loses_nothing(tmp_path):
+    s = settings(tmp_path)
+    data = lawn(100)
+    killed = new_core(s)
+    feed(killed, data[:25])
+    killed.store.close()  # dies: no shutdown snapshot, only the journal and its locks released
+    resumed = new_core(s)
+    assert resumed.stage == "patrol" and len(resumed.bank) == 25
+    after = feed(resumed, data[25:])
+    never_killed = feed(new_core(settings(tmp_path / "other")), data)
+    assert [(v.action, v.density) for v in after] == [(v.action, v.density) for v in never_killed[25:]]
+
+
+def test_restart_mid_mowing_resumes_same_bank_tau_and_decisions(tmp_path):
+    s = settings(tmp_path)
+    data = lawn(120)
+    killed = new_core(s)
+    feed(killed, data[:70])
+    killed.store.close()
+    before = killed.stats()
+    resumed = new_core(s)
+    assert resumed.stage == "mow"
+    assert resumed.stats() == before
+    np.testing.assert_array_equal(resumed.bank.vectors, killed.bank.vectors)
+    after = feed(resumed, data[70:])
+    never = feed(new_core(settings(tmp_path / "other")), data)
+    assert [(v.action, v.density, v.tau) for v in after] == [(v.action, v.density, v.tau) for v in never[70:]]
+
+
+def test_periodic_snapshot_then_journal_replay(tmp_path):
+    s = settings(tmp_path)
+    data = lawn(120)
+    core = new_core(s)
+    feed(core, data[:60])
+    assert core.snapshot_if_due(force=True)
+    feed(core, data[60:80])
+    core.store.close()
+    resumed = new_core(s)
+    np.testing.assert_array_equal(resumed.bank.vectors, core.bank.vectors)
+    assert resumed.counts == core.counts
+
+
+def test_corrupt_snapshot_is_moved_aside_and_reported(tmp_path):
+    s = settings(tmp_path)
+    first = new_core(s)
+    feed(first, lawn(50))
+    first.store.close()
+    snap = s.state_dir / "bank.snap"
+    raw = bytearray(snap.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    snap.write_bytes(bytes(raw))
+    core = DensityCore(s, BankStore(s.state_dir))
+    problems = core.restore()
+    assert len(problems) == 1 and "checksum" in problems[0] and "moved aside" in problems[0]
+    assert core.bank is None and core.stage == "patrol"
+    assert any(p.name.startswith("bank.snap.corrupt") for p in s.state_dir.iterdir())
+
+
+def test_changed_density_settings_move_the_old_bank_aside(tmp_path):
+    first = new_core(settings(tmp_path))
+    feed(first, lawn(50))
+    first.store.close()
+    changed = settings(tmp_path, metric="cosine")
+    core = DensityCore(changed, BankStore(changed.state_dir))
+    problems = core.restore()
+    assert problems and "density settings" in problems[0]
+    assert core.bank is None
+
+
+def test_reset_moves_files_aside_and_starts_a_new_patrol(tmp_path):
+    s = settings(tmp_path)
+    core = new_core(s)
+    feed(core, lawn(50))
+    moved = core.reset()
+    assert moved and core.stage == "patrol" and core.bank is None
+    feed(core, lawn(3, seed=9))
+    core.store.close()
+    assert new_core(s).stats()["patrol"] == 3
+
+
+def test_a_second_service_on_the_same_state_dir_is_refused(tmp_path):
+    from services.density.store import StateDirInUse
+
+    s = settings(tmp_path)
+    first = new_core(s)
+    feed(first, lawn(3))
+    with pytest.raises(StateDirInUse, match="in use"):
+        DensityCore(s, BankStore(s.state_dir)).restore()
+    assert (s.state_dir / "journal.bin").exists()
