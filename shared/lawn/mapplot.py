@@ -1,0 +1,96 @@
+"""map.png: the lawn after a session, the path by blade state, plants preserved vs lost.
+
+Drawn with matplotlib's object API on an Agg canvas, so no global backend is set and it works
+without a display.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+
+from shared.lawn.lawn import CellState, Lawn
+from shared.lawn.metrics import LawnMetrics, compute_metrics, format_metrics
+
+__all__ = ["save_map"]
+
+_PRESERVED = (0.0, 0.9, 1.0, 0.45)  # cyan
+_LOST = (1.0, 0.1, 0.25, 0.6)  # red
+_BLADE_ON = "white"
+_BLADE_OFF = "#ffd400"  # yellow
+
+
+def save_map(
+    lawn: Lawn,
+    poses: np.ndarray | list,
+    blade_on: np.ndarray | list,
+    out_png: str | Path,
+    *,
+    metrics: LawnMetrics | None = None,
+    title: str | None = None,
+    dpi: int = 100,
+) -> Path:
+    """Write the session map to ``out_png`` and return its path.
+
+    Args:
+        lawn: the lawn after the session (its texture shows what was mown).
+        poses: N×3 (x, y, heading) or N×2 path, metres, in time order.
+        blade_on: N flags; segment i → i+1 is coloured by ``blade_on[i]``.
+        metrics: shown in the title; None: computed from ``lawn`` and ``poses``.
+        title: a first title line (e.g. the run's settings); the metrics line follows.
+    """
+    p = np.asarray(poses, np.float64)
+    p = p.reshape(len(p), -1)[:, :2] if len(p) else np.zeros((0, 2))
+    on = np.asarray(blade_on, bool).reshape(-1)
+    if len(on) != len(p):
+        msg = f"blade_on has {len(on)} flags for {len(p)} poses; give one flag per pose"
+        raise ValueError(msg)
+    if metrics is None:
+        metrics = compute_metrics(lawn, p)
+    w, h = lawn.width_m, lawn.height_m
+    extent = (0.0, w, h, 0.0)  # y down, as in the texture
+
+    fig = Figure(figsize=(12, 12 * h / w * 0.82 + 1.6), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_axes((0.05, 0.12, 0.9, 0.78))
+    step = max(1, int(lawn.texture.shape[1] / 1600))  # enough pixels for the figure, no more
+    ax.imshow(lawn.texture[::step, ::step, ::-1], extent=extent, interpolation="antialiased")
+    overlay = np.zeros((lawn.rows, lawn.cols, 4), np.float32)
+    plant = lawn.kind > 0
+    lost = plant & (lawn.state == CellState.LOST)
+    overlay[plant & ~lost] = _PRESERVED
+    overlay[lost] = _LOST
+    ax.imshow(overlay, extent=extent, interpolation="nearest")
+    if len(p) > 1:
+        seg = np.stack([p[:-1], p[1:]], 1)
+        colours = np.where(on[:-1, None], np.array([[1.0, 1.0, 1.0, 0.85]]), np.array([[1.0, 0.83, 0.0, 0.85]]))
+        ax.add_collection(LineCollection(seg, colors=colours, linewidths=0.8))
+    if len(p):
+        ax.plot(p[0, 0], p[0, 1], marker="o", color="black", markersize=6, markeredgecolor="white")
+    ax.set_xlim(0, w)
+    ax.set_ylim(h, 0)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    lines = [format_metrics(metrics)]
+    if title:
+        lines.insert(0, title)
+    ax.set_title("\n".join(lines), fontsize=11)
+    handles = [
+        Line2D([], [], color=_BLADE_ON, lw=2, label="path, blades on"),
+        Line2D([], [], color=_BLADE_OFF, lw=2, label="path, blades off"),
+        Patch(facecolor=_PRESERVED, edgecolor="none", label="plant preserved"),
+        Patch(facecolor=_LOST, edgecolor="none", label="plant lost"),
+        Line2D([], [], marker="o", color="black", markeredgecolor="white", lw=0, label="start"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=5, frameon=True, facecolor="0.55", framealpha=1.0, fontsize=10)
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    return out

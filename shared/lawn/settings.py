@@ -1,0 +1,222 @@
+"""Typed settings of the lawn simulator, validated before anything is drawn (STYLE 2).
+
+Geometry conventions used throughout ``shared.lawn``: the lawn is the rectangle
+``[0, width_m] × [0, height_m]`` seen from above, x to the right and y *down* (image rows), so a
+texture pixel ``(col, row)`` is at ``((col + 0.5) / resolution, (row + 0.5) / resolution)`` metres.
+A heading is in radians from +x towards +y; the robot's right-hand side is heading + π/2.
+
+Defaults follow the paper's mock-up experiment (§IV-C: a 6 m × 4 m lawn with plant patches
+scattered at random) and its robot (a Landroid M500: ~0.2 m cutting disc, camera looking at the
+ground in front of the blades, frames rescaled to 455 × 256).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+__all__ = [
+    "DEFAULT_MIX",
+    "GrassSettings",
+    "LawnSettings",
+    "PlantSettings",
+    "RobotSettings",
+    "SimSettings",
+    "ViewSettings",
+]
+
+# Relative weights of the built-in plant kinds (names: shared.lawn.plants.PLANT_KINDS).
+# Flowering plants ~43 %, clover 20 %, broad-leaved herbs ~17 %, weeds ~20 %.
+DEFAULT_MIX: dict[str, float] = {
+    "daisy": 0.15,
+    "dandelion": 0.12,
+    "buttercup": 0.10,
+    "selfheal": 0.06,
+    "clover": 0.20,
+    "plantain": 0.10,
+    "yarrow": 0.07,
+    "thistle": 0.06,
+    "ground_ivy": 0.08,
+    "dock": 0.06,
+}
+
+_MAX_TEXTURE_PX = 40_000_000  # ~120 MB per BGR texture; the lawn keeps two
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _check_range(value: tuple[float, float], name: str) -> tuple[float, float]:
+    lo, hi = value
+    if not 0 < lo <= hi:
+        msg = f"{name} must be (min, max) with 0 < min <= max, got {value}"
+        raise ValueError(msg)
+    return value
+
+
+class GrassSettings(_Model):
+    """How the procedural grass is drawn (ignored where grass photos tile the lawn)."""
+
+    blade_length_m: float = Field(default=0.022, gt=0.002, le=0.2, description="top-view length of an unmown blade stroke")
+    density: float = Field(default=1.4, gt=0, le=5, description="texture pixels covered by blade strokes, per pixel")
+    brightness_variation: float = Field(default=0.12, ge=0, le=0.5, description="± share of brightness across the lawn")
+    bare_patches: int = Field(default=2, ge=0, le=100, description="patches of thin grass on bare soil (ground truth: grass)")
+    bare_radius_m: tuple[float, float] = (0.06, 0.16)
+
+    @field_validator("bare_radius_m")
+    @classmethod
+    def _bare_range(cls, v: tuple[float, float]) -> tuple[float, float]:
+        return _check_range(v, "bare_radius_m")
+
+
+class PlantSettings(_Model):
+    """Which plant patches are scattered over the grass, and how many.
+
+    With ``count`` unset, patches are added until ``cover`` of the lawn's area is plant; with
+    ``count=(lo, hi)`` a number of patches drawn uniformly from that range is placed instead.
+    """
+
+    cover: float = Field(default=0.15, ge=0, le=0.8, description="target share of the lawn area covered by plants")
+    count: tuple[int, int] | None = Field(default=None, description="(min, max) number of patches; overrides cover")
+    radius_m: tuple[float, float] | None = Field(default=None, description="patch radius range for every kind; None: each kind's own")
+    size_scale: float = Field(default=1.0, gt=0, le=5, description="multiplies each kind's own radius range")
+    mix: dict[str, float] = Field(default_factory=lambda: dict(DEFAULT_MIX), description="relative weight per plant kind")
+    cell_min_fraction: float = Field(default=0.5, gt=0, le=1, description="a cell is plant when this share of its pixels is")
+
+    @field_validator("count")
+    @classmethod
+    def _count_range(cls, v: tuple[int, int] | None) -> tuple[int, int] | None:
+        if v is not None and not 0 <= v[0] <= v[1] <= 5000:
+            msg = f"count must be (min, max) with 0 <= min <= max <= 5000, got {v}"
+            raise ValueError(msg)
+        return v
+
+    @field_validator("radius_m")
+    @classmethod
+    def _radius_range(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        return None if v is None else _check_range(v, "radius_m")
+
+    @field_validator("mix")
+    @classmethod
+    def _mix_names(cls, v: dict[str, float]) -> dict[str, float]:
+        from shared.lawn.plants import PLANT_KINDS  # late: plants.py imports nothing from here
+
+        unknown = sorted(set(v) - set(PLANT_KINDS))
+        if unknown:
+            msg = f"unknown plant kind(s) {unknown} in mix; allowed: {sorted(PLANT_KINDS)}"
+            raise ValueError(msg)
+        if any(w < 0 or not math.isfinite(w) for w in v.values()) or sum(v.values()) <= 0:
+            msg = f"mix weights must be finite, >= 0 and not all zero, got {v}"
+            raise ValueError(msg)
+        return v
+
+
+class LawnSettings(_Model):
+    """The virtual lawn: size, texture resolution, ground-truth grid, grass and plants.
+
+    ``photos_dir`` composes the lawn from the user's own photos instead of drawing it: every image
+    under it (recursively) whose file or folder name contains "grass" tiles the background, every
+    other image is pasted as a plant patch (its kind: the subfolder name, else the file name
+    without trailing digits). Without grass photos the grass is drawn; without plant photos the
+    plants are. See docs/lawn-simulator.md.
+    """
+
+    width_m: float = Field(default=6.0, gt=0, le=100)
+    height_m: float = Field(default=4.0, gt=0, le=100)
+    resolution: int = Field(default=400, ge=20, le=2000, description="texture pixels per metre")
+    cell_m: float = Field(default=0.05, gt=0, le=1, description="side of a ground-truth cell")
+    seed: int = 0
+    grass: GrassSettings = Field(default_factory=GrassSettings)
+    plants: PlantSettings = Field(default_factory=PlantSettings)
+    photos_dir: Path | None = None
+    photo_tile_m: float = Field(default=0.5, gt=0.01, le=20, description="side of one grass photo tile on the lawn")
+
+    @field_validator("photos_dir")
+    @classmethod
+    def _photos_dir_exists(cls, v: Path | None) -> Path | None:
+        if v is not None and not v.is_dir():
+            msg = f"photos_dir {str(v)!r} is not a folder; give a folder of grass and plant photos or leave it unset"
+            raise ValueError(msg)
+        return v
+
+    @model_validator(mode="after")
+    def _grid_fits(self) -> LawnSettings:
+        cell_px = self.cell_m * self.resolution
+        if abs(cell_px - round(cell_px)) > 1e-6 or round(cell_px) < 1:
+            msg = (
+                f"cell_m × resolution must be a whole number of pixels, got {self.cell_m} × {self.resolution} = {cell_px:g}; "
+                "e.g. cell_m=0.05 with resolution 200 or 400"
+            )
+            raise ValueError(msg)
+        for name in ("width_m", "height_m"):
+            n = getattr(self, name) / self.cell_m
+            if abs(n - round(n)) > 1e-6:
+                msg = f"{name}={getattr(self, name)} is not a whole number of cells of cell_m={self.cell_m}"
+                raise ValueError(msg)
+        w, h = self.shape_px[1], self.shape_px[0]
+        if w * h > _MAX_TEXTURE_PX:
+            msg = f"a {w}×{h} px texture is too large ({w * h / 1e6:.0f} Mpx > {_MAX_TEXTURE_PX / 1e6:.0f}); lower resolution"
+            raise ValueError(msg)
+        return self
+
+    @property
+    def shape_px(self) -> tuple[int, int]:
+        """Texture (rows, cols)."""
+        return round(self.height_m * self.resolution), round(self.width_m * self.resolution)
+
+    @property
+    def shape_cells(self) -> tuple[int, int]:
+        """Ground-truth grid (rows, cols)."""
+        return round(self.height_m / self.cell_m), round(self.width_m / self.cell_m)
+
+
+class RobotSettings(_Model):
+    """A random-bounce mower like the paper's Landroid (§III-A: "the robot randomly moves").
+
+    The pose (x, y) is the centre of the cutting disc. The robot drives straight at ``speed_mps``
+    until the disc would leave the lawn (its centre ``margin_m`` from the edge), then turns on the
+    spot at ``turn_rate_deg_s`` to a random heading within ``turn_spread_deg`` of the inward normal.
+    """
+
+    speed_mps: float = Field(default=0.3, gt=0, le=5)
+    blade_width_m: float = Field(default=0.2, gt=0.01, le=2, description="diameter of the cutting disc")
+    turn_rate_deg_s: float = Field(default=120.0, ge=0, le=3600, description="0: turns are instantaneous")
+    turn_spread_deg: float = Field(default=70.0, ge=0, lt=90, description="max deviation of the new heading from the inward normal")
+    margin_m: float | None = Field(default=None, ge=0, description="disc centre's distance kept from the edge; None: blade radius")
+    start: tuple[float, float, float] | None = Field(default=None, description="(x, y, heading rad); None: middle of the left edge")
+    seed: int = 0
+
+    @property
+    def margin(self) -> float:
+        return self.blade_width_m / 2 if self.margin_m is None else self.margin_m
+
+
+class ViewSettings(_Model):
+    """The camera's view: a ground rectangle ahead of the blades, rendered to an image.
+
+    The rectangle is ``width_m`` across and ``depth_m`` along the heading, centred ``ahead_m``
+    in front of the blade centre. The default 0.32 × 0.18 m has the 455 : 256 aspect of the
+    paper's frames, so pixels stay square.
+    """
+
+    ahead_m: float = Field(default=0.3, ge=0, le=5, description="blade centre to view centre, along the heading")
+    width_m: float = Field(default=0.32, gt=0.01, le=10)
+    depth_m: float = Field(default=0.18, gt=0.01, le=10)
+    out_w: int = Field(default=455, ge=8, le=4096)
+    out_h: int = Field(default=256, ge=8, le=4096)
+    outside: Literal["reflect", "paving"] = Field(
+        default="reflect", description="what the camera sees beyond the lawn's edge: the lawn mirrored, or grey paving"
+    )
+    interpolation: Literal["nearest", "linear", "cubic"] = "linear"
+
+
+class SimSettings(_Model):
+    """Everything a simulated run needs: the lawn, the robot and its camera view."""
+
+    lawn: LawnSettings = Field(default_factory=LawnSettings)
+    robot: RobotSettings = Field(default_factory=RobotSettings)
+    view: ViewSettings = Field(default_factory=ViewSettings)
