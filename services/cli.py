@@ -15,6 +15,8 @@ COMMANDS = {
     "recorder": ("services.recorder.__main__", "record the bus to MCAP files"),
     "replay": ("services.replay.__main__", "republish recordings, original timing or --speed X"),
     "record": ("services.replay.info", "inspect recordings: biomow record info FILE"),
+    "embed": ("services.embed.__main__", "embed image folders / videos offline into an .npz"),
+    "up": ("services.up.__main__", "run every service under supervisord (restart on crash)"),
     "tap": ("services.tap.__main__", "print messages or rates on a key (like ros2 topic echo/hz)"),
 }
 

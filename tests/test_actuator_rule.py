@@ -85,3 +85,18 @@ def test_service_never_seen_is_off():
     rule = BladeRule(S, started_ns=T0)
     rule.decision(decision(), T0)
     assert rule.verdict(T0).reason == "liveliness"
+
+
+def test_spare_hold_keeps_blades_off_until_the_spared_patch_has_passed():
+    s = SafetySettings(deadman_s=5, max_age_s=5, heartbeat_timeout_s=5, min_off_s=0.0, spare_hold_s=1.0)
+    rule = BladeRule(s, started_ns=T0)
+    for service in s.watch:
+        rule.liveliness(service, True)
+        rule.heartbeat(service, T0)
+    rule.decision(decision(action="spare"), T0)
+    assert not rule.verdict(T0).on
+    rule.decision(decision(captured_ns=T0 + NS // 2), T0 + NS // 2)
+    held = rule.verdict(T0 + NS // 2)
+    assert not held.on and held.reason == "holdoff"
+    rule.decision(decision(captured_ns=T0 + int(1.1 * NS)), T0 + int(1.1 * NS))
+    assert rule.verdict(T0 + int(1.1 * NS)).on

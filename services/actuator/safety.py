@@ -27,6 +27,11 @@ class SafetySettings(BaseModel):
     max_age_s: float = Field(default=0.5, gt=0, le=10, description="a decision whose frame is older than this is stale")
     heartbeat_timeout_s: float = Field(default=1.5, gt=0, le=30, description="a watched service silent this long is lost")
     min_off_s: float = Field(default=0.2, ge=0, le=60, description="minimum off time before blades may turn on again")
+    spare_hold_s: float = Field(
+        default=0.0, ge=0, le=60,
+        description="keep blades off this long after the last spare decision: the camera looks ahead of the "
+        "blades, so a spared patch reaches them (look-ahead + blade radius) / speed seconds later",
+    )
     watch: list[str] = Field(default_factory=lambda: ["density", "embedder"], description="services whose health the blades depend on")
 
 
@@ -45,6 +50,7 @@ class BladeRule:
     _decision: Decision | None = None
     _decision_rx_ns: int | None = None
     _malformed: bool = False
+    _last_spare_ns: int | None = None
     _alive: dict[str, bool] = field(default_factory=dict)
     _heartbeat_ns: dict[str, int] = field(default_factory=dict)
     _off_since_ns: int | None = None
@@ -54,6 +60,8 @@ class BladeRule:
     def decision(self, decision: Decision, now_ns: int) -> None:
         """A valid decision arrived."""
         self._decision, self._decision_rx_ns, self._malformed = decision, now_ns, False
+        if decision.action == "spare" and decision.stage == "mow":
+            self._last_spare_ns = now_ns
 
     def malformed(self) -> None:
         """Something undecodable arrived on the decision key: off until the next valid decision."""
@@ -69,6 +77,8 @@ class BladeRule:
     def verdict(self, now_ns: int) -> Verdict:
         """What the relay must be at ``now_ns``; records the result for the off-time hold."""
         wanted = self._evaluate(now_ns)
+        if wanted.on and self._last_spare_ns is not None and now_ns - self._last_spare_ns < self.settings.spare_hold_s * NS:
+            wanted = Verdict(False, "holdoff")
         if wanted.on and not self._on and self._off_since_ns is not None:
             if now_ns - self._off_since_ns < self.settings.min_off_s * NS:
                 wanted = Verdict(False, "holdoff")

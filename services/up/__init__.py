@@ -1,0 +1,1 @@
+"""``biomow up``: the robot's process set on a laptop, under supervisord (deploy/supervisord.conf)."""

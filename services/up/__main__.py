@@ -1,0 +1,80 @@
+"""``biomow up``: run router, actuator, density, embedder, camera and recorder under supervisord.
+
+The same deploy/supervisord.conf a robot without systemd would use; every program restarts
+after an unexpected exit. Ctrl-C (or SIGTERM) stops them all in reverse order.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from shared.bus import DEFAULT_ROUTER
+from shared.entrypoint import exit_now
+
+REPO = Path(__file__).resolve().parent.parent.parent
+SERVICES = ("router", "actuator", "density", "embedder", "camera", "recorder")
+
+
+def environment(run_dir: Path, configs: Path, endpoint: str, robot_id: str) -> dict[str, str]:
+    """What supervisord and its programs need: paths, and one bus endpoint for everyone."""
+    env = {
+        **os.environ,
+        "PYTHONUNBUFFERED": "1",
+        "BIOMOW_PYTHON": sys.executable,
+        "BIOMOW_ROOT": str(REPO),
+        "BIOMOW_RUN": str(run_dir),
+        "BIOMOW_CONFIGS": str(configs),
+        "BIOMOW_ROUTER__BUS__LISTEN": f'["{endpoint}"]',
+        "BIOMOW_DENSITY__STATE_DIR": str(run_dir / "state" / "density"),
+        "BIOMOW_RECORDER__DIRECTORY": str(run_dir / "recordings"),
+    }
+    for service in SERVICES:
+        env[f"BIOMOW_{service.upper()}__ROBOT_ID"] = robot_id
+        if service != "router":
+            env[f"BIOMOW_{service.upper()}__BUS__CONNECT"] = f'["{endpoint}"]'
+    return env
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="biomow up",
+        description="Run the whole biomow process set under supervisord (restart on crash), "
+        "with the settings files of --configs. `supervisorctl -c deploy/supervisord.conf status` "
+        "(with the same BIOMOW_RUN) shows them.",
+    )
+    parser.add_argument("--configs", type=Path, default=REPO / "configs", help="folder with <service>.toml (default configs/)")
+    parser.add_argument("--run-dir", type=Path, default=Path("out/up"), help="logs, socket, bank state, recordings (default out/up)")
+    parser.add_argument("--endpoint", default=DEFAULT_ROUTER, help=f"router endpoint for all services (default {DEFAULT_ROUTER})")
+    parser.add_argument("--robot-id", default="mower")
+    return parser.parse_args(argv)
+
+
+def cli(argv=None) -> int:
+    args = parse_args(argv)
+    supervisord = shutil.which("supervisord", path=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
+    if supervisord is None:
+        print("biomow up: supervisord not found; pip install supervisor", file=sys.stderr)
+        return 1
+    missing = [s for s in SERVICES[1:] if not (args.configs / f"{s}.toml").is_file()]
+    if missing:
+        print(f"biomow up: {args.configs} lacks {', '.join(s + '.toml' for s in missing)}", file=sys.stderr)
+        return 2
+    run_dir = args.run_dir.resolve()
+    run_dir.mkdir(parents=True, exist_ok=True)
+    env = environment(run_dir, args.configs.resolve(), args.endpoint, args.robot_id)
+    print(f"biomow up: {', '.join(SERVICES)} under supervisord; logs in {run_dir}; Ctrl-C stops all")
+    proc = subprocess.Popen([supervisord, "-n", "-c", str(REPO / "deploy" / "supervisord.conf")], env=env)
+    try:
+        return proc.wait()
+    except KeyboardInterrupt:
+        proc.terminate()
+        return proc.wait()
+
+
+if __name__ == "__main__":
+    exit_now(cli())
