@@ -44,12 +44,11 @@ def rig(bus, client, tmp_path):
             assert relay_state(log) is True
 
         def expect_off(self, reason: str, within: float):
-            t0 = time.monotonic()
-            states.wait_where(lambda s: not s.on and s.reason == reason and s.time_ns > start_ns, timeout=within + MARGIN)
+            t0, since_ns = time.monotonic(), time.time_ns()
+            states.wait_where(lambda s: not s.on and s.reason == reason and s.time_ns > since_ns, timeout=within + MARGIN)
             assert relay_state(log) is False
             return time.monotonic() - t0
 
-    start_ns = time.time_ns()
     r = Rig()
     r.upstream, r.states, r.log, r.actuator = upstream, states, log, actuator
     yield r

@@ -126,8 +126,7 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
         blade.latency_ms = (time.monotonic_ns() - decision.frame.capture_mono_ns) / 1e6
         rt.observe_latency(blade.latency_ms)
         rt.counters.inc("processed")
-        if blade.due(time.monotonic_ns()):
-            send()
+        send()  # every decision is answered: closed-loop users (the sim) wait for it
     blade.apply(rule.verdict(time.monotonic_ns()))
     if blade.due(time.monotonic_ns()):
         send()

@@ -1,4 +1,4 @@
-"""Camera sources, chosen by ``type`` in config (STYLE §5): device | video | folder | synthetic.
+"""Camera sources, chosen by ``type`` in config (STYLE §5): device | video | folder | synthetic | sim.
 
 Each source is a context manager with ``read() -> BGR image``. ``read`` raises
 :class:`SourceError` for a problem worth retrying (device unplugged, corrupt file: the caller
@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.camera.sim import SimSource, SimSourceSettings
 from services.camera.synthetic import SyntheticLawn
 
 log = logging.getLogger("biomow.camera")
@@ -62,7 +63,7 @@ class DeviceSettings(_Settings):
 
 
 SourceSettings = Annotated[
-    Union[SyntheticSettings, FolderSettings, VideoSettings, DeviceSettings], Field(discriminator="type")
+    Union[SyntheticSettings, FolderSettings, VideoSettings, DeviceSettings, SimSourceSettings], Field(discriminator="type")
 ]
 
 
@@ -214,9 +215,10 @@ class DeviceSource(Source):
         return frame
 
 
-def make_source(settings: SyntheticSettings | FolderSettings | VideoSettings | DeviceSettings) -> Source:
+def make_source(settings: SyntheticSettings | FolderSettings | VideoSettings | DeviceSettings | SimSourceSettings) -> Source:
     """The source a config's ``type`` names."""
     factories = {
+        "sim": SimSource,
         "synthetic": SyntheticSource,
         "folder": FolderSource,
         "video": VideoSource,
