@@ -16,6 +16,7 @@ COMMANDS = {
     "replay": ("services.replay.__main__", "republish recordings, original timing or --speed X"),
     "record": ("services.replay.info", "inspect recordings: biomow record info FILE"),
     "embed": ("services.embed.__main__", "embed image folders / videos offline into an .npz"),
+    "evaluate": ("services.evaluate.__main__", "offline mow/spare decisions over image folders → CSV + contact sheet"),
     "up": ("services.up.__main__", "run every service under supervisord (restart on crash)"),
     "tap": ("services.tap.__main__", "print messages or rates on a key (like ros2 topic echo/hz)"),
 }

@@ -1,0 +1,1 @@
+"""``biomow embed``: embed image folders or videos offline into an .npz file."""

@@ -1,0 +1,60 @@
+"""``biomow embed DIR_OR_VIDEO... --out FILE.npz``: the embedder's network, offline, with a progress bar."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from services.embedder.settings import EmbedderSettings
+from shared.backbones import load_backbone
+from shared.config import ConfigError, load_settings, set_overrides
+from shared.entrypoint import exit_now
+from shared.logs import setup_logging
+from shared.offline import DEFAULT_CACHE, DatasetError, count_frames, embed_inputs
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="biomow embed",
+        description="Embed image folders and/or videos with the embedder's backbone (EfficientNet-Lite0 "
+        "by default; --config takes an embedder settings file). One dataset per input. Results are "
+        "cached by weights hash, so running it again is instant.",
+    )
+    parser.add_argument("inputs", nargs="+", type=Path, help="image folders or video files")
+    parser.add_argument("--out", type=Path, required=True, help="output .npz (vectors, items, datasets, backbone, weights_hash)")
+    parser.add_argument("--config", type=Path, help="embedder settings file (backbone section)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="e.g. --set backbone.type=plantnet-resnet50")
+    parser.add_argument("--interval", type=float, default=1.0, help="seconds between sampled video frames (default 1)")
+    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help=f"cache folder (default {DEFAULT_CACHE})")
+    parser.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+    return parser.parse_args(argv)
+
+
+def cli(argv=None) -> int:
+    args = parse_args(argv)
+    setup_logging("WARNING")
+    try:
+        settings = load_settings(EmbedderSettings, args.config, overrides=set_overrides(args.set))
+        missing = [str(p) for p in args.inputs if not p.exists()]
+        if missing:
+            raise DatasetError(f"not found: {', '.join(missing)}")
+        total = sum(count_frames(p, args.interval) for p in args.inputs)
+        backbone = load_backbone(settings.backbone)
+        with tqdm(total=total, unit="img", desc=f"embedding with {backbone.id}", file=sys.stderr) as bar:
+            result = embed_inputs(args.inputs, backbone, args.interval, None if args.no_cache else args.cache, progress=bar.update)
+    except (ConfigError, DatasetError, ValueError, OSError) as exc:
+        print(f"biomow embed: {exc}", file=sys.stderr)
+        return 2
+    result.save(args.out)
+    per = ", ".join(f"{d}: {result.datasets.count(d)}" for d in dict.fromkeys(result.datasets))
+    print(f"biomow embed: {len(result.items)} embeddings ({result.dim}-d, {result.backbone}@{result.weights_hash}) → {args.out} [{per}]")
+    if result.skipped:
+        print(f"biomow embed: skipped {len(result.skipped)} unreadable file(s)", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    exit_now(cli())

@@ -1,0 +1,1 @@
+"""Embedder: Frames in, backbone embeddings out (ARCHITECTURE §5)."""

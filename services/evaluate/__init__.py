@@ -1,0 +1,1 @@
+"""``biomow evaluate``: the density service's decisions, offline, over image folders."""

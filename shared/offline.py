@@ -1,0 +1,190 @@
+"""Offline embedding of image folders and videos, cached by backbone hash (issue 7, item 5).
+
+The same backbone and preprocessing as the embedder service, for the tools that look at a lawn's
+recordings after the fact (``biomow embed``, ``evaluate``, ``analyze``). Videos are sampled at a
+fixed interval and resized like the paper's pipeline (short side 256, i.e. 1920×1080 → 455×256).
+Each input file's embeddings are cached under ``<cache>/<weights_hash>/`` keyed by the file's
+path, size and modification time, so a second run over the same lawn is instant.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from shared.backbones.backbone import Backbone
+from shared.backbones.preprocess import resize_short_side
+
+log = logging.getLogger("biomow.offline")
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
+DEFAULT_CACHE = Path.home() / ".cache" / "biomow" / "embeddings"
+
+
+class DatasetError(ValueError):
+    """An input is missing, empty or unreadable as a dataset."""
+
+
+@dataclass
+class EmbeddedSet:
+    """Embeddings of one or more datasets.
+
+    Attributes:
+        vectors: (N, dim) float32.
+        items: N names (``file`` or ``video@seconds``).
+        datasets: N dataset labels (the folder or video name given).
+        backbone, weights_hash, dim: identity of the network that made them.
+        skipped: inputs that could not be read, with why.
+    """
+
+    vectors: np.ndarray
+    items: list[str]
+    datasets: list[str]
+    backbone: str
+    weights_hash: str
+    dim: int
+    skipped: list[str] = field(default_factory=list)
+
+    def save(self, path: Path) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            path, vectors=self.vectors, items=np.asarray(self.items), datasets=np.asarray(self.datasets),
+            backbone=self.backbone, weights_hash=self.weights_hash, dim=self.dim,
+        )
+        return path
+
+    @classmethod
+    def load(cls, path: Path) -> EmbeddedSet:
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                return cls(z["vectors"], z["items"].tolist(), z["datasets"].tolist(), str(z["backbone"]),
+                           str(z["weights_hash"]), int(z["dim"]))
+        except (OSError, KeyError, ValueError) as exc:
+            raise DatasetError(f"{path} is not a biomow embeddings file: {exc}") from None
+
+    def of(self, dataset: str) -> np.ndarray:
+        """(n, dim) embeddings of one dataset."""
+        mask = np.asarray(self.datasets) == dataset
+        return self.vectors[mask]
+
+
+def frames_of(path: Path, interval_s: float) -> Iterator[tuple[str, np.ndarray | None]]:
+    """(name, BGR image or None if unreadable) for an image folder's files or a video's samples."""
+    if path.is_dir():
+        files = sorted(p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        for f in files:
+            yield f.name, cv2.imread(str(f), cv2.IMREAD_COLOR)
+        return
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        raise DatasetError(f"cannot open video {path}")
+    fps = cap.get(cv2.CAP_PROP_FPS) or 25.0
+    step = max(1, int(round(interval_s * fps)))
+    index = 0
+    try:
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            if index % step == 0:
+                yield f"{path.name}@{index / fps:.2f}s", resize_short_side(frame, 256)
+            index += 1
+    finally:
+        cap.release()
+
+
+def count_frames(path: Path, interval_s: float) -> int:
+    """How many samples :func:`frames_of` will yield (for the progress bar)."""
+    if path.is_dir():
+        return sum(1 for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    cap = cv2.VideoCapture(str(path))
+    try:
+        fps = cap.get(cv2.CAP_PROP_FPS) or 25.0
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    finally:
+        cap.release()
+    step = max(1, int(round(interval_s * fps)))
+    return (n + step - 1) // step
+
+
+def _cache_file(cache: Path, backbone: Backbone, path: Path, interval_s: float) -> Path:
+    st = path.stat()
+    if path.is_dir():
+        newest = max((p.stat().st_mtime_ns for p in path.iterdir()), default=st.st_mtime_ns)
+        fingerprint = f"{path.resolve()}|dir|{newest}|{len(list(path.iterdir()))}"
+    else:
+        fingerprint = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{interval_s}"
+    key = hashlib.sha256(fingerprint.encode()).hexdigest()[:24]
+    return cache / backbone.weights_hash / f"{key}.npz"
+
+
+def embed_inputs(
+    inputs: list[Path],
+    backbone: Backbone,
+    interval_s: float = 1.0,
+    cache: Path | None = DEFAULT_CACHE,
+    batch: int = 16,
+    progress: Callable[[int], None] | None = None,
+) -> EmbeddedSet:
+    """Embed image folders and videos; one dataset per input, labelled by its name.
+
+    Raises:
+        DatasetError: an input does not exist or holds no readable frame.
+    """
+    vectors, items, datasets, skipped = [], [], [], []
+    for path in inputs:
+        if not path.exists():
+            raise DatasetError(f"{path} does not exist (looked at {path.resolve()})")
+        if path.is_file() and path.suffix.lower() not in VIDEO_SUFFIXES:
+            raise DatasetError(f"{path} is neither an image folder nor a video ({', '.join(VIDEO_SUFFIXES)})")
+        label = path.name or str(path)
+        cached = _cache_file(cache, backbone, path, interval_s) if cache is not None else None
+        if cached is not None and cached.exists():
+            hit = EmbeddedSet.load(cached)
+            vectors.append(hit.vectors)
+            items += hit.items
+            datasets += [label] * len(hit.items)
+            skipped += hit.skipped
+            if progress:
+                progress(len(hit.items))
+            continue
+        names, feats, bad = [], [], []
+        pending: list[tuple[str, np.ndarray]] = []
+
+        def flush() -> None:
+            if pending:
+                feats.append(backbone.embed_images([im for _, im in pending]))
+                names.extend(n for n, _ in pending)
+                if progress:
+                    progress(len(pending))
+                pending.clear()
+
+        for name, image in frames_of(path, interval_s):
+            if image is None:
+                bad.append(f"{path}/{name}: unreadable image, skipped")
+                if progress:
+                    progress(1)
+                continue
+            pending.append((name, image))
+            if len(pending) >= batch:
+                flush()
+        flush()
+        if not names:
+            raise DatasetError(f"{path} holds no readable frames" + (f" ({len(bad)} unreadable)" if bad else ""))
+        block = np.concatenate(feats)
+        if cached is not None:
+            EmbeddedSet(block, names, [label] * len(names), backbone.id, backbone.weights_hash, backbone.dim).save(cached)
+        vectors.append(block)
+        items += names
+        datasets += [label] * len(names)
+        skipped += bad
+    for line in skipped:
+        log.warning("%s", line)
+    return EmbeddedSet(np.concatenate(vectors), items, datasets, backbone.id, backbone.weights_hash, backbone.dim, skipped)
