@@ -1,0 +1,98 @@
+"""The robot's process set under supervisord (`biomow up`): SIGKILL one service at a time.
+
+Density killed mid-mowing → blades off at once, supervisord restarts it, it reloads its bank and
+decisions resume in the mow stage; the embedder likewise; a killed actuator's successor starts
+with the relay off.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from shared.bus import BusSettings, free_tcp_port, open_session
+from shared.keys import Keys
+from shared.messages import BladeState, Decision
+from tests.harness import REPO, Collector, wait_until
+
+pytestmark = pytest.mark.process
+KEYS = Keys()
+LOST = {"deadman", "liveliness", "heartbeat"}
+DEADMAN_S = 0.5
+
+
+def write_configs(folder: Path, relay_log: Path) -> Path:
+    folder.mkdir()
+    (folder / "camera.toml").write_text("fps = 8\n[source]\ntype = \"synthetic\"\n")
+    (folder / "embedder.toml").write_text("[backbone]\ntype = \"efficientnet-lite0\"\nthreads = 1\n")
+    (folder / "density.toml").write_text("snapshot_every_s = 1\n[patrol]\nswitch_after_n = 20\n[density]\nk = 5\n")
+    (folder / "actuator.toml").write_text(
+        f"[relay]\ntype = \"sim\"\nlog_file = \"{relay_log}\"\n"
+        f"[safety]\ndeadman_s = {DEADMAN_S}\nmax_age_s = 1.0\nheartbeat_timeout_s = 1.0\nmin_off_s = 0.0\n"
+    )
+    (folder / "recorder.toml").write_text("flush_interval_s = 0.5\n")
+    return folder
+
+
+def supervisor_pid(env: dict[str, str], program: str) -> int:
+    out = subprocess.run(
+        [str(Path(sys.executable).parent / "supervisorctl"), "-c", str(REPO / "deploy" / "supervisord.conf"), "pid", program],
+        env=env, capture_output=True, text=True, timeout=30,
+    )
+    return int(out.stdout.strip())
+
+
+@pytest.fixture
+def robot(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    relay_log = tmp_path / "relay.log"
+    configs = write_configs(tmp_path / "configs", relay_log)
+    run_dir = tmp_path / "run"
+    up = subprocess.Popen(
+        [sys.executable, "-m", "services.up", "--configs", str(configs), "--run-dir", str(run_dir), "--endpoint", endpoint],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    session = open_session(BusSettings(connect=[endpoint], open_timeout_s=60))
+    env = {**os.environ, "BIOMOW_RUN": str(run_dir), "BIOMOW_PYTHON": sys.executable, "BIOMOW_ROOT": str(REPO), "BIOMOW_CONFIGS": str(configs)}
+    try:
+        yield session, env, relay_log
+    finally:
+        session.close()
+        up.send_signal(signal.SIGTERM)
+        try:
+            up.wait(30)
+        except subprocess.TimeoutExpired:
+            up.kill()
+
+
+def test_sigkill_each_service_under_supervision(robot):
+    session, env, relay_log = robot
+    decisions = Collector(session, KEYS.decision, Decision)
+    states = Collector(session, KEYS.blade_state, BladeState)
+    decisions.wait_where(lambda d: d.stage == "mow", timeout=120)
+
+    for program in ("density", "embedder"):
+        pid = supervisor_pid(env, program)
+        os.kill(pid, signal.SIGKILL)
+        killed_ns, killed_at = time.time_ns(), time.monotonic()
+        states.wait_where(lambda s: not s.on and s.reason in LOST and s.time_ns > killed_ns, timeout=10)
+        assert time.monotonic() - killed_at < DEADMAN_S + 1.5, f"blade not off soon enough after killing {program}"
+        wait_until(lambda: supervisor_pid(env, program) not in (0, pid), timeout=30, interval=0.3, what=f"{program} restarted")
+        resumed = decisions.wait_where(lambda d: d.stage == "mow" and d.frame.capture_ns > killed_ns, timeout=90)
+        assert resumed.tau is not None  # the restarted density kept its calibrated bank: no new patrol
+
+    pid = supervisor_pid(env, "actuator")
+    os.kill(pid, signal.SIGKILL)
+    killed_ns, killed_mono = time.time_ns(), time.monotonic_ns()
+    wait_until(lambda: supervisor_pid(env, "actuator") not in (0, pid), timeout=30, interval=0.3, what="actuator restarted")
+    first = states.wait_where(lambda s: s.time_ns > killed_ns, timeout=30)
+    assert not first.on
+    switches = [line.split() for line in relay_log.read_text().splitlines()]
+    after = [state for t, state in switches if int(t) > killed_mono]
+    assert after and after[0] == "off"  # the new actuator drove the relay off before anything else
