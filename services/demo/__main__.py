@@ -45,13 +45,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--tau-rule", default="spare-share", choices=["patrol-mean", "spare-share"], help="τ rule (default spare-share; patrol-mean is the authors' rule)")
     parser.add_argument("--spare-share", type=float, default=0.2, help="with --tau-rule spare-share: share of patrol points that would be spared (default 0.2)")
     parser.add_argument("--seed", type=int, default=0, help="lawn and robot seed (default 0)")
+    parser.add_argument("--photos", type=Path, default=None,
+                        help="compose the lawn from your own photos: files whose path contains 'grass' tile the ground, "
+                        "the others become plant patches (see docs/lawn-simulator.md)")
     return parser.parse_args(argv)
 
 
 def sim_source(args: argparse.Namespace) -> SimSourceSettings:
     base = SimSourceSettings(step_m=args.step, out_dir=args.out.resolve())
     sim = base.sim.model_copy(update={
-        "lawn": base.sim.lawn.model_copy(update={"seed": args.seed}),
+        "lawn": base.sim.lawn.model_copy(update={"seed": args.seed, "photos_dir": args.photos.resolve() if args.photos else None}),
         "robot": base.sim.robot.model_copy(update={"seed": args.seed}),
     })
     return base.model_copy(update={"sim": sim})
