@@ -17,6 +17,7 @@ COMMANDS = {
     "record": ("services.replay.info", "inspect recordings: biomow record info FILE"),
     "embed": ("services.embed.__main__", "embed image folders / videos offline into an .npz"),
     "evaluate": ("services.evaluate.__main__", "offline mow/spare decisions over image folders → CSV + contact sheet"),
+    "analyze": ("services.analyze.__main__", "σ_D table, t-SNE/PCA map, density histograms of image folders / videos"),
     "up": ("services.up.__main__", "run every service under supervisord (restart on crash)"),
     "tap": ("services.tap.__main__", "print messages or rates on a key (like ros2 topic echo/hz)"),
 }
