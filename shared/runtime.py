@@ -73,6 +73,7 @@ class Runtime:
         self._started = time.monotonic()
         self._last_reject_log = 0.0
         self._last_beat = time.monotonic()
+        self._token: Any = None
 
     # -- lifecycle -------------------------------------------------------------------
     def __enter__(self) -> Runtime:
@@ -80,7 +81,6 @@ class Runtime:
             raise RuntimeStateError(f"{self.service} runtime is {self._phase}; create a new one")
         self._phase = "open"
         self._session = open_session(self.settings.bus, self.stop)
-        self._declared.append(self._session.liveliness().declare_token(self.keys.alive(self.service)))
         self._heartbeat_pub = self._session.declare_publisher(self.keys.heartbeat(self.service))
         self.serve(self.keys.stats(self.service), lambda _cmd: self.stats())
         self._start_thread("heartbeat", self._heartbeat_loop)
@@ -220,8 +220,14 @@ class Runtime:
 
     # -- health --------------------------------------------------------------------
     def beat(self) -> None:
-        """Called by the worker loop on every turn; a wedged worker turns the heartbeat 'stalled'."""
+        """Called by the worker loop on every turn; a wedged worker turns the heartbeat 'stalled'.
+
+        The first call declares the ``<service>/alive`` liveliness token, so a peer that waits for
+        the token knows this service's subscriptions are in place.
+        """
         self._last_beat = time.monotonic()
+        if self._token is None:
+            self._token = self.own(self.session.liveliness().declare_token(self.keys.alive(self.service)))
 
     @property
     def health(self) -> str:

@@ -119,3 +119,16 @@ def test_runtime_cannot_be_reused(bus):
         rt.session
     with pytest.raises(RuntimeStateError, match="closed"):
         rt.__enter__()
+
+
+def test_liveliness_token_appears_once_the_worker_turns(bus, client):
+    events: list[zenoh.SampleKind] = []
+    sub = client.liveliness().declare_subscriber(KEYS.alive("probe"), lambda s: events.append(s.kind), history=True)
+    with Runtime("probe", ServiceSettings(bus=bus)) as rt:
+        rt.inbox("test/wired")
+        replies = list(client.liveliness().get(KEYS.alive("probe"), timeout=1.0))
+        assert not [r for r in replies if r.ok is not None]  # subscriptions not wired yet: not alive
+        rt.beat()
+        wait_until(lambda: zenoh.SampleKind.PUT in events, what="token after the first turn")
+    wait_until(lambda: zenoh.SampleKind.DELETE in events, what="token withdrawn at close")
+    sub.undeclare()
