@@ -102,14 +102,17 @@ def test_lite0_is_identified_by_its_file_hash(lite0_ref):
      pytest.param(dict(precision="bf16"), id="bf16", marks=needs_bf16)],
 )
 def test_lite0_sees_the_cat_and_the_coffee(photos, settings):
-    backbone = load_backbone(EfficientNetLite0Settings(**settings))
+    # max_batch=2 only shortens the warm-up; classification goes through the same fast path.
+    backbone = load_backbone(EfficientNetLite0Settings(**{"max_batch": 2, **settings}))
     batch = np.stack([backbone.preprocess(im) for im in photos[:2]])
     cat, coffee = _top5(backbone.classify(batch))
     assert cat & CAT_CLASSES, f"chelsea top-5 {sorted(cat)} has no cat class"
     assert coffee & COFFEE_CLASSES, f"coffee top-5 {sorted(coffee)} has no espresso/cup/mug"
 
 
-def test_plantnet_checkpoint_matches_a_direct_forward(resnet_ref, resnet_net, plantnet_file, photos):
+def test_plantnet_checkpoint_matches_a_direct_forward(
+    resnet_ref, resnet_net, plantnet_file, photos
+):
     assert resnet_ref.id == "plantnet-resnet50" and resnet_ref.dim == 2048
     assert resnet_ref.weights_hash == file_sha256(plantnet_file)
     assert resnet_ref.num_classes == 1081
@@ -268,7 +271,8 @@ def test_settings_pick_the_backbone_by_type(tmp_path):
     adapter = TypeAdapter(BackboneSettings)
     s = adapter.validate_python({"type": "plantnet-resnet50", "weights": str(tmp_path)})
     assert isinstance(s, PlantNetResNet50Settings)
-    assert isinstance(adapter.validate_python({"type": "efficientnet-lite0"}), EfficientNetLite0Settings)
+    lite = adapter.validate_python({"type": "efficientnet-lite0"})
+    assert isinstance(lite, EfficientNetLite0Settings)
 
 
 @pytest.mark.parametrize(

@@ -26,3 +26,10 @@ def test_density_config_validates():
 
     s = load_settings(DensityServiceSettings, CONFIGS / "density.toml")
     assert s.density.tau.rule == "patrol-mean" and s.density.index.type == "flat"
+
+
+def test_embedder_config_validates():
+    from services.embedder.settings import EmbedderSettings
+
+    s = load_settings(EmbedderSettings, CONFIGS / "embedder.toml")
+    assert s.backbone.type == "efficientnet-lite0" and s.backbone.max_batch == 4

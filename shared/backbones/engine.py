@@ -8,7 +8,6 @@ differs is worse than a slow one.
 from __future__ import annotations
 
 import copy
-import logging
 import warnings
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -18,8 +17,6 @@ from torch import nn
 
 from .fuse import fold_all
 from .settings import CommonSettings
-
-log = logging.getLogger(__name__)
 
 FeatureFn = Callable[[torch.Tensor], torch.Tensor]
 _BF16_FLAGS = ("avx512_bf16", "amx_bf16")

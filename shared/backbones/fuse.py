@@ -37,7 +37,9 @@ def fold_all(model: nn.Module, pairs: Iterable[tuple[str, str]]) -> nn.Module:
         conv = model.get_submodule(conv_path)
         bn = model.get_submodule(bn_path)
         if not isinstance(conv, nn.Conv2d) or not isinstance(bn, nn.BatchNorm2d):
-            raise TypeError(f"cannot fold {bn_path} into {conv_path}: not a Conv2d/BatchNorm2d pair")
+            raise TypeError(
+                f"cannot fold {bn_path} into {conv_path}: not a Conv2d/BatchNorm2d pair"
+            )
         fold_bn(conv, bn)
         parent_path, _, name = bn_path.rpartition(".")
         parent = model.get_submodule(parent_path) if parent_path else model

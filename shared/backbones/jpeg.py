@@ -24,7 +24,9 @@ class ImageDecodeError(ValueError):
     """A frame's bytes are not a usable JPEG: empty, not JPEG, truncated, corrupt or too big."""
 
 
-def check_jpeg(data: bytes, max_side: int = MAX_SIDE, max_pixels: int = MAX_PIXELS) -> tuple[int, int]:
+def check_jpeg(
+    data: bytes, max_side: int = MAX_SIDE, max_pixels: int = MAX_PIXELS
+) -> tuple[int, int]:
     """Walks a JPEG's marker structure without decoding pixels and returns (width, height).
 
     libjpeg conceals much corruption (it fills missing data and only warns, which OpenCV
@@ -47,9 +49,13 @@ def check_jpeg(data: bytes, max_side: int = MAX_SIDE, max_pixels: int = MAX_PIXE
     i = 2
     while True:
         if i + 2 > n:
-            raise ImageDecodeError(f"truncated JPEG: ends at byte {n} without an end-of-image marker")
+            raise ImageDecodeError(
+                f"truncated JPEG: ends at byte {n} without an end-of-image marker"
+            )
         if data[i] != 0xFF:
-            raise ImageDecodeError(f"corrupt JPEG: expected a marker at byte {i}, found {data[i]:02x}")
+            raise ImageDecodeError(
+                f"corrupt JPEG: expected a marker at byte {i}, found {data[i]:02x}"
+            )
         marker = data[i + 1]
         if marker == 0xFF:  # fill byte before a marker
             i += 1

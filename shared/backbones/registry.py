@@ -79,7 +79,7 @@ def load_backbone(settings: BackboneSettings) -> Backbone:
 
 
 def _head_arrays(head: nn.Module) -> tuple[np.ndarray, np.ndarray]:
-    """Classifier weight (classes x dim) and bias (classes,) as fp32 numpy, kept for ``classify``."""
+    """Classifier weight (classes x dim) and bias (classes,) in fp32, kept for ``classify``."""
     assert isinstance(head, nn.Linear)
     return (
         head.weight.detach().float().numpy().copy(),

@@ -72,7 +72,9 @@ def plantnet_state_dict(ckpt: object, path: Path) -> Mapping[str, torch.Tensor]:
     if "model" in ckpt:
         model = ckpt["model"]
         if not isinstance(model, Mapping):
-            raise WeightsError(f"{path}: ckpt['model'] is a {type(model).__name__}, not a state_dict")
+            raise WeightsError(
+                f"{path}: ckpt['model'] is a {type(model).__name__}, not a state_dict"
+            )
         return model
     top = sorted(map(str, ckpt))
     if "state_dict" in ckpt:

@@ -1,0 +1,274 @@
+"""Embedder benchmark: img/s and latency per backbone, fast paths against a naive baseline.
+
+For each backbone it measures, in one run and on the same machine:
+  * baseline: eager fp32, unfused, NCHW, batch 1, torch's default thread count;
+  * each configured fast path (engine x precision x threads) at batch 1 and over a batch sweep,
+    reporting the best batch.
+Throughput is images per second of wall time; latency is per forward call (one batch).
+GFLOP/s counts 2 FLOPs per multiply-add of every conv/linear layer in the feature path.
+
+The Pl@ntNet ResNet50 runs with random weights of the right structure, written to a
+temporary file in the release's checkpoint format and loaded through ``load_backbone``.
+
+  python bench/embedder.py                      # short: ~1-2 min on 2 cores
+  python bench/embedder.py --threads 1,2 --seconds 5 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from shared.backbones import (  # noqa: E402
+    EfficientNetLite0Settings,
+    PlantNetResNet50Settings,
+    cpu_has_bf16,
+    decode_jpeg,
+    load_backbone,
+    save_plantnet_checkpoint,
+)
+from shared.backbones.efficientnet_lite0 import EfficientNetLite0  # noqa: E402
+from shared.backbones.resnet50 import ResNet50, randomize_  # noqa: E402
+
+BASELINE = dict(engine="eager", precision="fp32", channels_last=False, fuse_bn=False, warmup=False)
+
+
+@dataclass
+class Row:
+    backbone: str
+    config: str
+    threads: int
+    batch: int
+    img_s: float
+    p50_ms: float
+    p99_ms: float
+    gflop_s: float
+    load_s: float
+    others_cores: float
+
+
+def count_macs(net: nn.Module, size: int = 224) -> int:
+    """Multiply-adds of one image through ``net.features`` (conv and linear layers)."""
+    macs = 0
+
+    def hook(m: nn.Module, inp: tuple[torch.Tensor, ...], out: torch.Tensor) -> None:
+        nonlocal macs
+        if isinstance(m, nn.Conv2d):
+            k = m.kernel_size[0] * m.kernel_size[1] * m.in_channels // m.groups
+            macs += out.numel() * k
+        elif isinstance(m, nn.Linear):
+            macs += out.numel() * m.in_features
+
+    handles = [m.register_forward_hook(hook) for m in net.modules()
+               if isinstance(m, (nn.Conv2d, nn.Linear))]
+    with torch.inference_mode():
+        net.eval().features(torch.zeros(1, 3, size, size))
+    for h in handles:
+        h.remove()
+    return macs
+
+
+class OthersCpu:
+    """CPU used by *other* processes while a measurement runs, in cores (0 = machine was ours).
+
+    The development machine has 2 cores shared with other work; a measurement with another
+    busy process on it is not comparable, and this says so per row.
+    """
+
+    def __enter__(self) -> "OthersCpu":
+        self._busy0, self._own0, self._t0 = _busy_s(), _own_cpu_s(), time.perf_counter()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        wall = time.perf_counter() - self._t0
+        others = (_busy_s() - self._busy0) - (_own_cpu_s() - self._own0)
+        self.cores = max(0.0, others / wall) if wall > 0 else 0.0
+
+
+def _busy_s() -> float:
+    try:
+        fields = [int(v) for v in Path("/proc/stat").read_text().split("\n")[0].split()[1:]]
+    except OSError:
+        return 0.0
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
+def _own_cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system
+
+
+def wait_idle(limit: float, timeout: float) -> None:
+    """Blocks until other processes use less than ``limit`` cores over 1 s (or timeout)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with OthersCpu() as probe:
+            time.sleep(1.0)
+        if probe.cores < limit:
+            return
+    print(f"  (machine still busy after {timeout:.0f} s; measuring anyway)", flush=True)
+
+
+def measure(backbone, batch: int, seconds: float) -> tuple[float, float, float]:
+    """(img/s, p50 ms, p99 ms) of ``backbone.embed`` on an N x 3 x 224 x 224 batch."""
+    x = np.random.default_rng(0).standard_normal((batch, 3, 224, 224), dtype=np.float32)
+    for _ in range(3):
+        backbone.embed(x)
+    times: list[float] = []
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds or len(times) < 5:
+        t0 = time.perf_counter()
+        backbone.embed(x)
+        times.append(time.perf_counter() - t0)
+    t = np.asarray(times)
+    p50, p99 = np.percentile(t, [50, 99]) * 1e3
+    return batch * len(t) / t.sum(), float(p50), float(p99)
+
+
+def measure_decode(seconds: float) -> dict[str, float]:
+    """Decode + preprocess of a 1280x720 camera-like JPEG, the CPU work before the network."""
+    import cv2
+    from skimage import data as skdata
+
+    from shared.backbones.preprocess import TF_LITE, preprocess_bgr
+
+    frame = cv2.resize(np.ascontiguousarray(skdata.chelsea()[:, :, ::-1]), (1280, 720))
+    jpeg = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes()
+    times = {"decode_ms": [], "preprocess_ms": []}
+    start = time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        t0 = time.perf_counter()
+        bgr = decode_jpeg(jpeg)
+        t1 = time.perf_counter()
+        preprocess_bgr(bgr, TF_LITE)
+        t2 = time.perf_counter()
+        times["decode_ms"].append((t1 - t0) * 1e3)
+        times["preprocess_ms"].append((t2 - t1) * 1e3)
+    return {k: float(np.median(v)) for k, v in times.items()} | {"jpeg_bytes": len(jpeg)}
+
+
+def run(args: argparse.Namespace) -> list[Row]:
+    with tempfile.TemporaryDirectory(prefix="bench-embedder-") as tmp:
+        return _run(args, Path(tmp) / "resnet50_weights_best_acc.tar")
+
+
+def _run(args: argparse.Namespace, plantnet: Path) -> list[Row]:
+    default_threads = torch.get_num_threads()
+    save_plantnet_checkpoint(randomize_(ResNet50(), seed=0).state_dict(), plantnet)
+    backbones = {
+        "efficientnet-lite0": (lambda **kw: EfficientNetLite0Settings(**kw), EfficientNetLite0()),
+        "plantnet-resnet50": (
+            lambda **kw: PlantNetResNet50Settings(weights=plantnet, **kw), ResNet50()),
+    }
+    precisions = [p for p in args.precision.split(",") if p != "bf16" or cpu_has_bf16()]
+    threads = [default_threads if t == "default" else int(t) for t in args.threads.split(",")]
+    rows: list[Row] = []
+    for name in args.backbones.split(","):
+        make, arch = backbones[name]
+        gmacs = count_macs(arch) / 1e9
+
+        def record(config: str, n_threads: int, settings, batches: list[int]) -> None:
+            torch.set_num_threads(n_threads)
+            t0 = time.perf_counter()
+            backbone = load_backbone(settings)
+            load_s = time.perf_counter() - t0
+            for b in batches:
+                if args.wait_idle:
+                    wait_idle(0.15, args.wait_idle)
+                with OthersCpu() as others:
+                    img_s, p50, p99 = measure(backbone, b, args.seconds)
+                rows.append(Row(name, config, n_threads, b, img_s, p50, p99,
+                                img_s * 2 * gmacs, load_s, others.cores))
+                print(f"  {name:18s} {config:16s} threads={n_threads} batch={b:<3d} "
+                      f"{img_s:7.1f} img/s  p50 {p50:7.2f} ms  p99 {p99:7.2f} ms  "
+                      f"(others used {others.cores:.2f} cores)", flush=True)
+
+        print(f"{name}: {gmacs:.3f} GMAC per image", flush=True)
+        record("baseline", default_threads, make(**BASELINE), [1])
+        for engine in args.engine.split(","):
+            for precision in precisions:
+                for n in threads:
+                    settings = make(engine=engine, precision=precision,
+                                    max_batch=max(args.batches), threads=n)
+                    record(f"{engine}-{precision}", n, settings, args.batches)
+    torch.set_num_threads(default_threads)
+    return rows
+
+
+def summarise(rows: list[Row]) -> str:
+    """Markdown: per backbone and config, batch 1 and best batch against the baseline."""
+    lines = ["| backbone | config | threads | b1 img/s | b1 p50 ms | b1 p99 ms | best batch | "
+             "img/s | p50 ms | p99 ms | GFLOP/s | × baseline (b1 / best) | others' cores |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name in dict.fromkeys(r.backbone for r in rows):
+        base = next(r for r in rows if r.backbone == name and r.config == "baseline")
+        groups = dict.fromkeys((r.config, r.threads) for r in rows if r.backbone == name)
+        for config, threads in groups:
+            g = [r for r in rows
+                 if r.backbone == name and (r.config, r.threads) == (config, threads)]
+            one = next(r for r in g if r.batch == 1)
+            best = max(g, key=lambda r: r.img_s)
+            lines.append(
+                f"| {name} | {config} | {threads} | {one.img_s:.1f} | {one.p50_ms:.2f} | "
+                f"{one.p99_ms:.2f} | {best.batch} | {best.img_s:.1f} | {best.p50_ms:.1f} | "
+                f"{best.p99_ms:.1f} | {best.gflop_s:.1f} | {one.img_s / base.img_s:.2f} / "
+                f"{best.img_s / base.img_s:.2f} | {max(r.others_cores for r in g):.2f} |"
+            )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter,
+                                     epilog=__doc__.split("\n", 1)[1])
+    parser.add_argument("--backbones", default="efficientnet-lite0,plantnet-resnet50")
+    parser.add_argument("--engine", default="jit", help="comma list of eager,jit")
+    parser.add_argument("--precision", default="fp32,bf16",
+                        help="comma list; bf16 is skipped on CPUs without native bf16")
+    parser.add_argument("--threads", default="default",
+                        help="comma list of intra-op thread counts ('default' = torch's)")
+    parser.add_argument("--batches", default="1,4,8,16",
+                        type=lambda s: sorted({int(b) for b in s.split(",")} | {1}))
+    parser.add_argument("--seconds", type=float, default=2.0, help="per measurement")
+    parser.add_argument("--json", type=Path, help="also write every row here")
+    parser.add_argument("--wait-idle", type=float, default=0.0, metavar="S",
+                        help="before each measurement wait up to S seconds for other processes "
+                        "to go idle (shared machines)")
+    args = parser.parse_args(argv)
+    warnings.filterwarnings("ignore", category=DeprecationWarning)
+
+    print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, torch "
+          f"{torch.__version__}, default threads {torch.get_num_threads()}, native bf16: "
+          f"{cpu_has_bf16()}, OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY', '(unset)')}",
+          flush=True)
+    decode = measure_decode(min(args.seconds, 1.0))
+    print(f"decode 1280x720 JPEG ({decode['jpeg_bytes']} B): {decode['decode_ms']:.2f} ms, "
+          f"preprocess: {decode['preprocess_ms']:.2f} ms", flush=True)
+    rows = run(args)
+    print()
+    print(summarise(rows))
+    print("\nothers' cores: CPU other processes used during the measurement; above ~0.1 the "
+          "row is pessimistic (intra-op threads wait on a shared core)")
+    if args.json:
+        args.json.write_text(json.dumps({"decode": decode, "rows": [asdict(r) for r in rows]},
+                                        indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
