@@ -60,19 +60,32 @@ def robot(tmp_path):
     )
     session = open_session(BusSettings(connect=[endpoint], open_timeout_s=60))
     env = {**os.environ, "BIOMOW_RUN": str(run_dir), "BIOMOW_PYTHON": sys.executable, "BIOMOW_ROOT": str(REPO), "BIOMOW_CONFIGS": str(configs)}
+    children: list[int] = []
     try:
-        yield session, env, relay_log
+        yield session, env, relay_log, children
     finally:
         session.close()
         up.send_signal(signal.SIGTERM)
         try:
-            up.wait(30)
+            up.wait(60)
         except subprocess.TimeoutExpired:
             up.kill()
+            subprocess.run(["pkill", "-f", str(configs)], check=False)
+            raise
+    leftovers = [pid for pid in children if _running(pid)]
+    assert not leftovers, f"SIGTERM to biomow up left programs running: {leftovers}"
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/status").exists() and "zombie" not in Path(f"/proc/{pid}/status").read_text()
 
 
 def test_sigkill_each_service_under_supervision(robot):
-    session, env, relay_log = robot
+    session, env, relay_log, children = robot
     decisions = Collector(session, KEYS.decision, Decision)
     states = Collector(session, KEYS.blade_state, BladeState)
     decisions.wait_where(lambda d: d.stage == "mow", timeout=120)
@@ -88,6 +101,7 @@ def test_sigkill_each_service_under_supervision(robot):
         resumed = decisions.wait_where(lambda d: d.stage == "mow" and d.frame.capture_ns > killed_ns, timeout=90)
         assert resumed.tau is not None  # the restarted density kept its calibrated bank: no new patrol
 
+    children += [supervisor_pid(env, p) for p in ("router", "density", "embedder", "camera", "recorder")]
     pid = supervisor_pid(env, "actuator")
     os.kill(pid, signal.SIGKILL)
     killed_ns, killed_mono = time.time_ns(), time.monotonic_ns()
@@ -97,3 +111,4 @@ def test_sigkill_each_service_under_supervision(robot):
     switches = [line.split() for line in relay_log.read_text().splitlines()]
     after = [state for t, state in switches if int(t) > killed_mono]
     assert after and after[0] == "off"  # the new actuator drove the relay off before anything else
+    children.append(supervisor_pid(env, "actuator"))

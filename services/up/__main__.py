@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -69,11 +70,14 @@ def cli(argv=None) -> int:
     env = environment(run_dir, args.configs.resolve(), args.endpoint, args.robot_id)
     print(f"biomow up: {', '.join(SERVICES)} under supervisord; logs in {run_dir}; Ctrl-C stops all")
     proc = subprocess.Popen([supervisord, "-n", "-c", str(REPO / "deploy" / "supervisord.conf")], env=env)
-    try:
-        return proc.wait()
-    except KeyboardInterrupt:
-        proc.terminate()
-        return proc.wait()
+
+    def forward(signum: int, _frame: object) -> None:
+        # supervisord stops every program (SIGTERM, then SIGKILL after stopwaitsecs) and exits.
+        proc.send_signal(signal.SIGTERM)
+
+    signal.signal(signal.SIGTERM, forward)
+    signal.signal(signal.SIGINT, forward)
+    return proc.wait()
 
 
 if __name__ == "__main__":
