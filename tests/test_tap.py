@@ -11,7 +11,7 @@ from services.tap.__main__ import describe, main, parse_args
 from services.tap.rates import RateTable
 from shared.codec import encode
 from shared.messages import Frame
-from tests.harness import REPO, ServiceThread, wait_matched
+from tests.harness import REPO, wait_matched
 
 FRAME = Frame(robot_id="mower", camera_id="c", seq=3, capture_ns=1, capture_mono_ns=1, width=4, height=2, data=b"abc")
 

@@ -26,7 +26,7 @@ from shared.codec import DecodeError, decode, encode
 from shared.entrypoint import exit_now, install_stop_signals
 from shared.keys import Keys
 from shared.logs import setup_logging
-from shared.messages import Command, Decision, Heartbeat, Stats
+from shared.messages import Command, Decision, Heartbeat
 
 
 def parse_args(argv=None) -> argparse.Namespace:
