@@ -24,7 +24,8 @@ from shared.config import ConfigError, load_settings, set_overrides
 from shared.density import BankTooSmall
 from shared.entrypoint import exit_now
 from shared.logs import setup_logging
-from shared.offline import DEFAULT_CACHE, VIDEO_SUFFIXES, DatasetError, EmbeddedSet, count_frames, embed_inputs
+from services.embed.options import add_embedding_options
+from shared.offline import VIDEO_SUFFIXES, DatasetError, EmbeddedSet, count_frames, embed_inputs
 
 
 @dataclass
@@ -48,12 +49,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("inputs", nargs="+", type=Path, help="image folders or video files, one dataset each")
     parser.add_argument("--out", type=Path, required=True, help="folder for analysis.csv/.md, embedding-map.png, densities.png")
     parser.add_argument("--k", type=int, default=10, help="neighbours for the kNN density (default 10; the paper used 10 and 50)")
-    parser.add_argument("--config", type=Path, help="embedder settings file (its [backbone] section); default EfficientNet-Lite0")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="embedder override, e.g. --set backbone.type=plantnet-resnet50")
     parser.add_argument("--scores", type=Path, help="CSV with columns dataset,score (expert score 1–5) → Spearman correlation with σ_D")
-    parser.add_argument("--interval", type=float, default=1.0, help="seconds between sampled video frames (default 1)")
-    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help=f"embedding cache folder (default {DEFAULT_CACHE})")
-    parser.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+    add_embedding_options(parser)
     return parser.parse_args(argv)
 
 

@@ -13,7 +13,8 @@ from shared.backbones import load_backbone
 from shared.config import ConfigError, load_settings, set_overrides
 from shared.entrypoint import exit_now
 from shared.logs import setup_logging
-from shared.offline import DEFAULT_CACHE, DatasetError, count_frames, embed_inputs
+from services.embed.options import add_embedding_options
+from shared.offline import DatasetError, count_frames, embed_inputs
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -25,11 +26,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     parser.add_argument("inputs", nargs="+", type=Path, help="image folders or video files")
     parser.add_argument("--out", type=Path, required=True, help="output .npz (vectors, items, datasets, backbone, weights_hash)")
-    parser.add_argument("--config", type=Path, help="embedder settings file (backbone section)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="e.g. --set backbone.type=plantnet-resnet50")
-    parser.add_argument("--interval", type=float, default=1.0, help="seconds between sampled video frames (default 1)")
-    parser.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help=f"cache folder (default {DEFAULT_CACHE})")
-    parser.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+    add_embedding_options(parser)
     return parser.parse_args(argv)
 
 
