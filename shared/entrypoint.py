@@ -20,7 +20,7 @@ from typing import TypeVar
 from pydantic import BaseModel
 
 from shared.bus import BusError
-from shared.config import ConfigError, load_settings, set_overrides
+from shared.config import ConfigError, deep_merge, load_settings, set_overrides
 from shared.logs import setup_logging
 
 S = TypeVar("S", bound=BaseModel)
@@ -70,14 +70,22 @@ def run_service(
     settings_model: type[S],
     main: Callable[[S, threading.Event], object],
     argv: Sequence[str] | None = None,
+    options: Callable[[argparse.ArgumentParser], None] | None = None,
+    option_overrides: Callable[[argparse.Namespace], dict] | None = None,
 ) -> int:
-    """Parse, validate, run ``main`` until a signal; returns the process exit code."""
+    """Parse, validate, run ``main`` until a signal; returns the process exit code.
+
+    Args:
+        options: adds service-specific flags to the parser.
+        option_overrides: turns those flags into settings overrides (applied before ``--set``).
+    """
     parser = service_parser(name, description)
+    if options is not None:
+        options(parser)
     args = parser.parse_args(argv)
     try:
-        settings = load_settings(
-            settings_model, args.config, env_prefix=f"BIOMOW_{name.upper()}", overrides=set_overrides(args.set)
-        )
+        overrides = deep_merge(option_overrides(args) if option_overrides else {}, set_overrides(args.set))
+        settings = load_settings(settings_model, args.config, env_prefix=f"BIOMOW_{name.upper()}", overrides=overrides)
     except ConfigError as exc:
         print(f"biomow {name}: {exc}", file=sys.stderr)
         return 2

@@ -58,3 +58,17 @@ def test_router_refuses_a_taken_endpoint(router):
         [sys.executable, "-m", "services.router", "--listen", router.endpoint], cwd=REPO, capture_output=True, text=True, timeout=60
     )
     assert out.returncode == 1 and "taken" in out.stderr
+
+
+def test_router_with_only_a_listen_endpoint_joins_no_other_router():
+    import json
+
+    from services.router.__main__ import RouterSettings, router_bus
+    from shared.config import load_settings
+
+    alone = router_bus(load_settings(RouterSettings, overrides={"bus": {"listen": ["tcp/127.0.0.1:17999"]}})).to_zenoh()
+    assert json.loads(alone.get_json("mode")) == "router"
+    assert json.loads(alone.get_json("connect/endpoints")) == []
+    fleet = {"bus": {"listen": ["tcp/127.0.0.1:17999"], "connect": ["tcp/127.0.0.1:18000"]}}
+    joined = router_bus(load_settings(RouterSettings, overrides=fleet)).to_zenoh()
+    assert json.loads(joined.get_json("connect/endpoints")) == ["tcp/127.0.0.1:18000"]
