@@ -16,6 +16,7 @@ import threading
 import time
 from pathlib import Path
 
+import zenoh
 from tqdm import tqdm
 
 from services.camera.settings import CameraSettings
@@ -193,19 +194,27 @@ def cli(argv=None) -> int:
 
 
 def _wait_alive(session, keys: Keys, services, stop, group, args) -> bool:
-    import zenoh
-
+    """Until every service's liveliness token is up (its subscriptions are wired), or a failure."""
     alive: set[str] = set()
-    subs = [session.liveliness().declare_subscriber(keys.alive(s), (lambda s: lambda sample: alive.add(s) if sample.kind == zenoh.SampleKind.PUT else None)(s), history=True)
-            for s in services]
+
+    def watcher(service: str):
+        def on_token(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                alive.add(service)
+
+        return on_token
+
+    subs = [session.liveliness().declare_subscriber(keys.alive(s), watcher(s), history=True) for s in services]
     deadline = time.monotonic() + 120
-    while not stop.is_set() and time.monotonic() < deadline and set(services) - alive:
-        if group.exited():
-            print(f"biomow demo: a service failed to start: {group.exited()} (logs in {args.out / 'logs'})", file=sys.stderr)
-            return False
-        stop.wait(0.1)
-    for sub in subs:
-        sub.undeclare()
+    try:
+        while not stop.is_set() and time.monotonic() < deadline and set(services) - alive:
+            if group.exited():
+                print(f"biomow demo: a service failed to start: {group.exited()} (logs in {args.out / 'logs'})", file=sys.stderr)
+                return False
+            stop.wait(0.1)
+    finally:
+        for sub in subs:
+            sub.undeclare()
     if set(services) - alive:
         print(f"biomow demo: {sorted(set(services) - alive)} did not come up (logs in {args.out / 'logs'})", file=sys.stderr)
         return False
