@@ -52,6 +52,11 @@ class Keys:
         return f"{self.root}/density/decision"
 
     @property
+    def pose(self) -> str:
+        """Robot poses, from whatever localises it (the sim camera source, a localiser)."""
+        return f"{self.root}/localisation/pose"
+
+    @property
     def blade_state(self) -> str:
         return f"{self.root}/blade/state"
 

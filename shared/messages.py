@@ -170,6 +170,34 @@ class Heartbeat(Message):
     latency_ms: dict[str, float] = Field(default_factory=dict, description="p50/p90/p99 of work latency")
 
 
+#: how far from the lawn's origin a pose may lie; beyond it a pose is a fault, not a place (metres).
+POSE_LIMIT_M = 100_000.0
+
+#: where a pose comes from: the simulator's truth, wheel odometry, a localiser (RTK, SLAM), a recording.
+PoseSource = Literal["truth", "odometry", "localisation", "recording"]
+
+
+class Pose(Message):
+    """Where the robot is, in the lawn's frame (ARCHITECTURE §3, optional).
+
+    x, y in metres and heading in radians (0 = +x, counter-clockwise), at ``time_ns`` /
+    ``mono_ns`` — the clocks a Frame's capture times use, so the density service joins a frame to
+    the pose of its capture time. Published by whatever localises the robot (the sim camera source
+    publishes its true pose, or drifting odometry); nothing downstream needs it to work.
+    """
+
+    SCHEMA: ClassVar[str] = "biomow.Pose"
+    VERSION: ClassVar[int] = 1
+    robot_id: str = Field(pattern=IDENT)
+    seq: int = Field(ge=0)
+    time_ns: int = Field(ge=0, description="wall clock (time.time_ns) of the pose, for records")
+    mono_ns: int = Field(ge=0, description="CLOCK_MONOTONIC of the pose, joined with frames' capture_mono_ns")
+    x: float = Field(ge=-POSE_LIMIT_M, le=POSE_LIMIT_M, allow_inf_nan=False, description="metres, lawn frame")
+    y: float = Field(ge=-POSE_LIMIT_M, le=POSE_LIMIT_M, allow_inf_nan=False, description="metres, lawn frame")
+    heading: float = Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False, description="radians, 0 = +x, CCW")
+    source: PoseSource = "truth"
+
+
 class Detail(BaseModel):
     """Base of a typed stats detail: frozen, strict about unknown fields.
 
@@ -287,4 +315,6 @@ class Reply(Message):
     detail: DensityStats | None = None
 
 
-ALL_MESSAGES: tuple[type[Message], ...] = (Frame, Embedding, Decision, BladeState, Heartbeat, Stats, Command, Reply)
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    Frame, Embedding, Decision, BladeState, Pose, Heartbeat, Stats, Command, Reply,
+)

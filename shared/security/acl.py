@@ -8,9 +8,10 @@ what this module leaves out is refused. Per robot ``R`` (keys ``biomow/R/...``):
 ========== ===================================================================================
 role       may
 ========== ===================================================================================
-camera     put ``camera/frame``; subscribe ``blade/state`` (the sim's closed loop)
+camera     put ``camera/frame`` and ``localisation/pose`` (the sim source's pose); subscribe ``blade/state``
 embedder   subscribe ``camera/frame``; put ``embedder/embedding``
-density    subscribe ``embedder/embedding``; put ``density/decision``; serve ``density/control``
+localiser  put ``localisation/pose`` (a robot's own localisation, e.g. RTK or odometry)
+density    subscribe ``embedder/embedding`` and ``localisation/pose``; put ``density/decision``; serve ``density/control``
 actuator   subscribe ``density/decision`` and every heartbeat; watch liveliness; put ``blade/state``
 recorder   subscribe ``biomow/R/**``
 operator   subscribe, watch liveliness and query everything under ``biomow/R/`` (control included)
@@ -76,11 +77,14 @@ def _own(service: str) -> list[Grant]:
 
 
 ROLE_GRANTS: dict[str, list[Grant]] = {
-    "camera": [*_own("camera"), Grant("publish", ("camera/frame",)), Grant("subscribe", ("blade/state",))],
+    "camera": [
+        *_own("camera"), Grant("publish", ("camera/frame", "localisation/pose")), Grant("subscribe", ("blade/state",)),
+    ],
+    "localiser": [Grant("publish", ("localisation/pose",))],
     "embedder": [*_own("embedder"), Grant("subscribe", ("camera/frame",)), Grant("publish", ("embedder/embedding",))],
     "density": [
         *_own("density"),
-        Grant("subscribe", ("embedder/embedding",)),
+        Grant("subscribe", ("embedder/embedding", "localisation/pose")),
         Grant("publish", ("density/decision",)),
         Grant("serve", ("density/control",)),
     ],

@@ -31,7 +31,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from shared.keys import SERVICES, check_ident
 
 #: roles an identity can have; the pipeline services plus the people and routers around them.
-ROLES = (*SERVICES, "router", "operator", "observer")
+ROLES = (*SERVICES, "router", "operator", "observer", "localiser")
 #: an identity name is a common name: ident chunks joined by dots (``mower.density``).
 NAME = re.compile(r"^[A-Za-z0-9_\-]{1,64}(\.[A-Za-z0-9_\-]{1,64}){0,3}$")
 ALL_ROBOTS = "*"
