@@ -62,7 +62,8 @@ def test_evaluate_spares_the_flowery_frames(lawn_folders, tmp_path):
     assert run.returncode == 0, run.stderr
     assert "60 frames" in run.stdout and "spare" in run.stdout
     rows = list(csv.DictReader(out.open()))
-    assert len(rows) == 60 and set(rows[0]) == {"path", "density", "tau", "action"}
+    assert len(rows) == 60 and set(rows[0]) == {"path", "density", "tau", "action", "mode"}
+    assert {r["mode"] for r in rows} == {"frozen"} and "mode=frozen" in run.stdout
     share = lambda r: int(r["path"].rsplit("_", 1)[1][:3])  # noqa: E731
     spared = [share(r) for r in rows if r["action"] == "spare"]
     mown = [share(r) for r in rows if r["action"] == "mow"]

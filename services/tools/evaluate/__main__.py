@@ -1,10 +1,18 @@
-"""``biomow evaluate --patrol DIR --frames DIR --out FILE.csv``: the offline twin of the density service.
+"""``biomow evaluate --patrol DIR --frames DIR --out FILE.csv [--sequential]``: mow or spare, offline.
 
-The same backbone, density core and settings as the live pipeline: the patrol folder becomes the
-memory bank, τ is calibrated by the configured rule, and each frame (in name order) is decided
-and fed to the bank's update policy exactly as the service would. Writes one CSV row per frame
-(path, density, tau, action), a contact sheet PNG of mown vs spared frames beside the CSV, and
-prints a summary line.
+The same backbone, density settings and bank as the live pipeline: the patrol folder becomes the
+memory bank and τ is calibrated on it by the configured rule. Then every frame of ``--frames`` is
+decided in one of two modes (``modes``):
+
+* ``frozen`` (default): against the patrol bank and τ as calibrated, never updated by the frames —
+  the paper's real-lawn evaluation, which processed each frame independently. Frame order does not
+  matter.
+* ``sequential`` (``--sequential``): frame by frame in name order, each fed to the bank's update
+  policy (``density.update``) as the density service would. Until this option existed this was
+  the only behaviour.
+
+Writes one CSV row per frame (path, density, tau, action, mode), a contact sheet PNG of mown vs
+spared frames beside the CSV (its panels name the mode), and prints a summary line naming the mode.
 """
 
 from __future__ import annotations
@@ -17,25 +25,40 @@ from pathlib import Path
 from tqdm import tqdm
 
 from services.tools.evaluate.contact_sheet import contact_sheet
+from services.tools.evaluate.modes import Mode, decide_frames
 from shared.backbones.settings import BackboneSection
 from shared.density.settings import DensitySection
 from shared.backbones import load_backbone
 from shared.config import ConfigError, load_settings, set_overrides
-from shared.density import BankTooSmall, MemoryBank, limit_threads
+from shared.density import BankTooSmall, DensityError, MemoryBank, limit_threads
 from shared.entrypoint import exit_now
 from shared.logs import setup_logging
 from shared.offline import DEFAULT_CACHE, DatasetError, count_frames, embed_inputs
+
+COLUMNS = ["path", "density", "tau", "action", "mode"]
 
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="biomow evaluate",
         description="Run the density service's patrol → mow decisions offline over image folders: "
-        "--patrol builds the bank, every image of --frames gets mow or spare.",
+        "--patrol builds the bank and calibrates τ, every image of --frames gets mow or spare. "
+        "By default (mode 'frozen') every frame is decided against the frozen patrol bank, as the "
+        "paper's evaluation processed each frame independently: no frame updates the bank or τ, "
+        "and frame order does not matter. --sequential (mode 'sequential') instead decides the "
+        "frames one by one in name order and feeds each to the bank's update policy "
+        "(density.update), exactly as the density service does on the robot; that was the only "
+        "behaviour before. The summary line, the CSV's mode column and the contact sheet say "
+        "which mode ran.",
     )
     parser.add_argument("--patrol", type=Path, required=True, help="folder of patrol images (the lawn's memory bank)")
-    parser.add_argument("--frames", type=Path, required=True, help="folder of images to decide, in name order")
+    parser.add_argument("--frames", type=Path, required=True, help="folder of images to decide (name order matters only with --sequential)")
     parser.add_argument("--out", type=Path, required=True, help="CSV to write; the contact sheet goes to the same name .png")
+    parser.add_argument(
+        "--sequential", action="store_true",
+        help="decide frames in name order and update the bank after each by density.update, as the "
+        "density service does (default: frozen patrol bank, no updates)",
+    )
     parser.add_argument("--config", type=Path, help="density service settings file (its [density] section is used)")
     parser.add_argument("--embedder-config", type=Path, help="embedder settings file (its [backbone] section); default EfficientNet-Lite0")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="density service override, e.g. --set density.k=50")
@@ -45,6 +68,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def cli(argv=None) -> int:
     args = parse_args(argv)
+    mode: Mode = "sequential" if args.sequential else "frozen"
     setup_logging("WARNING")
     try:
         settings = load_settings(DensitySection, args.config, overrides=set_overrides(args.set))
@@ -62,26 +86,25 @@ def cli(argv=None) -> int:
         bank.add(patrol.vectors)
         tau = bank.calibrate()
         sigma = bank.sigma_d()
-    except (ConfigError, DatasetError, BankTooSmall, ValueError, OSError) as exc:
+        decisions = decide_frames(bank, frames.vectors, mode)
+    except (ConfigError, DatasetError, BankTooSmall, DensityError, ValueError, OSError) as exc:
         print(f"biomow evaluate: {exc}", file=sys.stderr)
         return 2
-    rows = []
-    for name, vector in zip(frames.items, frames.vectors):
-        density, t, action = bank.step(vector)
-        rows.append((str(args.frames / name), density, t, action))
+    rows = [(str(args.frames / name), d.density, d.tau, d.action) for name, d in zip(frames.items, decisions)]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     with args.out.open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["path", "density", "tau", "action"])
-        writer.writerows((p, f"{d:.6g}", f"{t:.6g}", a) for p, d, t, a in rows)
+        writer.writerow(COLUMNS)
+        writer.writerows((p, f"{d:.6g}", f"{t:.6g}", a, mode) for p, d, t, a in rows)
     mown = [Path(p) for p, _, _, a in rows if a == "mow"]
     spared = [Path(p) for p, _, _, a in rows if a == "spare"]
-    sheet = contact_sheet(mown, spared, args.out.with_suffix(".png"))
+    sheet = contact_sheet(mown, spared, args.out.with_suffix(".png"), note=mode)
     d = settings.density
+    bank_use = f"bank updated by {d.update} after each frame" if mode == "sequential" else "bank frozen after patrol"
     print(
-        f"biomow evaluate: {len(rows)} frames: {len(mown)} mow, {len(spared)} spare "
+        f"biomow evaluate: mode={mode}: {len(rows)} frames: {len(mown)} mow, {len(spared)} spare "
         f"({100 * len(spared) / max(1, len(rows)):.1f} % spared); patrol {len(patrol.items)} images, σ_D={sigma:.4g}, "
-        f"τ={tau:.4g} ({d.tau.rule}, k={d.k}, {d.metric}, {d.update}); {args.out}, {sheet}"
+        f"τ={tau:.4g} ({d.tau.rule}, k={d.k}, {d.metric}; {bank_use}); {args.out}, {sheet}"
     )
     return 0
 

@@ -24,8 +24,14 @@ def _panel(title: str, images: list[np.ndarray], columns: int, colour: tuple[int
     return panel
 
 
-def contact_sheet(mown: list[Path], spared: list[Path], out: Path, per_panel: int = 24, columns: int = 4) -> Path:
-    """Write a PNG with up to ``per_panel`` thumbnails of each class (evenly sampled)."""
+def contact_sheet(
+    mown: list[Path], spared: list[Path], out: Path, per_panel: int = 24, columns: int = 4, note: str = ""
+) -> Path:
+    """Write a PNG with up to ``per_panel`` thumbnails of each class (evenly sampled).
+
+    ``note`` (e.g. the evaluation mode) goes into both panel titles, so the image says how its
+    decisions were made.
+    """
 
     def sample(paths: list[Path]) -> list[np.ndarray]:
         if len(paths) > per_panel:
@@ -33,8 +39,9 @@ def contact_sheet(mown: list[Path], spared: list[Path], out: Path, per_panel: in
         images = [cv2.imread(str(p), cv2.IMREAD_COLOR) for p in paths]
         return [im for im in images if im is not None]
 
-    left = _panel(f"MOW ({len(mown)})", sample(mown), columns, (60, 140, 60))
-    right = _panel(f"SPARE ({len(spared)})", sample(spared), columns, (40, 90, 200))
+    tail = f", {note}" if note else ""
+    left = _panel(f"MOW ({len(mown)}{tail})", sample(mown), columns, (60, 140, 60))
+    right = _panel(f"SPARE ({len(spared)}{tail})", sample(spared), columns, (40, 90, 200))
     height = max(left.shape[0], right.shape[0])
     pad = lambda p: np.vstack([p, np.full((height - p.shape[0], p.shape[1], 3), 255, np.uint8)])  # noqa: E731
     sheet = np.hstack([pad(left), np.full((height, 12, 3), 255, np.uint8), pad(right)])

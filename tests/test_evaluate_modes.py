@@ -1,0 +1,181 @@
+"""``biomow evaluate``'s two modes: the frozen patrol bank (default) and ``--sequential``.
+
+The dandelion effect of issue #13: a rare patch seen again and again is spared every time against
+the frozen patrol bank, but under the service's ``replace-oldest`` update its own earlier views
+fill the bank, it comes to look common and is mown. Arrays for the rule, real embeddings of
+simulated lawn views for the command.
+"""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from services.tools.evaluate.__main__ import parse_args
+from services.tools.evaluate.modes import decide_frames
+from shared.density import DensitySettings, MemoryBank, NotCalibrated
+from shared.lawn import Lawn, LawnSettings, PlantSettings, Robot, RobotSettings, ViewSettings, render_view, view_truth
+from tests.harness import REPO
+
+DIM = 16
+COPIES = 15
+
+
+def patrol_bank(update: str = "replace-oldest", seed: int = 0) -> MemoryBank:
+    """A calibrated bank of 60 'grass' points around the origin (k = 10, τ = patrol mean)."""
+    bank = MemoryBank(DIM, DensitySettings(update=update))
+    bank.add(np.random.default_rng(seed).normal(size=(60, DIM)).astype(np.float32))
+    bank.calibrate()
+    return bank
+
+
+def rare_point() -> np.ndarray:
+    """A 'dandelion': far from every grass point."""
+    f = np.zeros(DIM, np.float32)
+    f[0] = 12.0
+    return f
+
+
+# ------------------------------------------------------------------ the rule, on arrays
+
+
+def test_frozen_spares_every_copy_of_a_rare_patch():
+    bank = patrol_bank()
+    decisions = decide_frames(bank, np.tile(rare_point(), (COPIES, 1)), "frozen")
+    assert [d.action for d in decisions] == ["spare"] * COPIES
+    assert len({d.density for d in decisions}) == 1  # each copy sees the same patrol bank
+
+
+def test_sequential_replace_oldest_learns_to_mow_a_rare_patch():
+    bank = patrol_bank("replace-oldest")
+    decisions = decide_frames(bank, np.tile(rare_point(), (COPIES, 1)), "sequential")
+    actions = [d.action for d in decisions]
+    assert actions[0] == "spare"
+    assert actions[-5:] == ["mow"] * 5  # k = 10 copies in the bank: ρ = k / ε
+    assert [d.density for d in decisions] == sorted(d.density for d in decisions)
+
+
+def test_sequential_with_update_none_is_frozen():
+    frames = np.vstack([np.tile(rare_point(), (COPIES, 1)), np.random.default_rng(5).normal(size=(20, DIM))])
+    frozen = decide_frames(patrol_bank("none"), frames, "frozen")
+    sequential = decide_frames(patrol_bank("none"), frames, "sequential")
+    assert [d.action for d in frozen] == [d.action for d in sequential]
+    np.testing.assert_allclose([d.density for d in frozen], [d.density for d in sequential], rtol=1e-12)
+
+
+def test_frozen_never_changes_the_bank_and_matches_decide():
+    bank = patrol_bank()
+    before_vectors, before_ids = bank.vectors.copy(), bank.ids.copy()
+    frames = np.vstack([np.tile(rare_point(), (COPIES, 1)), np.random.default_rng(1).normal(size=(30, DIM))])
+    decisions = decide_frames(bank, frames, "frozen")
+    np.testing.assert_array_equal(bank.vectors, before_vectors)
+    np.testing.assert_array_equal(bank.ids, before_ids)
+    one_by_one = [bank.decide(f) for f in frames]
+    assert [d.action for d in decisions] == [d.action for d in one_by_one]
+    np.testing.assert_allclose([d.density for d in decisions], [d.density for d in one_by_one], rtol=1e-12)
+    assert {d.tau for d in decisions} == {bank.tau}
+
+
+def test_frozen_is_invariant_to_frame_order_sequential_is_not():
+    rng = np.random.default_rng(2)
+    near_rare = rare_point() + rng.normal(scale=0.05, size=DIM).astype(np.float32)
+    frames = np.vstack([np.tile(rare_point(), (12, 1)), near_rare, rng.normal(size=(20, DIM))]).astype(np.float32)
+    order = rng.permutation(len(frames))
+    order = np.concatenate([[12], order[order != 12]])  # the near-rare frame first, then shuffled
+    frozen = decide_frames(patrol_bank(), frames, "frozen")
+    shuffled = decide_frames(patrol_bank(), frames[order], "frozen")
+    assert [frozen[i].action for i in order] == [d.action for d in shuffled]
+    np.testing.assert_allclose([frozen[i].density for i in order], [d.density for d in shuffled], rtol=1e-12)
+    # The same frames in sequence: the near-rare frame is spared when seen first, mown after 12 copies.
+    assert decide_frames(patrol_bank(), frames, "sequential")[12].action == "mow"
+    assert decide_frames(patrol_bank(), frames[order], "sequential")[0].action == "spare"
+
+
+def test_uncalibrated_bank_and_unknown_mode_are_refused():
+    bank = MemoryBank(DIM, DensitySettings())
+    bank.add(np.random.default_rng(0).normal(size=(20, DIM)).astype(np.float32))
+    with pytest.raises(NotCalibrated, match="calibrate"):
+        decide_frames(bank, np.zeros((1, DIM), np.float32), "frozen")
+    with pytest.raises(ValueError, match="frozen, sequential"):
+        decide_frames(patrol_bank(), np.zeros((1, DIM), np.float32), "evolving")  # type: ignore[arg-type]
+
+
+# ------------------------------------------------------------------ the command, on real embeddings
+
+
+@pytest.fixture(scope="module")
+def views(tmp_path_factory):
+    """patrol/ (a grass-only lawn), rare/ (15 copies of one flowery view), drive/ and the same
+    drive frames under reversed names in drive-reversed/ (the name after '_' identifies a frame).
+    """
+    root = tmp_path_factory.mktemp("views")
+    for name in ("patrol", "rare", "drive", "drive-reversed"):
+        (root / name).mkdir()
+    grass = Lawn.generate(LawnSettings(seed=2, resolution=200, plants=PlantSettings(cover=0.0)))
+    robot = Robot(RobotSettings(seed=2), grass.width_m, grass.height_m)
+    for i in range(60):
+        cv2.imwrite(str(root / "patrol" / f"{i:03d}.jpg"), render_view(grass, robot.step(0.5)))
+    meadow = Lawn.generate(LawnSettings(seed=3, resolution=200, plants=PlantSettings(cover=0.5)))
+    robot = Robot(RobotSettings(seed=3), meadow.width_m, meadow.height_m)
+    flowery = max((robot.step(0.5) for _ in range(40)), key=lambda p: view_truth(meadow, p, ViewSettings()))
+    rare = render_view(meadow, flowery)
+    for i in range(COPIES):
+        cv2.imwrite(str(root / "rare" / f"{i:03d}.jpg"), rare)
+    mixed = Lawn.generate(LawnSettings(seed=4, resolution=200))
+    robot = Robot(RobotSettings(seed=4), mixed.width_m, mixed.height_m)
+    drive = [render_view(mixed, robot.step(0.5)) for _ in range(20)] + [rare] * 3
+    for i, image in enumerate(drive):
+        cv2.imwrite(str(root / "drive" / f"{i:03d}_{i:03d}.jpg"), image)
+        cv2.imwrite(str(root / "drive-reversed" / f"{len(drive) - i:03d}_{i:03d}.jpg"), image)
+    return root
+
+
+def evaluate(views, frames: str, out, *extra: str) -> tuple[subprocess.CompletedProcess, list[dict[str, str]]]:
+    run = subprocess.run(
+        [sys.executable, "-m", "services.cli", "evaluate", "--patrol", str(views / "patrol"),
+         "--frames", str(views / frames), "--out", str(out), "--cache", str(views / "cache"), *extra],
+        cwd=REPO, capture_output=True, text=True, timeout=240,
+    )
+    assert run.returncode == 0, run.stderr
+    return run, list(csv.DictReader(out.open()))
+
+
+def test_evaluate_default_is_the_frozen_patrol_bank(views, tmp_path):
+    run, rows = evaluate(views, "rare", tmp_path / "frozen.csv")
+    assert "mode=frozen" in run.stdout and "bank frozen after patrol" in run.stdout
+    assert f"{COPIES} frames: 0 mow, {COPIES} spare" in run.stdout
+    assert {r["mode"] for r in rows} == {"frozen"} and len(rows) == COPIES
+    assert {r["action"] for r in rows} == {"spare"}
+
+
+def test_evaluate_sequential_mows_the_rare_patch_it_keeps_seeing(views, tmp_path):
+    run, rows = evaluate(views, "rare", tmp_path / "sequential.csv", "--sequential")
+    assert "mode=sequential" in run.stdout and "updated by replace-oldest" in run.stdout
+    assert {r["mode"] for r in rows} == {"sequential"} and len(rows) == COPIES
+    actions = [r["action"] for r in rows]
+    assert actions[0] == "spare" and actions[-1] == "mow"
+    assert sum(a == "mow" for a in actions) >= COPIES - 10  # mown at the latest once k = 10 copies are in the bank
+
+
+def test_evaluate_frozen_ignores_frame_order(views, tmp_path):
+    frame_id = lambda row: row["path"].rsplit("_", 1)[1]  # noqa: E731
+    _, forward = evaluate(views, "drive", tmp_path / "forward.csv")
+    _, backward = evaluate(views, "drive-reversed", tmp_path / "backward.csv")
+    assert [r["path"].rsplit("/", 1)[1] for r in backward][0].startswith("001_")  # really the reverse order
+    by_id = {frame_id(r): (r["action"], r["density"]) for r in forward}
+    assert by_id == {frame_id(r): (r["action"], r["density"]) for r in backward}
+    assert {a for a, _ in by_id.values()} == {"mow", "spare"}
+
+
+def test_evaluate_help_documents_both_modes(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        parse_args(["--help"])
+    assert exit_.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--sequential" in text and "frozen" in text and "density.update" in text
+    assert "frame order does not matter" in text and "only behaviour before" in text
