@@ -1,1 +1,1 @@
-"""``biomow record info``: what a recording holds (duration, messages per key, drops)."""
+"""``biomow record``: inspect recordings (``info``) and write Foxglove-decodable copies (``export``)."""

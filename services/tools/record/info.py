@@ -11,13 +11,10 @@ from shared.recording import META_START, RecordingError, RecordingInfo, summariz
 from shared.entrypoint import run_cli
 
 
-def parse_args(argv=None) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="biomow record", description="Inspect recordings made by `biomow recorder`.")
-    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+def add_parser(commands: argparse._SubParsersAction) -> None:
     info = commands.add_parser("info", help="summary of each file: duration, messages per key, drops", description="Summarise recordings.")
     info.add_argument("files", nargs="+", metavar="FILE", help="recordings (.mcap)")
     info.add_argument("--json", action="store_true", help="one JSON object per file instead of text")
-    return parser.parse_args(argv)
 
 
 def _when(ns: int | None) -> str:
@@ -80,9 +77,8 @@ def as_json(info: RecordingInfo) -> str:
     )
 
 
-def cli(argv=None, out=None) -> int:
+def run(args: argparse.Namespace, out=None) -> int:
     out = out or sys.stdout
-    args = parse_args(argv)
     failed = 0
     for path in args.files:
         try:
@@ -93,6 +89,13 @@ def cli(argv=None, out=None) -> int:
             continue
         print(as_json(info) if args.json else as_text(info), file=out)
     return 1 if failed else 0
+
+
+def cli(argv=None, out=None) -> int:
+    """``biomow record ...`` (every sub-command; kept here so ``python -m services.tools.record.info`` still works)."""
+    from services.tools.record.__main__ import cli as record_cli
+
+    return record_cli(argv, out)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,48 @@
+"""``biomow foxglove``: serve the bus live to Foxglove until SIGINT/SIGTERM."""
+
+from __future__ import annotations
+
+import sys
+import threading
+
+from services.tools.foxglove.bridge import FoxgloveBridge
+from services.tools.foxglove.options import FoxgloveArgumentError, FoxgloveOptions, options_of, parse_args
+from shared.bus import is_loopback_host
+from shared.entrypoint import install_stop_signals, run_cli
+from shared.logs import setup_logging
+
+
+def main(options: FoxgloveOptions, stop: threading.Event) -> int:
+    with FoxgloveBridge(options) as bridge:
+        who = f"as {options.identity}" if options.identity else "on the plain loopback bus"
+        print(f"biomow foxglove: {bridge.url} — watching {options.bus.connect[0]} {who}. "
+              "In Foxglove: Open connection → Foxglove WebSocket → this URL", file=sys.stderr, flush=True)
+        if not is_loopback_host(options.host):
+            print("biomow foxglove: WARNING the Foxglove WebSocket has no authentication: anyone who reaches "
+                  f"{bridge.url} sees the camera and every message", file=sys.stderr, flush=True)
+        stop.wait()
+        counts = bridge.counters.snapshot()
+    print(f"biomow foxglove: shown {counts.get('processed', 0)}, dropped {counts.get('dropped', 0)}, "
+          f"rejected {counts.get('rejected', 0) + counts.get('rejected_oversized', 0)}", file=sys.stderr)
+    return 0
+
+
+def cli(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        options = options_of(args)
+    except FoxgloveArgumentError as exc:
+        print(f"biomow foxglove: {exc}", file=sys.stderr)
+        return 2
+    setup_logging("INFO")
+    stop = threading.Event()
+    install_stop_signals(stop)
+    try:
+        return main(options, stop)
+    except OSError as exc:
+        print(f"biomow foxglove: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    run_cli(cli)

@@ -1,0 +1,222 @@
+"""The live bridge: an observer session on the bus, a Foxglove WebSocket server, and a worker between.
+
+Subscriber callbacks only copy the payload and its receive time into bounded inboxes
+(ARCHITECTURE §2): frames into a two-slot drop-oldest one (a viewer wants the newest frame, and
+a slow Foxglove must never hold up the bus), everything else into a larger drop-oldest one. One
+worker thread decodes, converts (:mod:`services.tools.foxglove.convert`) and logs to the
+Foxglove channels; a second thread asks ``<service>/stats`` at ``stats_hz``, so a service that
+is slow to answer never delays frames. The server offers no capability: Foxglove can watch, but
+cannot publish, call services or set parameters through it — nothing here can turn a blade on.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import foxglove
+import zenoh
+
+from services.tools.foxglove.convert import SchemaSpec, convert, spec_for
+from services.tools.foxglove.options import FoxgloveOptions
+from shared.bus import BusError, open_session
+from shared.codec import DecodeError, decode
+from shared.inbox import Inbox
+from shared.keys import SERVICES, Keys
+from shared.messages import BladeState, Decision, Frame, Heartbeat, Message, Pose, Stats
+from shared.metrics import Counters
+from shared.runtime import PayloadLimits
+
+log = logging.getLogger("biomow.foxglove")
+
+
+class FoxgloveBridge:
+    """``with FoxgloveBridge(options) as bridge:`` serves ``bridge.url`` until the block ends.
+
+    The server is up at once, with the robot's channels advertised, and the bus is joined in the
+    background, so Foxglove connects (and shows empty channels) while the router is still away.
+
+    Raises:
+        OSError: on entry, when the WebSocket cannot be served (port taken, not this machine's address).
+    """
+
+    def __init__(self, options: FoxgloveOptions) -> None:
+        self.options = options
+        self.keys = Keys(options.robot_id)
+        self.counters = Counters()
+        self.limits = PayloadLimits()
+        self.bus_error: str | None = None
+        self._frames = Inbox(2, "drop-oldest", self.counters)
+        self._inbox = Inbox(512, "drop-oldest", self.counters)
+        self._context = foxglove.Context()
+        self._channels: dict[str, tuple[foxglove.Channel, str]] = {}
+        self._server: Any = None
+        self._stop = threading.Event()
+        self._connected = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._phase = "new"
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def __enter__(self) -> FoxgloveBridge:
+        if self._phase != "new":
+            raise RuntimeError(f"the Foxglove bridge is {self._phase}; create a new one")
+        self._phase = "open"
+        try:
+            self._server = foxglove.start_server(
+                name=f"biomow {self.options.robot_id}", host=self.options.host, port=self.options.port,
+                context=self._context, capabilities=[],
+            )
+        except RuntimeError as exc:  # FoxgloveError: the bind failed
+            self._phase = "closed"
+            reason = str(exc).removeprefix("FoxgloveError: ")
+            raise OSError(f"cannot serve Foxglove on {self.options.host}:{self.options.port}: {reason}") from None
+        self._declare_known_channels()
+        self._start_thread(self._run, "foxglove-bus")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._phase != "open":
+            return
+        self._phase = "closed"
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=5)
+        self._server.stop()
+
+    @property
+    def port(self) -> int:
+        return self._server.port
+
+    @property
+    def url(self) -> str:
+        host = f"[{self.options.host}]" if ":" in self.options.host else self.options.host
+        return f"ws://{host}:{self.port}"
+
+    def wait_connected(self, timeout: float) -> bool:
+        """Whether the bus session is open and subscribed within ``timeout`` seconds."""
+        return self._connected.wait(timeout)
+
+    def _start_thread(self, target, name: str, *args: object) -> None:
+        thread = threading.Thread(target=target, args=args, name=name, daemon=True)
+        self._threads.append(thread)
+        thread.start()
+
+    # -- channels ------------------------------------------------------------------------------
+    def _declare_known_channels(self) -> None:
+        """The robot's topics, advertised before their first message so layouts find them."""
+        known: list[tuple[str, type[Message]]] = [
+            (self.keys.frame, Frame), (self.keys.pose, Pose), (self.keys.decision, Decision), (self.keys.blade_state, BladeState),
+        ]
+        known += [(self.keys.heartbeat(s), Heartbeat) for s in SERVICES]
+        if self.options.stats_hz > 0:
+            known += [(self.keys.stats(s), Stats) for s in SERVICES]
+        for topic, cls in known:
+            self._channel(topic, spec_for(cls))
+
+    def _channel(self, topic: str, spec: SchemaSpec) -> foxglove.Channel | None:
+        """The channel of ``topic``; None when it already carries another schema (one schema per topic)."""
+        found = self._channels.get(topic)
+        if found is not None:
+            channel, name = found
+            if name != spec.name:
+                self.counters.inc("rejected_schema")
+                log.debug("%s carries %s; a %s on it is not shown", topic, name, spec.name)
+                return None
+            return channel
+        schema = foxglove.Schema(name=spec.name, encoding=spec.encoding, data=spec.data)
+        channel = foxglove.Channel(topic, schema=schema, message_encoding=spec.message_encoding, context=self._context)
+        self._channels[topic] = (channel, spec.name)
+        return channel
+
+    # -- bus side ------------------------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            session = open_session(self.options.bus, self._stop)
+        except BusError as exc:
+            if not self._stop.is_set():
+                self.bus_error = str(exc)
+                log.error("%s", exc)
+            return
+        declared: list[Any] = []
+        try:
+            declared = self._declare(session)
+            self._connected.set()
+            log.info("watching %s as %s", self.keys.everything, self.options.identity or "a plain loopback client")
+            if self.options.stats_hz > 0:
+                self._start_thread(self._poll_stats, "foxglove-stats", session)
+            while not self._stop.is_set():
+                frame = self._frames.get(timeout=0.0)
+                if frame is not None:
+                    self._show(*frame)
+                for item in self._inbox.get_batch(64, timeout=0.02):
+                    self._show(*item)
+        finally:
+            self._connected.clear()
+            for entity in reversed(declared):
+                try:
+                    entity.undeclare()
+                except zenoh.ZError:
+                    pass
+            session.close()
+
+    def _declare(self, session: zenoh.Session) -> list[Any]:
+        def handler(inbox: Inbox, expected: type[Message], limit: int):
+            def on_sample(sample: zenoh.Sample) -> None:
+                if len(sample.payload) > limit:
+                    self.counters.inc("rejected_oversized")
+                    return
+                inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(), expected))
+
+            return on_sample
+
+        heartbeats = f"{self.keys.root}/*/heartbeat"
+        return [
+            session.declare_subscriber(self.keys.frame, handler(self._frames, Frame, self.limits.frame)),
+            session.declare_subscriber(self.keys.pose, handler(self._inbox, Pose, self.limits.decision)),
+            session.declare_subscriber(self.keys.decision, handler(self._inbox, Decision, self.limits.decision)),
+            session.declare_subscriber(self.keys.blade_state, handler(self._inbox, BladeState, self.limits.decision)),
+            session.declare_subscriber(heartbeats, handler(self._inbox, Heartbeat, self.limits.heartbeat)),
+        ]
+
+    def _poll_stats(self, session: zenoh.Session) -> None:
+        period = 1.0 / self.options.stats_hz
+        key = f"{self.keys.root}/*/stats"
+        while not self._stop.wait(period):
+            try:
+                replies = list(session.get(key, timeout=min(1.0, period)))
+            except zenoh.ZError:
+                continue
+            for reply in replies:
+                if reply.ok is not None:
+                    self._inbox.put((str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns(), Stats))
+
+    def _show(self, key: str, payload: bytes, log_ns: int, expected: type[Message]) -> None:
+        """Decode, check it belongs on ``key``, convert and log one sample."""
+        try:
+            message = decode(payload, expected)
+        except DecodeError as exc:
+            self.counters.inc("rejected")
+            log.debug("%s rejected: %s", key, exc)
+            return
+        if not self._belongs(key, message):
+            self.counters.inc("rejected")
+            log.debug("%s: a %s of another robot or service is not shown", key, message.SCHEMA)
+            return
+        converted = convert(message)
+        channel = self._channel(key, converted.schema)
+        if channel is not None:
+            channel.log(converted.data, log_time=log_ns)
+            self.counters.inc("processed")
+
+    def _belongs(self, key: str, message: Message) -> bool:
+        if isinstance(message, Heartbeat):
+            return message.robot_id == self.options.robot_id and key == self.keys.heartbeat(message.service)
+        if isinstance(message, Stats):
+            return message.heartbeat.robot_id == self.options.robot_id and key == self.keys.stats(message.heartbeat.service)
+        robot = getattr(message, "robot_id", None) or getattr(getattr(message, "frame", None), "robot_id", None)
+        return robot in (None, self.options.robot_id)
