@@ -226,6 +226,21 @@ class EmbedderStats(Detail):
     dim: int = Field(gt=0, le=65536, description="embedding length")
 
 
+class PlaceFigure(BaseModel):
+    """One place of the biodiversity map (``density/stats``): what the density saw and did there."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    x: float = Field(allow_inf_nan=False, description="cell centre, metres, lawn frame")
+    y: float = Field(allow_inf_nan=False, description="cell centre, metres, lawn frame")
+    visits: int = Field(ge=0, description="views of the place, patrol included")
+    mown: int = Field(ge=0, description="mow decisions there")
+    spared: int = Field(ge=0, description="spare decisions there")
+    last_seen_s: float | None = Field(default=None, description="time of the last view (seconds, the core's clock)")
+    last_mown_s: float | None = Field(default=None, description="time of the last mow decision; None: never")
+    last_density: float | None = Field(default=None, description="ρ of the last mow-stage view")
+    local_sigma_d: float | None = Field(default=None, description="σ_D of the latest views within one cell around it")
+
+
 class DensityStats(Detail):
     """``density/stats`` detail: stage, bank size, τ, σ_D, the method's settings and the counts."""
 
@@ -246,6 +261,9 @@ class DensityStats(Detail):
     patrol: int = Field(ge=0, description="embeddings taken during patrol")
     mown: int = Field(ge=0, description="mow decisions")
     spared: int = Field(ge=0, description="spare decisions while mowing")
+    overruled: int = Field(default=0, ge=0, description="of the mow decisions, rare views mown by overgrowth or chance")
+    cell_m: float = Field(default=0.5, gt=0, description="side of a place, metres")
+    places: list[PlaceFigure] = Field(default_factory=list, description="the biodiversity map: every place seen")
 
 
 class ActuatorStats(Detail):
@@ -284,7 +302,7 @@ class Stats(Message):
     """Reply of a ``<service>/stats`` queryable: the heartbeat plus service-specific detail."""
 
     SCHEMA: ClassVar[str] = "biomow.Stats"
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = 3  # 3: the density's place map
     heartbeat: Heartbeat
     detail: ServiceStats | None = Field(default=None, description="None for a service without one")
 
@@ -309,7 +327,7 @@ class Reply(Message):
     """Answer to a :class:`Command`; the density's control replies carry its stats."""
 
     SCHEMA: ClassVar[str] = "biomow.Reply"
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = 3  # 3: DensityStats carries the place map
     ok: bool
     message: str = ""
     detail: DensityStats | None = None

@@ -228,7 +228,7 @@ def test_a_detail_with_an_unknown_service_tag_is_refused_with_the_known_ones():
 @pytest.mark.parametrize("cls", [Stats, Command, Reply])
 def test_the_first_version_of_a_changed_message_is_refused_by_name(cls):
     payload = msgpack.packb({"schema": cls.SCHEMA, "version": 1, "body": {}}, use_bin_type=True)
-    with pytest.raises(DecodeError, match=f"{cls.SCHEMA} version 1 is not supported; supported: \\[2\\]") as info:
+    with pytest.raises(DecodeError, match=f"{cls.SCHEMA} version 1 is not supported; supported: \\[{cls.VERSION}\\]") as info:
         decode(payload)
     assert info.value.reason == "version"
 

@@ -200,7 +200,47 @@ def test_journal_append_and_replay(tmp_path):
 
 
 def _record_size(d=4):
-    return 8 + 4 * d + 4
+    return 8 + 4 * d + 8 * 3 + 4  # seq, vector, context (x, y, t as float64), CRC
+
+
+def test_journal_keeps_each_records_context(tmp_path):
+    x = vectors(3)
+    with EmbeddingJournal(tmp_path / "j", 4) as j:
+        j.append(x[0], (1.5, -2.0, 100.25))
+        j.append(x[1])
+        j.append(x[2], (0.0, 0.0, float("nan")))
+    with EmbeddingJournal(tmp_path / "j", 4) as j:
+        records = list(j.records())
+    np.testing.assert_array_equal(np.stack([v for v, _ in records]), x)
+    assert records[0][1] == (1.5, -2.0, 100.25)
+    assert all(np.isnan(records[1][1]))
+    assert records[2][1][:2] == (0.0, 0.0) and np.isnan(records[2][1][2])
+
+
+def test_a_format_1_journal_is_still_read_and_its_records_have_no_context(tmp_path):
+    """Journals written before the context existed: seq, vector, CRC; header without 'context'."""
+    import json
+    import struct
+    import zlib
+
+    x = vectors(2)
+    header = json.dumps({"dim": 4, "dtype": "<f4", "metadata": {"epoch": 1}}).encode()
+    head = struct.pack("<8sII", b"BIOMOWJR", 1, len(header)) + header
+    body = b""
+    for i, v in enumerate(x):
+        payload = struct.pack("<Q", i) + v.astype("<f4").tobytes()
+        body += payload + struct.pack("<I", zlib.crc32(payload))
+    path = tmp_path / "old"
+    path.write_bytes(head + struct.pack("<I", zlib.crc32(head)) + body)
+    with EmbeddingJournal(path, 4) as j:
+        assert not j.keeps_context
+        records = list(j.records())
+        j.append(x[0], (1.0, 2.0, 3.0))  # appended in format 1: the context is dropped
+    assert len(records) == 2
+    np.testing.assert_array_equal(records[1][0], x[1])
+    assert all(np.isnan(records[0][1]))
+    with EmbeddingJournal(path, 4) as j:
+        assert len(j) == 3 and all(np.isnan(list(j.records())[2][1]))
 
 
 def write_journal(path, x):

@@ -62,6 +62,7 @@ class BankState:
         tau: τ, or None before calibration.
         limit: Most points the mow-stage policy keeps, or None before calibration.
         index_state: The index's fitted parameters (e.g. PCA components).
+        same_distance: ``novelty`` / ``per-place``: the "same look" distance, set at calibration.
     """
 
     settings: DensitySettings
@@ -72,6 +73,7 @@ class BankState:
     tau: float | None
     limit: int | None
     index_state: dict[str, np.ndarray] = field(default_factory=dict)
+    same_distance: float | None = None
 
 
 class MemoryBank:
@@ -103,6 +105,7 @@ class MemoryBank:
         self._seen = 0
         self._tau: float | None = None
         self._limit: int | None = None
+        self._same_distance: float | None = None
         self._index: NeighbourIndex = make_index(self._settings.index, dim, cap)
         self._neighbours = NeighbourSearch(
             self._raw, self._search, self._norms, self._index, cosine=self._cosine
@@ -137,6 +140,11 @@ class MemoryBank:
     def limit(self) -> int | None:
         """Most points the mow-stage policy keeps (set by :meth:`calibrate`)."""
         return self._limit
+
+    @property
+    def same_distance(self) -> float | None:
+        """Below this nearest-neighbour distance a view is "the same look" (novelty); None before calibration."""
+        return self._same_distance
 
     @property
     def seen(self) -> int:
@@ -202,6 +210,29 @@ class MemoryBank:
                 out[row] = self._write(np.array([j]), x[row : row + 1], s[row : row + 1])[0]
         return out
 
+    def put(self, vector: object, replaces: int | None) -> int:
+        """Store one patrol embedding in place of the point with insertion id ``replaces`` (if still held).
+
+        The per-place patrol: a place seen again replaces its earlier view. With ``replaces``
+        None or no longer in the bank this is :meth:`add`.
+
+        Returns:
+            The new point's insertion id (-1 where the reservoir did not keep it).
+        """
+        slot = self.slot_of(replaces)
+        if slot is None:
+            return int(self.add(vector)[0])
+        x = as_matrix(vector, self._dim)[:1]
+        self._seen += 1
+        return int(self._write(np.array([slot]), x, search_form(x, self._settings.metric))[0])
+
+    def slot_of(self, point_id: int | None) -> int | None:
+        """The slot holding insertion id ``point_id``, or None if no live point has it."""
+        if point_id is None or point_id < 0:
+            return None
+        hits = np.flatnonzero(self._ids[: self._n] == point_id)
+        return int(hits[0]) if hits.size else None
+
     def calibrate(self) -> float:
         """End of patrol: fit the index on the bank, set τ by the rule and the mow-stage limit.
 
@@ -220,10 +251,12 @@ class MemoryBank:
             raise BankTooSmall(msg)
         self._index.train(self._search, self._n)
         rule = self._settings.tau
-        rho = None if isinstance(rule, FixedRule) else self.patrol_densities()
+        dist = self._patrol_distances()
+        rho = None if isinstance(rule, FixedRule) else density_from_distances(dist, self._settings.eps)
         self._tau = tau_from_rule(rule, rho)
+        self._same_distance = float(np.quantile(dist[:, 0], self._settings.same_quantile))
         replace_window = (
-            self._settings.update == "replace-oldest" and self._settings.window == "patrol"
+            self._settings.update in ("replace-oldest", "novelty") and self._settings.window == "patrol"
         )
         self._limit = self._n if replace_window else self.capacity
         self._touch()
@@ -272,13 +305,17 @@ class MemoryBank:
         Raises:
             BankTooSmall: fewer than k + 1 points.
         """
+        return density_from_distances(self._patrol_distances(), self._settings.eps)
+
+    def _patrol_distances(self) -> np.ndarray:
+        """(n, k) ascending distances of every bank point to its k neighbours, itself left out once."""
         k, n = self._settings.k, self._n
         if n < k + 1:
             msg = f"patrol densities need at least k+1={k + 1} points, the bank holds {n}"
             raise BankTooSmall(msg)
         rows = np.arange(n)
         dist, _ = self._knn(self._raw[:n], self._search[:n], k, exclude=rows)
-        return density_from_distances(dist, self._settings.eps)
+        return dist
 
     def median_norm(self) -> float:
         """Median ‖f_i‖₂ of the raw embeddings: the scale a new embedding's norm is checked against.
@@ -326,11 +363,20 @@ class MemoryBank:
         x = as_vector(f, self._dim)[None, :]
         return self._decide(x, self._search_form(x), tau)
 
-    def update(self, f: object, action: Action) -> None:
+    def update(self, f: object, action: Action, *, place: bool = False, replaces: int | None = None) -> int | None:
         """Apply the update policy after ``action`` was taken for ``f`` (see ``policies``).
 
         Reuses the nearest neighbour found by the :meth:`decide` call for the same ``f`` when the
         bank has not changed since; otherwise searches again.
+
+        Args:
+            f: The embedding just decided (d,).
+            action: The action taken (a rule above the density may have overruled it).
+            place: Under ``per-place``: whether the view's place is known (else ``novelty``).
+            replaces: Under ``per-place``: insertion id of the place's earlier view, if any.
+
+        Returns:
+            The insertion id ``f`` was stored under, or None if it was not stored.
 
         Raises:
             NotCalibrated: before :meth:`calibrate`.
@@ -340,7 +386,14 @@ class MemoryBank:
         if action not in ("mow", "spare"):
             msg = f"action must be 'mow' or 'spare', got {action!r}"
             raise ValueError(msg)
-        self._update(as_vector(f, self._dim)[None, :], None, action)
+        return self._update(as_vector(f, self._dim)[None, :], None, action, place=place, replaces=replaces)
+
+    def vectors_of(self, point_ids: list[int]) -> np.ndarray:
+        """(m, d) copies of the live points among insertion ids ``point_ids`` (the others are skipped)."""
+        if not point_ids:
+            return np.zeros((0, self._dim), np.float32)
+        mask = np.isin(self._ids[: self._n], np.asarray(point_ids, np.int64))
+        return self._raw[: self._n][mask].copy()
 
     def step(self, f: object) -> BankDecision:
         """:meth:`decide` then :meth:`update` with that decision: one validation, one search."""
@@ -364,6 +417,7 @@ class MemoryBank:
             tau=self._tau,
             limit=self._limit,
             index_state=self._index.state(),
+            same_distance=self._same_distance,
         )
 
     @classmethod
@@ -400,6 +454,7 @@ class MemoryBank:
         bank._seen = int(state.seen)
         bank._tau = None if state.tau is None else float(state.tau)
         bank._limit = None if state.limit is None else int(state.limit)
+        bank._same_distance = None if state.same_distance is None else float(state.same_distance)
         bank._index.load_state(dict(state.index_state), bank._search, n)
         return bank
 
@@ -426,18 +481,26 @@ class MemoryBank:
     def _decide(self, x: np.ndarray, search: np.ndarray, tau: float) -> BankDecision:
         """The decision for a validated query ``x`` (1, d) with its search form (1, d)."""
         dist, slots = self._knn(x, search, self._settings.k)
-        self._last_nearest.remember(x[0], int(slots[0, 0]))
+        self._last_nearest.remember(x[0], int(slots[0, 0]), float(dist[0, 0]))
         rho = float(density_from_distances(dist[0], self._settings.eps))
         return BankDecision(rho, tau, action_for(rho, tau))
 
-    def _update(self, x: np.ndarray, search: np.ndarray | None, action: Action) -> None:
-        """Carry out the policy's plan for a validated ``x`` (1, d).
+    def _update(
+        self, x: np.ndarray, search: np.ndarray | None, action: Action, *, place: bool = False,
+        replaces: int | None = None,
+    ) -> int | None:
+        """Carry out the policy's plan for a validated ``x`` (1, d); returns the stored id or None.
 
         ``search`` is its search form, or None to compute it only where the plan needs it.
         """
         s = self._settings
         if s.update == "none":
-            return
+            return None
+        same = None
+        if s.update == "per-place" and place:
+            same = self.slot_of(replaces)
+        elif s.update in ("per-place", "novelty"):
+            same = self._same_look(x, search)
         nearest = None
         if s.update == "mow-removes-nearest" and action == "mow" and self._n > s.k:
             nearest = self._last_nearest.recall(x[0])
@@ -447,14 +510,27 @@ class MemoryBank:
                 nearest = int(slots[0, 0])
         oldest = int(np.argmin(self._ids[: self._n])) if self._n >= self._limit else None
         plan = plan_update(
-            s.update, action, size=self._n, limit=self._limit, k=s.k, oldest=oldest, nearest=nearest
+            s.update, action, size=self._n, limit=self._limit, k=s.k, oldest=oldest, nearest=nearest, same=same
         )
         if plan.delete is not None:
             self._delete(plan.delete)
-        if plan.store:
-            slot = self._n if plan.overwrite is None else plan.overwrite
+        if not plan.store:
+            return None
+        slot = self._n if plan.overwrite is None else plan.overwrite
+        search = self._search_form(x) if search is None else search
+        return int(self._write(np.array([slot]), x, search)[0])
+
+    def _same_look(self, x: np.ndarray, search: np.ndarray | None) -> int | None:
+        """The slot of ``x``'s nearest point if it lies within the same-look distance, else None."""
+        if self._same_distance is None or self._n == 0:
+            return None
+        found = self._last_nearest.recall_with_distance(x[0])
+        if found is None:
             search = self._search_form(x) if search is None else search
-            self._write(np.array([slot]), x, search)
+            dist, slots = self._knn(x, search, 1)
+            found = int(slots[0, 0]), float(dist[0, 0])
+        slot, distance = found
+        return slot if distance <= self._same_distance else None
 
     def _write(self, slots: np.ndarray, raw: np.ndarray, search: np.ndarray) -> np.ndarray:
         """Store raw / search vectors (m, d) at ``slots``; appends are contiguous from n."""

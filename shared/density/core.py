@@ -21,9 +21,11 @@ import numpy as np
 
 from shared.actions import Action, Stage
 from shared.density import BankTooSmall, EmbeddingRejected, MemoryBank, check_norm
+from shared.density.journal import NO_CONTEXT
+from shared.density.places import OVERGROWN, PlaceTable, overrule
 from shared.density.settings import DensityCoreSettings
 from shared.density.store import BankStore
-from shared.messages import DensityStats
+from shared.messages import DensityStats, PlaceFigure
 
 log = logging.getLogger("biomow.density")
 
@@ -50,7 +52,8 @@ class DensityCore:
         self.bank: MemoryBank | None = None
         self.backbone: str | None = None
         self.weights_hash: str | None = None
-        self.counts = {"patrol": 0, "mown": 0, "spared": 0}
+        self.counts = {"patrol": 0, "mown": 0, "spared": 0, "overruled": 0}
+        self.places = PlaceTable(settings.places.cell_m)
         self.patrol_started = time.monotonic()
         self._last_patrol_add: float | None = None
         self._dirty_since: float | None = None
@@ -69,9 +72,10 @@ class DensityCore:
                 self.stage = meta.get("stage", "patrol")
                 self.backbone, self.weights_hash = meta.get("backbone"), meta.get("weights_hash")
                 self.counts.update({k: int(v) for k, v in meta.get("counts", {}).items() if k in self.counts})
+                self._restore_places(meta.get("places"), found.problems)
                 self.store.open_journal(self.bank.dim, self._identity())
-                bad = self._replay(found.journal, found.problems)
-                if bad:
+                bad = self._replay(found.journal, found.contexts, found.problems)
+                if bad or found.old_journal:
                     # Fold the good records into a snapshot so the bad ones are never replayed again.
                     self.store.snapshot(self.bank, self._metadata())
                 elif found.journal:
@@ -82,13 +86,32 @@ class DensityCore:
                 )
             return found.problems
 
-    def _replay(self, journal: list[np.ndarray], problems: list[str]) -> int:
+    def _restore_places(self, saved: Any, problems: list[str]) -> None:
+        """The place table from the snapshot; one built on another cell size starts over (said why)."""
+        if saved is None:
+            return
+        try:
+            table = PlaceTable.from_json(saved)
+        except ValueError as exc:
+            problems.append(f"{exc}; the place map starts over")
+            return
+        if table.cell_m != self.settings.places.cell_m:
+            problems.append(
+                f"the place map was built with {table.cell_m} m places, the settings now say "
+                f"{self.settings.places.cell_m} m; the place map starts over"
+            )
+            return
+        self.places = table
+
+    def _replay(
+        self, journal: list[np.ndarray], contexts: list[tuple[float, float, float]], problems: list[str]
+    ) -> int:
         """Re-apply journalled embeddings in order; quarantine each that fails. Returns how many did."""
         bad = 0
         for i, vector in enumerate(journal):
             try:
                 self._check_values(vector)
-                self._apply(vector)
+                self._apply(vector, contexts[i] if i < len(contexts) else NO_CONTEXT)
             except Exception as exc:  # whatever a record does, the restart must go on
                 reason = getattr(exc, "reason", type(exc).__name__)
                 moved = self.store.quarantine_record(i, vector, f"{reason}: {exc}")
@@ -102,9 +125,16 @@ class DensityCore:
 
     # -- the work ------------------------------------------------------------------
     def accept(
-        self, vector: np.ndarray, backbone: str, weights_hash: str, dim: int
+        self, vector: np.ndarray, backbone: str, weights_hash: str, dim: int, *,
+        where: tuple[float, float] | None = None, t: float | None = None,
     ) -> DensityVerdict:
         """Judge one embedding (and learn from it); journalled before this returns.
+
+        Args:
+            vector, backbone, weights_hash, dim: the embedding and where it comes from.
+            where: the point the frame looked at (x, y metres, lawn frame), when the robot's pose
+                is known; a non-finite or out-of-bounds point counts as unknown.
+            t: the frame's time, seconds (the overgrowth rule's clock); now when None.
 
         Raises:
             EmbeddingRejected: wrong backbone, hash or dimension, NaN/inf, or a norm out of bounds.
@@ -122,9 +152,12 @@ class DensityCore:
                         "patrol", "spare", None, None, "patrol (between samples)"
                     )
                 self._last_patrol_add = now
-            self.store.append(vector)
+            t = time.time() if t is None else float(t)
+            x, y = where if where is not None and self.settings.places.inside(*where) else (float("nan"),) * 2
+            context = (float(x), float(y), t)
+            self.store.append(vector, context)
             self._dirty_since = self._dirty_since or time.monotonic()
-            return self._apply(vector)  # an EmbeddingRejected here means a check missed it: replay quarantines it
+            return self._apply(vector, context)  # an EmbeddingRejected here means a check missed it: replay quarantines it
 
     def _check_identity(self, vector: np.ndarray, backbone: str, weights_hash: str, dim: int) -> None:
         if vector.ndim != 1 or vector.shape[0] != dim:
@@ -153,16 +186,34 @@ class DensityCore:
         self.store.snapshot(self.bank, self._metadata())
         log.info("new %d-d bank for %s@%s", dim, backbone, weights_hash)
 
-    def _apply(self, vector: np.ndarray) -> DensityVerdict:
-        """Deterministic effect of one journalled embedding (also used for replay)."""
+    def _apply(self, vector: np.ndarray, context: tuple[float, float, float]) -> DensityVerdict:
+        """Deterministic effect of one journalled embedding and its context (also used for replay)."""
         assert self.bank is not None
+        x, y, t = context
+        t_known = t if np.isfinite(t) else None
+        record = self.places.at(self.places.cell(x, y), t_known) if np.isfinite(x) and np.isfinite(y) else None
+        per_place = self.settings.density.update == "per-place" and record is not None
         if self.stage == "patrol":
-            self.bank.add(vector)
+            point = self.bank.put(vector, record.point if per_place else None)
+            if record is not None:
+                self.places.visit(record, t_known, None, None, point if point >= 0 else None)
             self.counts["patrol"] += 1
             return DensityVerdict("patrol", "spare", None, None, "patrol")
-        density, tau, action = self.bank.step(vector)
-        self.counts["mown" if action == "mow" else "spared"] += 1
+        density, tau, action = self.bank.decide(vector)
         reason = "dense: ρ > τ" if action == "mow" else "rare: ρ ≤ τ"
+        decided = self.counts["mown"] + self.counts["spared"]
+        overruled = overrule(self.settings.overgrowth, record, t_known, action, density, tau, decided)
+        if overruled is not None:
+            action, reason = overruled
+            self.counts["overruled"] += 1
+            if record is not None and t_known is not None and reason.startswith(OVERGROWN):
+                record.forced_until = t_known + self.settings.overgrowth.pass_s  # the rest of this pass
+        point = self.bank.update(
+            vector, action, place=per_place, replaces=record.point if record is not None else None
+        )
+        if record is not None:
+            self.places.visit(record, t_known, action, float(density), point)
+        self.counts["mown" if action == "mow" else "spared"] += 1
         return DensityVerdict("mow", action, float(density), float(tau), reason)
 
     # -- stage changes and persistence ----------------------------------------------
@@ -200,7 +251,8 @@ class DensityCore:
             moved = self.store.set_aside()
             self.bank, self.backbone, self.weights_hash = None, None, None
             self.stage = "patrol"
-            self.counts = {"patrol": 0, "mown": 0, "spared": 0}
+            self.counts = {"patrol": 0, "mown": 0, "spared": 0, "overruled": 0}
+            self.places = PlaceTable(self.settings.places.cell_m)
             self.patrol_started = time.monotonic()
             self._dirty_since = None
             return [p.name for p in moved]
@@ -220,7 +272,7 @@ class DensityCore:
         return {"backbone": self.backbone, "weights_hash": self.weights_hash}
 
     def _metadata(self) -> dict[str, Any]:
-        return {**self._identity(), "stage": self.stage, "counts": dict(self.counts)}
+        return {**self._identity(), "stage": self.stage, "counts": dict(self.counts), "places": self.places.to_json()}
 
     # -- reporting -------------------------------------------------------------------
     def stats(self) -> DensityStats:
@@ -243,5 +295,22 @@ class DensityCore:
                 backbone=self.backbone,
                 weights_hash=self.weights_hash,
                 quarantined=self.quarantined,
+                cell_m=self.places.cell_m,
+                places=self.place_figures(),
                 **self.counts,
             )
+
+    def place_figures(self) -> list[PlaceFigure]:
+        """The biodiversity map: one figure per place seen, with the local σ_D of its neighbourhood."""
+        with self._lock:
+            bank = self.bank
+            vectors_of = bank.vectors_of if bank is not None else (lambda ids: np.zeros((0, 1), np.float32))
+            out = []
+            for cell, r in self.places.records.items():
+                cx, cy = self.places.centre(cell)
+                out.append(PlaceFigure(
+                    x=cx, y=cy, visits=r.visits, mown=r.mown, spared=r.spared,
+                    last_seen_s=r.last_seen if np.isfinite(r.last_seen) else None, last_mown_s=r.last_mown,
+                    last_density=r.last_density, local_sigma_d=self.places.local_sigma_d(vectors_of, cell),
+                ))
+            return out

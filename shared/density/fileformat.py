@@ -34,12 +34,14 @@ class FileFormat:
         magic: 8 bytes that open every such file.
         version: The format version this build reads and writes.
         prefix: Layout of (magic, version, header length), e.g. ``struct.Struct("<8sIQ")``.
+        older: Earlier versions this build still reads (it writes only ``version``).
     """
 
     name: str
     magic: bytes
     version: int
     prefix: struct.Struct
+    older: tuple[int, ...] = ()
 
     def where(self, path: Path) -> str:
         """How messages name the file at ``path``."""
@@ -59,14 +61,23 @@ class FileFormat:
         if len(data) < self.prefix.size:
             msg = f"{where} is truncated ({len(data)} bytes); quarantine it"
             raise SnapshotError(msg)
+        return self.read_versioned_prefix(data, path)[1]
+
+    def read_versioned_prefix(self, data: bytes, path: Path) -> tuple[int, int]:
+        """Like :meth:`read_prefix`, also accepting the ``older`` versions; returns (version, header length)."""
+        where = self.where(path)
+        if len(data) < self.prefix.size:
+            msg = f"{where} is truncated ({len(data)} bytes); quarantine it"
+            raise SnapshotError(msg)
         magic, version, header_length = self.prefix.unpack_from(data)
         if magic != self.magic:
             msg = f"{where} is not a biomow {self.name} (magic {magic!r})"
             raise SnapshotError(msg)
-        if version != self.version:
-            msg = f"{where} has format version {version}; this build reads version {self.version}"
+        if version != self.version and version not in self.older:
+            readable = ", ".join(str(v) for v in (*self.older, self.version))
+            msg = f"{where} has format version {version}; this build reads version {readable}"
             raise SnapshotError(msg)
-        return header_length
+        return version, header_length
 
 
 def check_metadata(where: str, stored: Mapping[str, Any], expected: Mapping[str, Any] | None) -> None:

@@ -4,8 +4,12 @@ Between two bank snapshots the density service journals every embedding it accep
 patrol and in the mowing stage alike, so a kill -9 loses nothing: start-up replays the journal on
 top of the last snapshot. Layout, little-endian::
 
-    b"BIOMOWJR"  u32 format version  u32 header length  header (JSON: dim, metadata)  u32 CRC-32
-    records: u64 seq  d × float32  u32 CRC-32 of (seq, vector)
+    b"BIOMOWJR"  u32 format version  u32 header length  header (JSON: dim, context, metadata)  u32 CRC-32
+    records: u64 seq  d × float32  context × float64  u32 CRC-32 of (seq, vector, context)
+
+The context (format 2) is what else a replay needs to repeat a decision exactly: where the frame
+was looked at (x, y in the lawn's frame) and when (t, seconds), NaN where unknown. Format 1
+journals (no context) are still read, their records with an unknown context.
 
 :meth:`EmbeddingJournal.append` returns only after write + flush + ``os.fsync``, so an
 acknowledged embedding survives a crash. A torn last record (the crash came mid-write) is cut off
@@ -17,6 +21,7 @@ from __future__ import annotations
 import fcntl
 import json
 import logging
+import math
 import os
 import struct
 import zlib
@@ -34,9 +39,12 @@ __all__ = ["JOURNAL_FORMAT", "EmbeddingJournal"]
 
 log = logging.getLogger(__name__)
 
-JOURNAL_FORMAT = FileFormat("embedding journal", b"BIOMOWJR", 1, struct.Struct("<8sII"))
+JOURNAL_FORMAT = FileFormat("embedding journal", b"BIOMOWJR", 2, struct.Struct("<8sII"), older=(1,))
 _U32 = struct.Struct("<I")
 _SEQ = struct.Struct("<Q")
+#: context values per record: x, y (metres, lawn frame) and t (seconds); NaN = unknown.
+CONTEXT = ("x", "y", "t")
+NO_CONTEXT = (math.nan, math.nan, math.nan)
 
 
 class EmbeddingJournal:
@@ -65,7 +73,7 @@ class EmbeddingJournal:
         self._path = Path(path)
         self._where = JOURNAL_FORMAT.where(self._path)
         self._dim = dim
-        self._record = _SEQ.size + 4 * dim + _U32.size
+        self._context = len(CONTEXT)  # what a new journal gets; an old one says its own in its header
         self._fd: int | None = None
         self.truncated_bytes = 0
         """Bytes of a torn last record cut off when the journal was opened (0 if none)."""
@@ -81,6 +89,7 @@ class EmbeddingJournal:
         self._fd = fd
         try:
             self._metadata, self._header_len = self._read_header()
+            self._record = _SEQ.size + 4 * dim + 8 * self._context + _U32.size
             check_metadata(self._where, self._metadata, metadata)
             self._count = self._scan()
         except BaseException:
@@ -105,6 +114,11 @@ class EmbeddingJournal:
     def __len__(self) -> int:
         return self._count
 
+    @property
+    def keeps_context(self) -> bool:
+        """Whether records carry their context (format 2); a format-1 journal drops it on append."""
+        return self._context == len(CONTEXT)
+
     def __enter__(self) -> EmbeddingJournal:
         self._require_open()
         return self
@@ -112,8 +126,8 @@ class EmbeddingJournal:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def append(self, vector: object) -> int:
-        """Append one embedding durably (write, flush, fsync) and return its sequence number.
+    def append(self, vector: object, context: tuple[float, float, float] = NO_CONTEXT) -> int:
+        """Append one embedding and its context durably (write, flush, fsync); returns its sequence number.
 
         Raises:
             EmbeddingRejected: wrong dimension or NaN/inf (nothing written).
@@ -122,6 +136,8 @@ class EmbeddingJournal:
         x = as_vector(vector, self._dim).astype("<f4", copy=False)
         seq = _SEQ.pack(self._count)
         payload = seq + x.tobytes()
+        if self._context:
+            payload += np.asarray(context, "<f8").reshape(len(CONTEXT)).tobytes()
         record = payload + _U32.pack(zlib.crc32(payload))
         view = memoryview(record)
         while view:
@@ -137,13 +153,22 @@ class EmbeddingJournal:
         Raises:
             SnapshotError: a record went bad since the journal was opened.
         """
+        for vector, _ in self.records():
+            yield vector
+
+    def records(self) -> Iterator[tuple[np.ndarray, tuple[float, float, float]]]:
+        """Yield (embedding, context) in order; the context is all NaN in a format-1 journal.
+
+        Raises:
+            SnapshotError: a record went bad since the journal was opened.
+        """
         self._require_open()
         count = self._count
         with self._path.open("rb") as f:
             f.seek(self._header_len)
             for i in range(count):
                 record = f.read(self._record)
-                yield self._decode(record, i)
+                yield self._decode(record, i), self._decode_context(record)
 
     def vectors(self) -> np.ndarray:
         """All journalled embeddings as one float32 (n, d) array."""
@@ -174,7 +199,7 @@ class EmbeddingJournal:
     def _create(self, metadata: dict[str, Any]) -> None:
         try:
             header = json.dumps(
-                {"dim": self._dim, "dtype": "<f4", "metadata": metadata}, allow_nan=False
+                {"dim": self._dim, "dtype": "<f4", "context": list(CONTEXT), "metadata": metadata}, allow_nan=False
             ).encode()
         except (TypeError, ValueError) as exc:
             msg = f"journal metadata must be JSON-serialisable: {exc}"
@@ -186,7 +211,7 @@ class EmbeddingJournal:
     def _read_header(self) -> tuple[dict[str, Any], int]:
         with self._path.open("rb") as f:
             prefix = f.read(JOURNAL_FORMAT.prefix.size)
-            length = JOURNAL_FORMAT.read_prefix(prefix, self._path)
+            version, length = JOURNAL_FORMAT.read_versioned_prefix(prefix, self._path)
             header = f.read(length)
             crc = f.read(_U32.size)
         if (
@@ -203,6 +228,11 @@ class EmbeddingJournal:
                 f"{self._dim}-d <f4: written with another backbone; quarantine it"
             )
             raise SnapshotError(msg)
+        context = meta.get("context", []) if version >= 2 else []
+        if context not in ([], list(CONTEXT)):
+            msg = f"{self._where} has record context {context}, this build knows {list(CONTEXT)}; quarantine it"
+            raise SnapshotError(msg)
+        self._context = len(context)
         return meta.get("metadata", {}), JOURNAL_FORMAT.prefix.size + length + _U32.size
 
     def _scan(self) -> int:
@@ -249,4 +279,10 @@ class EmbeddingJournal:
                 f"reordered)"
             )
             raise SnapshotError(msg)
-        return np.frombuffer(payload, dtype="<f4", offset=_SEQ.size).astype(np.float32)
+        return np.frombuffer(payload, dtype="<f4", count=self._dim, offset=_SEQ.size).astype(np.float32)
+
+    def _decode_context(self, record: bytes) -> tuple[float, float, float]:
+        if not self._context:
+            return NO_CONTEXT
+        x, y, t = np.frombuffer(record, dtype="<f8", count=self._context, offset=_SEQ.size + 4 * self._dim)
+        return float(x), float(y), float(t)

@@ -13,6 +13,13 @@ can be read and tested without a bank.
   *spare* the new embedding is stored. Bounded here, unlike in their code: at ``capacity`` a
   stored point overwrites the oldest, and a deletion is skipped when the bank holds only ``k``
   points, so ρ stays computable.
+* ``per-place`` (needs the robot's pose): one memory slot per place. A new view of a place
+  overwrites that place's earlier embedding (``same``), so revisits do not add votes and the bank
+  approximates the lawn whatever the path; a place seen for the first time is stored like
+  ``replace-oldest``. A view without a place falls back to ``novelty``.
+* ``novelty`` (no pose): a view whose nearest bank point lies within the bank's "same look"
+  distance overwrites that point instead of adding a vote — consecutive views of one patch, or a
+  flower seen again and again, keep one slot; a novel view is stored like ``replace-oldest``.
 * ``none``: the bank is frozen after patrol.
 """
 
@@ -50,6 +57,7 @@ def plan_update(
     k: int,
     oldest: int | None,
     nearest: int | None,
+    same: int | None = None,
 ) -> UpdatePlan:
     """Plan the bank update for one decision.
 
@@ -62,6 +70,8 @@ def plan_update(
         oldest: Slot of the oldest point (needed when ``size >= limit``).
         nearest: Slot of the new embedding's nearest neighbour (needed for a mow under
             ``mow-removes-nearest``).
+        same: Under ``per-place`` / ``novelty``: the slot holding the earlier view of the same
+            place (or the same look), which the new embedding overwrites; None: none.
 
     Returns:
         The plan.
@@ -75,7 +85,9 @@ def plan_update(
             msg = "mow-removes-nearest needs the nearest neighbour's slot for a mow"
             raise ValueError(msg)
         return UpdatePlan(delete=nearest)
-    if policy in ("replace-oldest", "mow-removes-nearest"):
+    if policy in ("per-place", "novelty") and same is not None:
+        return UpdatePlan(store=True, overwrite=same)
+    if policy in ("replace-oldest", "mow-removes-nearest", "per-place", "novelty"):
         if size < limit:
             return UpdatePlan(store=True)
         if oldest is None:

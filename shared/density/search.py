@@ -158,17 +158,22 @@ class LastNearest:
     """
 
     def __init__(self) -> None:
-        self._entry: tuple[np.ndarray, int] | None = None
+        self._entry: tuple[np.ndarray, int, float] | None = None
 
-    def remember(self, vector: np.ndarray, slot: int) -> None:
-        """Keep ``slot`` as the nearest neighbour of ``vector`` (d,) (copied)."""
-        self._entry = (vector.copy(), slot)
+    def remember(self, vector: np.ndarray, slot: int, distance: float = float("inf")) -> None:
+        """Keep ``slot`` (at ``distance``) as the nearest neighbour of ``vector`` (d,) (copied)."""
+        self._entry = (vector.copy(), slot, distance)
 
     def recall(self, vector: np.ndarray) -> int | None:
         """The remembered slot if ``vector`` (d,) is the one remembered, else None."""
+        found = self.recall_with_distance(vector)
+        return None if found is None else found[0]
+
+    def recall_with_distance(self, vector: np.ndarray) -> tuple[int, float] | None:
+        """(slot, distance) if ``vector`` (d,) is the one remembered, else None."""
         if self._entry is None or not np.array_equal(self._entry[0], vector):
             return None
-        return self._entry[1]
+        return self._entry[1], self._entry[2]
 
     def forget(self) -> None:
         """The bank changed: slots may now hold other points."""

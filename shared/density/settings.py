@@ -26,6 +26,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from shared.density.places import OvergrowthSettings, PlaceSettings
+
 __all__ = [
     "DensityCoreSettings",
     "PatrolSettings",
@@ -45,7 +47,7 @@ __all__ = [
 ]
 
 Metric = Literal["l2", "cosine"]
-UpdatePolicy = Literal["replace-oldest", "mow-removes-nearest", "none"]
+UpdatePolicy = Literal["replace-oldest", "mow-removes-nearest", "none", "per-place", "novelty"]
 
 
 class _Frozen(BaseModel):
@@ -126,6 +128,9 @@ class DensitySettings(_Frozen):
             to ``capacity`` first, then replace the oldest.
         capacity: Hard bound on the points held, in every stage and policy.
         index: Neighbour search backend.
+        same_quantile: ``novelty`` (and ``per-place`` without a pose): a view whose nearest bank
+            point is closer than this quantile of the patrol points' nearest-neighbour distances
+            counts as the same look and overwrites that point instead of adding a vote.
     """
 
     k: int = Field(10, ge=1)
@@ -136,6 +141,7 @@ class DensitySettings(_Frozen):
     window: Literal["patrol", "capacity"] = "patrol"
     capacity: int = Field(20_000, ge=2)
     index: IndexSettings = FlatIndexSettings()
+    same_quantile: float = Field(0.5, gt=0, lt=1)
 
     @field_validator("index", mode="before")
     @classmethod
@@ -243,3 +249,7 @@ class DensityCoreSettings(BaseModel):
         description="L2 norms an embedding may have before it is journalled or learned; a bound set to false is off",
     )
     snapshot_every_s: float = Field(default=60.0, gt=0, description="periodic snapshot while the bank changes")
+    places: PlaceSettings = Field(default_factory=PlaceSettings, description="how poses become places (the place map, per-place memory)")
+    overgrowth: OvergrowthSettings = Field(
+        default_factory=OvergrowthSettings, description="rules that mow rare places now and then so none becomes jungle",
+    )

@@ -110,6 +110,7 @@ def save(
         "limit": state.limit,
         "next_id": state.next_id,
         "seen": state.seen,
+        "same_distance": state.same_distance,
         "metadata": dict(metadata or {}),
         "arrays": layout,
     }
@@ -190,6 +191,7 @@ def load(
             seen=int(header["seen"]),
             tau=header["tau"],
             limit=header["limit"],
+            same_distance=header.get("same_distance"),  # absent before format 1 banks had it
             index_state={
                 n.removeprefix("index."): a.copy()
                 for n, a in arrays.items()

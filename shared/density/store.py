@@ -37,6 +37,7 @@ from shared.density import (
     save,
 )
 from shared.density.fileformat import fsync_dir
+from shared.density.journal import NO_CONTEXT
 
 log = logging.getLogger("biomow.density")
 
@@ -52,7 +53,9 @@ class Restored:
     bank: MemoryBank | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
     journal: list[np.ndarray] = field(default_factory=list)
+    contexts: list[tuple[float, float, float]] = field(default_factory=list)  # one per journal record
     problems: list[str] = field(default_factory=list)
+    old_journal: bool = False  # a format-1 journal: snapshot after replay so new records keep their context
 
 
 class StateDirInUse(RuntimeError):
@@ -118,7 +121,10 @@ class BankStore:
             try:
                 with EmbeddingJournal(self.journal_path, found.bank.dim) as journal:
                     if journal.metadata.get("epoch") == self.epoch:
-                        found.journal = list(journal.replay())
+                        records = list(journal.records())
+                        found.journal = [v for v, _ in records]
+                        found.contexts = [c for _, c in records]
+                        found.old_journal = not journal.keeps_context
             except SnapshotError as exc:
                 moved = quarantine(self.journal_path)
                 found.problems.append(f"{exc}; moved aside to {moved.name}")
@@ -162,11 +168,11 @@ class BankStore:
         self.close_journal()
         self._journal = EmbeddingJournal(self.journal_path, dim, {**metadata, "epoch": self.epoch})
 
-    def append(self, vector: np.ndarray) -> None:
-        """Durably journal one accepted embedding (returns after fsync)."""
+    def append(self, vector: np.ndarray, context: tuple[float, float, float] = NO_CONTEXT) -> None:
+        """Durably journal one accepted embedding and its context (returns after fsync)."""
         if self._journal is None:
             raise RuntimeError("journal not open")
-        self._journal.append(vector)
+        self._journal.append(vector, context)
 
     def snapshot(self, bank: MemoryBank, metadata: dict[str, Any]) -> Path:
         """Atomic snapshot as a new epoch, then a fresh journal for it."""
