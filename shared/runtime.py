@@ -46,6 +46,7 @@ class PayloadLimits(BaseModel):
     embedding: int = Field(default=1 * MiB, ge=1024, le=64 * MiB, description="embedder/embedding")
     decision: int = Field(default=16 * 1024, ge=1024, le=64 * MiB, description="density/decision")
     heartbeat: int = Field(default=64 * 1024, ge=1024, le=64 * MiB, description="<service>/heartbeat")
+    pose: int = Field(default=4096, ge=1024, le=64 * MiB, description="localisation/pose (a Pose is ~150 bytes)")
     other: int = Field(default=16 * MiB, ge=1024, le=64 * MiB, description="every other key (blade/state, stats, recorder's **)")
 
     def for_key(self, key: str) -> int:
@@ -59,6 +60,8 @@ class PayloadLimits(BaseModel):
             return self.decision
         if tail[-1:] == ["heartbeat"]:
             return self.heartbeat
+        if tail == ["localisation", "pose"]:
+            return self.pose
         return self.other
 
 
@@ -140,6 +143,7 @@ class Runtime:
         self._phase = "closed"
         self.state = "stopping"
         self.stop.set()
+        self._wake_waiters()
         for thread in self._threads:
             thread.join(timeout=1.0)
         for entity in reversed(self._declared):
@@ -184,6 +188,8 @@ class Runtime:
                 everything else, that something too large arrived (None: nothing is queued).
         """
         box = Inbox(maxsize, overflow, self.counters)
+        if self.stop.is_set():
+            box.stop_waiting()
         on_oversized = None if oversized is None else (lambda: box.put(oversized))
         on_sample = self.sample_handler(key, box.put, item, max_bytes, on_oversized)
 
@@ -277,10 +283,10 @@ class Runtime:
 
     def _query_loop(self) -> None:
         while not self.stop.is_set():
-            try:
-                key, query = self._queries.get(timeout=0.05)
-            except queue.Empty:
-                continue
+            item = self._queries.get()  # blocks until a query or the stop sentinel: no idle turns
+            if item is None:
+                return
+            key, query = item
             try:
                 command = None
                 if query.payload is not None and len(query.payload.to_bytes()):
@@ -316,6 +322,16 @@ class Runtime:
             self._token = self.own(self.session.liveliness().declare_token(self.keys.alive(self.service)))
 
     @property
+    def idle_wait_s(self) -> float:
+        """How long a worker may block waiting for input: a quarter of ``stall_s`` (0.5 s by default).
+
+        Long enough that an idle service wakes a few times a second at most, short enough that
+        its heartbeat never reads 'stalled'; the stop event ends the wait at once (its inboxes
+        stop waiting), so shutdown does not wait for it.
+        """
+        return self.settings.stall_s / 4
+
+    @property
     def health(self) -> str:
         if self.state == "running" and time.monotonic() - self._last_beat > self.settings.stall_s:
             return "stalled"
@@ -342,6 +358,21 @@ class Runtime:
 
     def _heartbeat_loop(self) -> None:
         period = 1.0 / self.settings.heartbeat_hz
+        try:
+            self._beat_until_stopped(period)
+        finally:
+            self._wake_waiters()
+
+    def _wake_waiters(self) -> None:
+        """Once stopped: every inbox stops waiting and the queries thread ends, without a polling turn."""
+        for box in self._inboxes:
+            box.stop_waiting()
+        try:
+            self._queries.put_nowait(None)
+        except queue.Full:
+            pass  # the queries thread is busy and sees the stop event after this query
+
+    def _beat_until_stopped(self, period: float) -> None:
         while not self.stop.wait(period):
             if self._callback_rejects:
                 self.reject_logged(self._callback_rejects.pop())

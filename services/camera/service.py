@@ -1,4 +1,8 @@
-"""The camera service: read a source, JPEG-encode, publish Frames on ``camera/frame``."""
+"""The camera service: read a source, JPEG-encode, publish Frames on ``camera/frame``.
+
+A source that knows the robot's pose (the simulated lawn) has it published on
+``localisation/pose`` with the frame's capture times, so the density service can join them.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +13,7 @@ import cv2
 
 from services.camera.settings import CameraSettings
 from services.camera.sources import SourceError, SourceExhausted, make_source
-from shared.messages import CameraStats, Frame
+from shared.messages import CameraStats, Frame, Pose
 from shared.runtime import Runtime
 
 
@@ -50,6 +54,7 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
     detail = lambda: CameraStats(seq=seq, source=settings.source.type, fps=settings.fps)  # noqa: E731
     with Runtime("camera", settings, stop, detail=detail) as rt, make_source(settings.source) as source:
         publish = rt.publisher(rt.keys.frame)
+        publish_pose = rt.publisher(rt.keys.pose)
         source.attach(rt)  # a closed-loop source (sim) subscribes to what it needs here
         clock = RateClock(settings.fps)
         while clock.wait(stop):
@@ -67,13 +72,21 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
                 stop.wait(settings.retry_s)
                 continue
             height, width = image.shape[:2]
+            capture_ns, capture_mono_ns = time.time_ns(), time.monotonic_ns()
+            pose = source.pose()
+            if pose is not None:
+                x, y, heading, kind = pose
+                publish_pose(Pose(
+                    robot_id=settings.robot_id, seq=seq, time_ns=capture_ns, mono_ns=capture_mono_ns,
+                    x=x, y=y, heading=heading, source=kind,
+                ))
             publish(
                 Frame(
                     robot_id=settings.robot_id,
                     camera_id=settings.camera_id,
                     seq=seq,
-                    capture_ns=time.time_ns(),
-                    capture_mono_ns=time.monotonic_ns(),
+                    capture_ns=capture_ns,
+                    capture_mono_ns=capture_mono_ns,
                     width=width,
                     height=height,
                     data=data,

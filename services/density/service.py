@@ -2,6 +2,8 @@
 
 Load config, restore the bank, wire ``embedder/embedding`` to :class:`DensityCore`, answer
 ``density/control`` (``mow``, ``reset``, ``snapshot``, ``status``) and ``density/stats``.
+Poses (``localisation/pose``), when something publishes them, give each embedding its place
+(joined by the frame's capture time); without them the service decides exactly as before.
 """
 
 from __future__ import annotations
@@ -15,7 +17,10 @@ from services.density.settings import DensityServiceSettings
 from shared.density import BankTooSmall, EmbeddingRejected, limit_threads
 from shared.density.core import DensityCore
 from shared.density.store import BankStore
-from shared.messages import Command, ControlOp, Decision, Embedding, Reply
+from shared.density.places import view_point
+from shared.messages import Command, ControlOp, Decision, Embedding, Pose, Reply
+from shared.pose import PoseTrack, TimedPose
+from shared.inbox import Received
 from shared.runtime import Runtime
 
 log = logging.getLogger("biomow.density")
@@ -33,11 +38,14 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
             rt.counters.inc("quarantined", core.quarantined)  # journal records set aside at start-up
             rt.serve(rt.keys.density_control, lambda cmd: control(core, cmd))
             embeddings = rt.inbox(rt.keys.embedding, maxsize=settings.queue_size, overflow="drop-oldest")
+            poses = rt.inbox(rt.keys.pose, maxsize=256, overflow="drop-oldest")
+            track = PoseTrack()
             publish = rt.publisher(rt.keys.decision, express=True)
             try:
                 while not stop.is_set():
                     rt.beat()
                     for item in embeddings.get_batch(64, timeout=0.1):
+                        take_poses(rt, settings, poses.get_batch(256, timeout=0), track)
                         embedding = rt.decode(item, Embedding)
                         if embedding is None:
                             continue
@@ -45,8 +53,12 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
                             rt.reject("identity", f"embedding of robot {embedding.frame.robot_id!r}, not {settings.robot_id!r}")
                             continue
                         t0 = time.perf_counter()
+                        where = place_of(rt, settings, track, embedding)
                         try:
-                            verdict = core.accept(embedding.vector, embedding.backbone, embedding.weights_hash, embedding.dim)
+                            verdict = core.accept(
+                                embedding.vector, embedding.backbone, embedding.weights_hash, embedding.dim,
+                                where=where, t=embedding.frame.capture_ns / 1e9,
+                            )
                         except EmbeddingRejected as exc:
                             rt.reject(exc.reason, f"embedding of frame #{embedding.frame.seq}: {exc}")
                             continue
@@ -58,6 +70,7 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
                         )
                         rt.observe_latency((time.perf_counter() - t0) * 1e3)
                         rt.counters.inc("processed")
+                    take_poses(rt, settings, poses.get_batch(256, timeout=0), track)
                     if core.patrol_done():
                         try:
                             tau = core.start_mowing()
@@ -67,6 +80,37 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
                     core.snapshot_if_due()
             finally:
                 core.snapshot_if_due(force=True)
+
+
+def take_poses(rt: Runtime, settings: DensityServiceSettings, items: list[Received], track: PoseTrack) -> None:
+    """Decode and keep the poses that arrived; another robot's or one off the lawn is refused and counted."""
+    for item in items:
+        pose = rt.decode(item, Pose)
+        if pose is None:
+            continue  # NaN, ±inf or beyond ±100 km fail validation: counted as rejected_invalid
+        if pose.robot_id != settings.robot_id:
+            rt.reject("identity", f"pose of robot {pose.robot_id!r}, not {settings.robot_id!r}")
+            continue
+        if not settings.places.inside(pose.x, pose.y):
+            rt.reject("pose_bounds", f"pose ({pose.x:.2f}, {pose.y:.2f}) m lies outside the lawn {settings.places.bounds_m}")
+            continue
+        track.add(TimedPose(pose.mono_ns, pose.x, pose.y, pose.heading))
+        rt.counters.inc("poses")
+
+
+def place_of(rt: Runtime, settings: DensityServiceSettings, track: PoseTrack, embedding: Embedding) -> tuple[float, float] | None:
+    """The point the embedding's frame looked at, from the pose at its capture time; None (counted) without one.
+
+    No pose ever seen means no localiser on this robot: nothing is counted then.
+    """
+    if not len(track):
+        return None
+    joined = track.at(embedding.frame.capture_mono_ns, round(settings.places.max_pose_gap_s * 1e9))
+    rt.counters.inc(f"pose_{joined.why}")
+    if joined.pose is None:
+        return None
+    p = joined.pose
+    return view_point(p.x, p.y, p.heading, settings.places.view_ahead_m)
 
 
 def control(core: DensityCore, command: Command | None) -> Reply:

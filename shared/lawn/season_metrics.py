@@ -32,6 +32,7 @@ class SeasonMetrics:
     mown_share: float  # share cut this week (this session)
     jungle_share: float  # share uncut for >= six weeks
     bare_share: float  # share that is a gap (bare soil)
+    flowers_kept: float | None = None  # of the plants in flower the robot passed over this session, share not cut
     cover_by_kind: dict[str, float] = field(default_factory=dict)  # kind name → share of the lawn
 
     def to_dict(self) -> dict[str, Any]:
@@ -62,6 +63,7 @@ def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_
     plant = lawn.kind > 0
     days = np.where(cut, 0, life.days_uncut)
     ids, counts = np.unique(lawn.kind[plant], return_counts=True)
+    passed = plant & life.flowering & lawn.visited
     n = lawn.kind.size
     by_kind = {lawn.kind_names.get(int(k), f"kind{int(k)}"): int(c) / n for k, c in zip(ids, counts)}
     return SeasonMetrics(
@@ -72,5 +74,6 @@ def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_
         mown_share=float(cut.mean()),
         jungle_share=float((days >= jungle_days).mean()),
         bare_share=float((life.bare & ~plant).mean()),
+        flowers_kept=float((passed & ~cut).sum() / passed.sum()) if passed.any() else None,
         cover_by_kind=dict(sorted(by_kind.items())),
     )

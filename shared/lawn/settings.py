@@ -30,6 +30,7 @@ __all__ = [
     "RobotSettings",
     "SimSettings",
     "SimSourceSettings",
+    "OdometrySettings",
     "ViewSettings",
 ]
 
@@ -227,6 +228,14 @@ class SimSettings(_Model):
     view: ViewSettings = Field(default_factory=ViewSettings)
 
 
+class OdometrySettings(_Model):
+    """Noise per step, as a share of the step's travel and in radians per metre travelled."""
+
+    travel_noise: float = Field(default=0.02, ge=0, le=1, description="1-σ error of each step's travel, share of it (2 %)")
+    heading_noise_per_m: float = Field(default=0.01, ge=0, le=1, description="1-σ heading error added per metre travelled, radians")
+    seed: int = Field(default=0, description="seed of the noise")
+
+
 class SimSourceSettings(_Model):
     """The camera's ``sim`` source: a robot driving this simulated lawn (the demo and the camera share it)."""
 
@@ -235,6 +244,10 @@ class SimSourceSettings(_Model):
     step_m: float = Field(default=0.15, gt=0, le=1.0, description="robot travel between frames (keep below the view depth)")
     lockstep_timeout_s: float = Field(default=2.0, ge=0, le=30, description="longest wait for the blade's answer to a frame")
     out_dir: Path | None = Field(default=None, description="where map.png and lawn.json go at the end (None: nowhere)")
+    pose: Literal["off", "truth", "odometry"] = Field(
+        default="truth", description="publish the robot's pose on localisation/pose: the sim's truth, drifting odometry, or none",
+    )
+    odometry: OdometrySettings = Field(default_factory=OdometrySettings, description="the drift of pose = 'odometry'")
 
     def spare_hold_frames(self) -> float:
         """Frames until ground seen now has passed under the blades: (look-ahead + depth/2 + radius) / step."""

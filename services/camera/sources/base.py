@@ -59,6 +59,14 @@ class Source:
         self._check_open()
         return self._read()
 
+    def pose(self) -> tuple[float, float, float, str] | None:
+        """Where the robot was at the last :meth:`read`: (x, y, heading, source), lawn frame; None if unknown.
+
+        A source that knows the robot's pose (the simulated lawn) returns it, and the camera
+        publishes it with the frame's capture time; a real robot's localiser publishes its own.
+        """
+        return None
+
     def _check_open(self) -> None:
         if self._state != "open":
             raise RuntimeError(f"{type(self).__name__} is {self._state}; use it inside `with`")

@@ -4,6 +4,9 @@ Two sources share the drive:
 
 - ``synthetic`` (the camera's default) drives a small lawn open-loop: the blades never cut, no
   bus is needed, so the camera runs with no files, hardware or other service.
+Both publish the robot's pose with each frame (``localisation/pose``; the sim source its truth,
+drifting odometry, or none, as its ``pose`` setting says), as a localiser on a real robot would.
+
 - ``sim`` closes the loop for ``biomow demo``: it listens to ``blade/state`` and, before moving
   on, waits (bounded) until the actuator has answered the previous frame, so the run goes in
   lock-step at whatever speed the pipeline manages and its result does not depend on the
@@ -39,6 +42,7 @@ from shared.lawn import (
     cut_along,
     render_view,
 )
+from shared.lawn.odometry import Odometry
 from shared.messages import BladeState
 
 if TYPE_CHECKING:
@@ -102,12 +106,16 @@ class LawnDrive:
 
 
 class SyntheticSource(Source):
-    """Views of a simulated lawn along an open-loop drive; the lawn never changes."""
+    """Views of a simulated lawn along an open-loop drive; the lawn never changes. Publishes the true pose."""
 
     def __init__(self, settings: SyntheticSettings) -> None:
         super().__init__()
         self.settings = settings
         self._frames = 0
+
+    def pose(self) -> tuple[float, float, float, str] | None:
+        p = self._drive.robot.pose
+        return p.x, p.y, p.heading, "truth"
 
     def _open(self) -> None:
         self._drive = LawnDrive(self.settings.sim(), _SYNTHETIC_STEP_M)
@@ -135,6 +143,14 @@ class SimSource(Source):
 
     def _open(self) -> None:
         self._drive = LawnDrive(self.settings.sim, self.settings.step_m)
+        self._odometry = Odometry(self._drive.robot.pose, self.settings.odometry)
+
+    def pose(self) -> tuple[float, float, float, str] | None:
+        """The pose the settings publish: the truth, the drifting odometry's estimate, or none."""
+        if self.settings.pose == "off":
+            return None
+        p = self._drive.robot.pose if self.settings.pose == "truth" else self._odometry.pose
+        return p.x, p.y, p.heading, self.settings.pose
 
     def _attach(self, runtime: Runtime) -> None:
         """Listen to the actuator's BladeState on the camera's session."""
@@ -164,6 +180,7 @@ class SimSource(Source):
         if self._frames:
             self._drain(wait_for_seq=self._frames - 1)
             waypoints = self._drive.advance()
+            self._odometry.step(self._drive.robot.pose)
             cut_along(self._drive.lawn, waypoints, self.settings.sim.robot.blade_width_m, self._blade_on)
         self.poses.append(self._drive.robot.pose)
         self.blade_flags.append(self._blade_on)

@@ -28,6 +28,7 @@ GOAL = {
     "shannon_vs_zone": 1.0,  # final Shannon ≥ rewilding-zone's
     "min_mown_share": 0.70,  # every week
     "max_jungle_share": 0.05,  # every week
+    "min_flowers_kept": 0.95,  # over the season: of the flowering plants passed over, share not cut (issue 13)
 }
 
 PANELS = (
@@ -38,6 +39,7 @@ PANELS = (
     ("mown_share", "mown this week"),
     ("jungle_share", "jungle (uncut ≥ 6 weeks)"),
     ("bare_share", "bare soil"),
+    ("flowers_kept", "flowers kept (of those passed over)"),
     ("sigma_d", "σ_D of the bank"),
 )
 
@@ -72,6 +74,7 @@ class GoalCheck:
     start_richness: int
     min_mown_share: float
     max_jungle_share: float
+    flowers_kept: float | None  # over the season: flowering plants passed over and not cut, of all passed over
     met: dict[str, bool | None]
 
     @property
@@ -94,14 +97,19 @@ def goal_checks(result: SeasonResult) -> list[GoalCheck]:
         minus = last.shannon - zone.shannon if zone is not None else None
         mown = min(r.mown_share for r in rows)
         jungle = max(r.jungle_share for r in rows)
+        kept = [r.flowers_kept for r in rows if r.flowers_kept is not None]
+        flowers = float(np.mean(kept)) if kept else None
         met = {
             "shannon_2x_mow_all": None if ratio is None else ratio >= GOAL["shannon_vs_mow_all"],
             "shannon_ge_zone": None if minus is None else minus >= 0,
             "richness_ge_start": last.richness >= result.start.richness,
             "mown_ge_70_every_week": mown >= GOAL["min_mown_share"],
             "jungle_le_5": jungle <= GOAL["max_jungle_share"],
+            "flowers_kept_ge_95": None if flowers is None else flowers >= GOAL["min_flowers_kept"],
         }
-        checks.append(GoalCheck(name, last.shannon, ratio, minus, last.richness, result.start.richness, mown, jungle, met))
+        checks.append(GoalCheck(
+            name, last.shannon, ratio, minus, last.richness, result.start.richness, mown, jungle, flowers, met,
+        ))
     return checks
 
 
@@ -143,7 +151,7 @@ def plot_season(result: SeasonResult, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    cols = 4
+    cols = 3
     rows = math.ceil(len(PANELS) / cols)
     fig = Figure(figsize=(4.2 * cols, 3.2 * rows + 0.6), dpi=100)
     FigureCanvasAgg(fig)
@@ -210,15 +218,16 @@ def summary(result: SeasonResult) -> str:
     """The final week per strategy, the goal check, and the timings."""
     s = result.settings
     lines = [f"biomow season: {s.weeks} weeks, seed {s.seed}; start: richness {result.start.richness}, H {result.start.shannon:.3f}",
-             f"  {'strategy':<16} {'H':>6} {'rich':>4} {'flower':>7} {'plants':>7} {'mown min':>8} {'jungle max':>10} {'σ_D':>6}  goal"]
+             f"  {'strategy':<16} {'H':>6} {'rich':>4} {'flower':>7} {'plants':>7} {'mown min':>8} {'jungle max':>10} {'kept':>6} {'σ_D':>6}  goal"]
     final = {r.strategy: r for r in result.rows}
     for c in goal_checks(result):
         row = final[c.strategy]
         sigma = "" if row.sigma_d is None else f"{row.sigma_d:.2f}"
         missed = [k for k, v in c.met.items() if v is False]
+        kept = "" if c.flowers_kept is None else f"{100 * c.flowers_kept:.1f}%"
         lines.append(
             f"  {c.strategy:<16} {c.final_shannon:6.3f} {c.final_richness:4d} {100 * row.flowering_cover:6.1f}% "
-            f"{100 * row.plant_cover:6.1f}% {100 * c.min_mown_share:7.1f}% {100 * c.max_jungle_share:9.1f}% {sigma:>6}  "
+            f"{100 * row.plant_cover:6.1f}% {100 * c.min_mown_share:7.1f}% {100 * c.max_jungle_share:9.1f}% {kept:>6} {sigma:>6}  "
             + ("met" if not missed else "missed: " + ", ".join(missed))
         )
     fps = {n: t.frames_per_s for n, t in result.timing.items()}

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from shared.backbones import Backbone, load_backbone
+from shared.density.places import DAY_S
 from shared.lawn import Lawn, SeasonMetrics, advance, season_metrics
 
 from services.tools.season.session import SessionReport, drive_blind, drive_camera, week_robot
@@ -50,6 +51,7 @@ class WeekRow:
     mown_share: float
     jungle_share: float
     bare_share: float
+    flowers_kept: float | None  # of the flowering plants passed over, share not cut
     blade_on_share: float
     spared_share: float | None  # share of mow-stage decisions that were spare (camera strategies)
     sigma_d: float | None  # σ_D of the strategy's bank after the session (camera strategies)
@@ -59,7 +61,7 @@ class WeekRow:
 
     CSV_COLUMNS = (
         "strategy", "week", "richness", "shannon", "flowering_cover", "plant_cover", "mown_share",
-        "jungle_share", "bare_share", "blade_on_share", "spared_share", "sigma_d", "tau", "bank_size",
+        "jungle_share", "bare_share", "flowers_kept", "blade_on_share", "spared_share", "sigma_d", "tau", "bank_size",
     )
 
     @classmethod
@@ -67,6 +69,7 @@ class WeekRow:
         return cls(
             strategy=strategy, week=week, richness=m.richness, shannon=m.shannon, flowering_cover=m.flowering_cover,
             plant_cover=m.plant_cover, mown_share=m.mown_share, jungle_share=m.jungle_share, bare_share=m.bare_share,
+            flowers_kept=m.flowers_kept,
             blade_on_share=s.blade_on_share, spared_share=s.counts.spared_share if s.counts else None,
             sigma_d=s.sigma_d, tau=s.tau, bank_size=s.bank_size, cover_by_kind=dict(m.cover_by_kind),
         )
@@ -151,7 +154,8 @@ def run_strategy(
         if isinstance(strategy, DensityStrategy):
             assert backbone is not None
             with CameraBlades(strategy, settings, state_dir, backbone.id, backbone.weights_hash) as blades:
-                report = drive_camera(lawn, robot, settings, backbone, blades, progress)
+                start_s = (week - 1) * settings.days_between * DAY_S
+                report = drive_camera(lawn, robot, settings, backbone, blades, progress, start_s)
         else:
             report = drive_blind(lawn, robot, settings, zone, progress)
         t2 = time.perf_counter()

@@ -79,9 +79,13 @@ def look(lawn: Lawn, pose: Pose, season: SeasonSettings) -> np.ndarray:
 
 def drive_camera(
     lawn: Lawn, robot: Robot, season: SeasonSettings, backbone: Backbone, blades: CameraBlades,
-    progress: Progress | None = None,
+    progress: Progress | None = None, start_s: float = 0.0,
 ) -> SessionReport:
-    """A session of a camera strategy (``blades`` open): chunks of frames rendered and embedded, then decided in order."""
+    """A session of a camera strategy (``blades`` open): chunks of frames rendered and embedded, then decided in order.
+
+    ``start_s`` is the season's clock at the session's first frame (seconds; frame i at
+    ``start_s + i · dt``), which the density core's overgrowth rule counts days on.
+    """
     t0 = time.perf_counter()
     embed_s = 0.0
     width = season.robot.blade_width_m
@@ -91,6 +95,7 @@ def drive_camera(
         t1 = time.perf_counter()
         seqs = range(start, min(start + season.chunk, season.frames))
         steps: list[list[Pose]] = []
+        poses: list[Pose] = []
         batch = []
         for seq in seqs:
             if seq:
@@ -98,14 +103,15 @@ def drive_camera(
                 steps.append(robot.last_waypoints)
             else:
                 steps.append([])
+            poses.append(robot.pose)
             batch.append(backbone.preprocess(look(lawn, robot.pose, season)))
         vectors = backbone.embed(np.stack(batch))
         embed_s += time.perf_counter() - t1
-        for seq, waypoints, vector in zip(seqs, steps, vectors):
+        for seq, waypoints, pose, vector in zip(seqs, steps, poses, vectors):
             if waypoints:
                 cut_along(lawn, waypoints, width, on)
                 steps_on += on
-            on = blades.decide(seq, vector)
+            on = blades.decide(seq, vector, pose, start_s + seq * season.dt_s)
         if progress is not None:
             progress(seqs[-1] + 1)
     sigma, tau, n = blades.stats()

@@ -79,12 +79,16 @@ class DensityStrategy(_Model):
         safety: the actuator's blade rule; its ``spare_hold_s`` is replaced as ``spare_hold_s`` says.
         spare_hold_s: blades stay off this long after a spare; None: from the view geometry, as
             ``biomow demo`` does — (look-ahead + view depth/2 + blade radius) / step + 1 frames.
+        pose: whether the density core gets the robot's pose (the sim's truth), as it does when
+            a localiser publishes one; without it there are no places (no per-place memory,
+            overgrowth or map).
     """
 
     type: Literal["density"] = "density"
     core: DensityCoreSettings = Field(default_factory=DensityCoreSettings)
     safety: SafetySettings = Field(default_factory=SafetySettings)
     spare_hold_s: float | None = Field(default=None, ge=0, le=60)
+    pose: bool = True
 
 
 Strategy = Annotated[MowAllStrategy | RewildingZoneStrategy | DensityStrategy, Field(discriminator="type")]

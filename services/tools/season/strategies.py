@@ -20,6 +20,7 @@ import numpy as np
 from shared.blade_rule import NS, BladeRule
 from shared.density import BankTooSmall, EmbeddingRejected, limit_threads
 from shared.density.core import DensityCore
+from shared.density.places import view_point
 from shared.density.store import BankStore
 from shared.lawn import Lawn, Pose, blade_sweep
 from shared.messages import Decision, FrameRef
@@ -163,16 +164,23 @@ class CameraBlades:
             self._store.__exit__(None, None, None)
             self._store = None
 
-    def decide(self, seq: int, vector: np.ndarray) -> bool:
-        """Frame ``seq`` of the session (its embedding ``vector``) → the blade for the step that follows."""
+    def decide(self, seq: int, vector: np.ndarray, pose: Pose | None = None, t_s: float | None = None) -> bool:
+        """Frame ``seq`` of the session (its embedding ``vector``, seen from ``pose`` at ``t_s``) → the blade for the next step.
+
+        ``pose`` is the robot's true pose (the sim knows it; the strategy's ``pose`` setting may
+        withhold it), ``t_s`` the season's clock in seconds (the overgrowth rule's days).
+        """
         core, rule = self.core, self.rule
         if core is None or rule is None:
             raise RuntimeError("open the camera strategy (with CameraBlades(...) as blades) before deciding")
         now = seq * self._dt_ns
         for service in self._safety.watch:
             rule.heartbeat(service, now)
+        where = None
+        if pose is not None and self.strategy.pose:
+            where = view_point(pose.x, pose.y, pose.heading, core.settings.places.view_ahead_m)
         try:
-            verdict = core.accept(vector, self.backbone, self.weights_hash, vector.shape[0])
+            verdict = core.accept(vector, self.backbone, self.weights_hash, vector.shape[0], where=where, t=t_s)
         except EmbeddingRejected as exc:
             self.counts.rejected += 1
             log.warning("frame %d: %s", seq, exc)
