@@ -1,0 +1,157 @@
+"""Per-place figures from where they are kept: the density's state directory, or a recording of the bus.
+
+* a **state directory** (``state_dir`` of the density service, or a season strategy's
+  ``OUT/state/<name>``): the place table and bank of its last snapshot — exactly what the service
+  reports in ``density/stats``; views journalled since that snapshot (at most ``snapshot_every_s``,
+  and none after a clean stop) are not in it, and the map says how many;
+* a **recording** (``.mcap``): decisions joined to poses by capture time, as the service does,
+  and the latest embedding per place for the local σ_D — so a map can be drawn for any session
+  that was recorded, whatever the density's settings were.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from shared.codec import DecodeError, decode
+from shared.density import SnapshotError, load
+from shared.density.journal import EmbeddingJournal
+from shared.density.places import PlaceSettings, PlaceTable, view_point
+from shared.density.store import JOURNAL, SNAPSHOT
+from shared.messages import Decision, Embedding, PlaceFigure, Pose
+from shared.pose import PoseTrack, TimedPose
+from shared.recording import RecordingReader
+
+__all__ = ["MapSourceError", "PlaceMap", "from_recording", "from_state_dir", "figures"]
+
+
+class MapSourceError(ValueError):
+    """Nothing to draw a map from: no snapshot, no place table, no poses in the recording."""
+
+
+@dataclass
+class PlaceMap:
+    """What a map is drawn from."""
+
+    cell_m: float
+    places: list[PlaceFigure]
+    source: str
+    notes: list[str] = field(default_factory=list)
+
+
+def figures(table: PlaceTable, vectors_of) -> list[PlaceFigure]:
+    """A figure per place of ``table``; ``vectors_of(ids)`` gives the embeddings behind its points (local σ_D)."""
+    out = []
+    for cell, r in table.records.items():
+        cx, cy = table.centre(cell)
+        out.append(PlaceFigure(
+            x=cx, y=cy, visits=r.visits, mown=r.mown, spared=r.spared,
+            last_seen_s=r.last_seen if np.isfinite(r.last_seen) else None, last_mown_s=r.last_mown,
+            last_density=r.last_density, local_sigma_d=table.local_sigma_d(vectors_of, cell),
+        ))
+    return out
+
+
+def from_state_dir(directory: Path) -> PlaceMap:
+    """The place map of a density state directory's last snapshot (read-only; a running service may hold it).
+
+    Raises:
+        MapSourceError: no snapshot there, a damaged one, or one without a place table.
+    """
+    snap_path = directory / SNAPSHOT
+    if not snap_path.exists():
+        raise MapSourceError(f"{directory} holds no {SNAPSHOT}: not a density state directory, or nothing was learnt yet")
+    try:
+        snap = load(snap_path)
+    except SnapshotError as exc:
+        raise MapSourceError(str(exc)) from None
+    saved = snap.metadata.get("places")
+    if not saved or not saved.get("cells"):
+        raise MapSourceError(
+            f"{snap_path} has no places: the density never had a pose (publish localisation/pose, "
+            "e.g. the sim camera source does) or the snapshot predates place maps"
+        )
+    try:
+        table = PlaceTable.from_json(saved)
+    except ValueError as exc:
+        raise MapSourceError(f"{snap_path}: {exc}") from None
+    tau = "none yet" if snap.tau is None else f"{snap.tau:.4g}"
+    notes = [f"stage {snap.metadata.get('stage', '?')}, bank {len(snap.bank)} points, τ {tau}"]
+    journal = directory / JOURNAL
+    if journal.exists():
+        try:
+            with EmbeddingJournal(journal, snap.bank.dim) as j:
+                if len(j):
+                    notes.append(f"{len(j)} views journalled since the snapshot are not drawn")
+        except SnapshotError:
+            pass  # in use by the running service, or damaged: the snapshot is still the map
+    return PlaceMap(table.cell_m, figures(table, snap.bank.vectors_of), str(directory), notes)
+
+
+def from_recording(path: Path, places: PlaceSettings | None = None) -> PlaceMap:
+    """The place map of a recorded session: decisions and embeddings joined to poses by capture time.
+
+    Raises:
+        RecordingError: unreadable or corrupt file.
+        MapSourceError: no poses or no decisions in it.
+    """
+    places = places or PlaceSettings()
+    table = PlaceTable(places.cell_m)
+    track = PoseTrack(size=100_000)
+    gap = round(places.max_pose_gap_s * 1e9)
+    pending_decisions: list[Decision] = []
+    pending_embeddings: list[Embedding] = []
+    bad = 0
+    with RecordingReader(path) as reader:
+        for m in reader.messages():
+            if m.is_drop_record or m.schema not in ("biomow.Pose", "biomow.Decision", "biomow.Embedding"):
+                continue
+            try:
+                message = decode(m.payload)
+            except DecodeError:
+                bad += 1
+                continue
+            if isinstance(message, Pose):
+                track.add(TimedPose(message.mono_ns, message.x, message.y, message.heading))
+            elif isinstance(message, Decision):
+                pending_decisions.append(message)
+            elif isinstance(message, Embedding):
+                pending_embeddings.append(message)
+    if not len(track):
+        raise MapSourceError(f"{path} holds no poses (localisation/pose): a map needs to know where each frame was")
+    if not pending_decisions:
+        raise MapSourceError(f"{path} holds no decisions (density/decision)")
+    vectors: list[np.ndarray] = []
+    latest: dict[tuple[int, int], int] = {}
+
+    def cell_of(ref) -> tuple[int, int] | None:
+        joined = track.at(ref.capture_mono_ns, gap)
+        if joined.pose is None:
+            return None
+        p = joined.pose
+        return table.cell(*view_point(p.x, p.y, p.heading, places.view_ahead_m))
+
+    for e in pending_embeddings:
+        cell = cell_of(e.frame)
+        if cell is not None:
+            latest[cell] = len(vectors)
+            vectors.append(e.vector)
+    unplaced = 0
+    for d in sorted(pending_decisions, key=lambda d: d.frame.capture_mono_ns):
+        cell = cell_of(d.frame)
+        if cell is None:
+            unplaced += 1
+            continue
+        rec = table.at(cell, d.frame.capture_ns / 1e9)
+        action = None if d.stage == "patrol" else d.action
+        table.visit(rec, d.frame.capture_ns / 1e9, action, d.density, latest.get(cell))
+    stacked = np.stack(vectors) if vectors else np.zeros((0, 1), np.float32)
+    notes = [f"{len(pending_decisions)} decisions, {len(track)} poses"]
+    if unplaced:
+        notes.append(f"{unplaced} decisions without a pose near their capture time are not drawn")
+    if bad:
+        notes.append(f"{bad} messages could not be decoded and were skipped")
+    return PlaceMap(table.cell_m, figures(table, lambda ids: stacked[[i for i in ids if i is not None]]), str(path), notes)
