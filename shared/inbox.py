@@ -28,7 +28,11 @@ class Received:
 
 
 class Inbox:
-    """A bounded FIFO with a non-blocking ``put`` and blocking, timed ``get``."""
+    """A bounded FIFO with a non-blocking ``put`` and blocking, timed ``get``.
+
+    :meth:`stop_waiting` ends every wait for good, so a worker can block for input as long as
+    it likes (no polling turns while idle) and still see its stop event at once.
+    """
 
     def __init__(self, maxsize: int, overflow: Overflow = "drop-oldest", counters: Counters | None = None) -> None:
         if maxsize < 1:
@@ -38,6 +42,7 @@ class Inbox:
         self.counters = counters or Counters()
         self._items: deque = deque()
         self._cond = threading.Condition()
+        self._stopped = False
 
     def put(self, item: object) -> None:
         """Enqueue without blocking; drops per ``overflow`` when full."""
@@ -52,11 +57,17 @@ class Inbox:
             self._cond.notify()
 
     def get(self, timeout: float | None = None) -> object | None:
-        """The oldest item, or None after ``timeout`` seconds."""
+        """The oldest item, or None after ``timeout`` seconds (at once after :meth:`stop_waiting`)."""
         with self._cond:
-            if not self._items and not self._cond.wait_for(lambda: bool(self._items), timeout):
+            if not self._items and not self._cond.wait_for(lambda: bool(self._items) or self._stopped, timeout):
                 return None
-            return self._items.popleft()
+            return self._items.popleft() if self._items else None
+
+    def stop_waiting(self) -> None:
+        """Wake every waiting ``get`` and let no later one wait: what is queued is still handed out."""
+        with self._cond:
+            self._stopped = True
+            self._cond.notify_all()
 
     def get_batch(self, max_items: int, timeout: float | None = None) -> list:
         """Up to ``max_items`` oldest items; waits up to ``timeout`` for the first one only."""
