@@ -255,3 +255,43 @@ def test_core_without_poses_has_no_places_and_novelty_keeps_the_flower_rare(tmp_
     assert actions == ["spare"] * 30 and len(core.places) == 0
     off_lawn = DensityCoreSettings(places=PlaceSettings(bounds_m=(0, 0, 6, 4)))
     assert not off_lawn.places.inside(50.0, 1.0)
+
+
+def test_recalibrate_at_start_sets_tau_again_on_the_bank_as_it_is_now(tmp_path):
+    """A new session on a lawn that changed: the spare-share rule keeps its share of the current bank."""
+    from shared.density.settings import SpareShareRule
+
+    rng = np.random.default_rng(4)
+    grass, _ = lawn_vectors(rng, 60, 0)
+
+    def core(recalibrate):
+        c = DensityCore(
+            DensityCoreSettings(
+                density=DensitySettings(k=5, update="per-place", tau=SpareShareRule(share=0.2)),
+                patrol=PatrolSettings(switch_after_n=60), recalibrate=recalibrate,
+            ),
+            BankStore(tmp_path / recalibrate),
+        )
+        c.restore()
+        return c
+
+    for mode in ("never", "at-start"):
+        c = core(mode)
+        for i, v in enumerate(grass):
+            c.accept(v, "b", "h", DIM, where=(0.25 + 0.5 * (i % 10), 0.25 + 0.5 * (i // 10)), t=float(i))
+        tau0 = c.start_mowing()
+        # the lawn grew: every place now looks like long grass (spread out)
+        for i in range(60):
+            v = (rng.normal(0, 0.9, DIM) + 5).astype(np.float32)
+            v[1] += 2
+            c.accept(v, "b", "h", DIM, where=(0.25 + 0.5 * (i % 10), 0.25 + 0.5 * (i // 10)), t=100.0 + i)
+        c.snapshot_if_due(force=True)
+        c.store.close()
+        again = core(mode)
+        if mode == "never":
+            assert again.bank.tau == tau0
+        else:
+            assert again.bank.tau != tau0
+            share = float((again.bank.patrol_densities() <= again.bank.tau).mean())
+            assert share == pytest.approx(0.2, abs=0.03)
+        again.store.close()

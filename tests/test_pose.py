@@ -135,6 +135,7 @@ def test_density_service_joins_poses_to_embeddings_over_the_bus_and_survives_bad
         poses.put(b"\x00" * 10_000)
         time.sleep(0.5)
         late = send_at(feeder, lawn(41)[-1], base + 45 * 1000 * MS)  # 6 s after the last pose: the localiser stopped
+        time.sleep(1.1)  # the place map is rebuilt at most once a second while it changes
         stats = feeder.ask(KEYS.density_stats)[0]
     finally:
         service.shutdown()

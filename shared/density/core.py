@@ -60,6 +60,8 @@ class DensityCore:
         self.quarantined = 0
         """Journal records set aside at start-up because they could not be replayed."""
         self._lock = threading.RLock()
+        self._figures: tuple[float, int, list[PlaceFigure]] | None = None
+        self._places_version = 0  # bumped by every accepted embedding and reset
 
     # -- start-up ------------------------------------------------------------------
     def restore(self) -> list[str]:
@@ -75,7 +77,8 @@ class DensityCore:
                 self._restore_places(meta.get("places"), found.problems)
                 self.store.open_journal(self.bank.dim, self._identity())
                 bad = self._replay(found.journal, found.contexts, found.problems)
-                if bad or found.old_journal:
+                recalibrated = self.stage == "mow" and self.settings.recalibrate == "at-start" and self._recalibrate()
+                if bad or found.old_journal or recalibrated:  # recalibrated: a crash resumes with the new τ
                     # Fold the good records into a snapshot so the bad ones are never replayed again.
                     self.store.snapshot(self.bank, self._metadata())
                 elif found.journal:
@@ -85,6 +88,18 @@ class DensityCore:
                     self.stage, len(self.bank), self.bank.dim, self.bank.tau, len(found.journal) - bad, bad,
                 )
             return found.problems
+
+    def _recalibrate(self) -> bool:
+        """τ again by its rule, on the bank as it is now (a new session on a lawn that has changed)."""
+        assert self.bank is not None
+        old = self.bank.tau
+        try:
+            tau = self.bank.calibrate()
+        except BankTooSmall as exc:
+            log.warning("τ not recalibrated: %s", exc)
+            return False
+        log.info("τ recalibrated at start on %d points: %.4g → %.4g", len(self.bank), old or float("nan"), tau)
+        return True
 
     def _restore_places(self, saved: Any, problems: list[str]) -> None:
         """The place table from the snapshot; one built on another cell size starts over (said why)."""
@@ -157,6 +172,7 @@ class DensityCore:
             context = (float(x), float(y), t)
             self.store.append(vector, context)
             self._dirty_since = self._dirty_since or time.monotonic()
+            self._places_version += 1
             return self._apply(vector, context)  # an EmbeddingRejected here means a check missed it: replay quarantines it
 
     def _check_identity(self, vector: np.ndarray, backbone: str, weights_hash: str, dim: int) -> None:
@@ -253,6 +269,7 @@ class DensityCore:
             self.stage = "patrol"
             self.counts = {"patrol": 0, "mown": 0, "spared": 0, "overruled": 0}
             self.places = PlaceTable(self.settings.places.cell_m)
+            self._places_version += 1
             self.patrol_started = time.monotonic()
             self._dirty_since = None
             return [p.name for p in moved]
@@ -300,17 +317,38 @@ class DensityCore:
                 **self.counts,
             )
 
-    def place_figures(self) -> list[PlaceFigure]:
-        """The biodiversity map: one figure per place seen, with the local σ_D of its neighbourhood."""
+    def place_figures(self, max_age_s: float = 1.0) -> list[PlaceFigure]:
+        """The biodiversity map: one figure per place seen, with the local σ_D of its neighbourhood.
+
+        While the places change, rebuilt at most every ``max_age_s`` (``density/stats`` is
+        asked twice a second by ``biomow web``; a map of thousands of places need not be rebuilt
+        for each), so it may lag the decisions by that much.
+        """
         with self._lock:
-            bank = self.bank
-            vectors_of = bank.vectors_of if bank is not None else (lambda ids: np.zeros((0, 1), np.float32))
-            out = []
-            for cell, r in self.places.records.items():
-                cx, cy = self.places.centre(cell)
-                out.append(PlaceFigure(
-                    x=cx, y=cy, visits=r.visits, mown=r.mown, spared=r.spared,
-                    last_seen_s=r.last_seen if np.isfinite(r.last_seen) else None, last_mown_s=r.last_mown,
-                    last_density=r.last_density, local_sigma_d=self.places.local_sigma_d(vectors_of, cell),
-                ))
+            now = time.monotonic()
+            if self._figures is not None:
+                built, version, figures = self._figures
+                if version == self._places_version or now - built < max_age_s:
+                    return figures
+            out = place_figures_of(self.places, self.bank)
+            self._figures = (now, self._places_version, out)
             return out
+
+
+def place_figures_of(places: PlaceTable, bank: MemoryBank | None) -> list[PlaceFigure]:
+    """One :class:`PlaceFigure` per place of ``places``, the local σ_D from the views ``bank`` still holds."""
+    by_id: dict[int, np.ndarray] = {}
+    if bank is not None:
+        ids = [r.point for r in places.records.values() if r.point is not None]
+        live = bank.ids[np.isin(bank.ids, np.asarray(ids, np.int64))] if ids else []
+        by_id = dict(zip((int(i) for i in live), bank.vectors_of([int(i) for i in live])))
+    vectors_of = lambda ids: np.asarray([by_id[i] for i in ids if i in by_id])  # noqa: E731
+    out = []
+    for cell, r in places.records.items():
+        cx, cy = places.centre(cell)
+        out.append(PlaceFigure(
+            x=cx, y=cy, visits=r.visits, mown=r.mown, spared=r.spared,
+            last_seen_s=r.last_seen if np.isfinite(r.last_seen) else None, last_mown_s=r.last_mown,
+            last_density=r.last_density, local_sigma_d=places.local_sigma_d(vectors_of, cell),
+        ))
+    return out

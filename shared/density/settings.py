@@ -249,6 +249,11 @@ class DensityCoreSettings(BaseModel):
         description="L2 norms an embedding may have before it is journalled or learned; a bound set to false is off",
     )
     snapshot_every_s: float = Field(default=60.0, gt=0, description="periodic snapshot while the bank changes")
+    recalibrate: Literal["never", "at-start"] = Field(
+        default="never",
+        description="at-start: each start in the mow stage (a new session) sets τ again by its rule on the bank as it is now, "
+        "so the spared share follows the lawn as it grows and flowers; never: τ stays as the patrol set it",
+    )
     places: PlaceSettings = Field(default_factory=PlaceSettings, description="how poses become places (the place map, per-place memory)")
     overgrowth: OvergrowthSettings = Field(
         default_factory=OvergrowthSettings, description="rules that mow rare places now and then so none becomes jungle",

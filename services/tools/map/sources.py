@@ -18,14 +18,15 @@ import numpy as np
 
 from shared.codec import DecodeError, decode
 from shared.density import SnapshotError, load
+from shared.density.core import place_figures_of
 from shared.density.journal import EmbeddingJournal
 from shared.density.places import PlaceSettings, PlaceTable, view_point
 from shared.density.store import JOURNAL, SNAPSHOT
-from shared.messages import Decision, Embedding, PlaceFigure, Pose
+from shared.messages import Decision, Embedding, PlaceFigure, Pose  # noqa: F401 (PlaceFigure: PlaceMap's type)
 from shared.pose import PoseTrack, TimedPose
 from shared.recording import RecordingReader
 
-__all__ = ["MapSourceError", "PlaceMap", "from_recording", "from_state_dir", "figures"]
+__all__ = ["MapSourceError", "PlaceMap", "from_recording", "from_state_dir"]
 
 
 class MapSourceError(ValueError):
@@ -40,19 +41,6 @@ class PlaceMap:
     places: list[PlaceFigure]
     source: str
     notes: list[str] = field(default_factory=list)
-
-
-def figures(table: PlaceTable, vectors_of) -> list[PlaceFigure]:
-    """A figure per place of ``table``; ``vectors_of(ids)`` gives the embeddings behind its points (local σ_D)."""
-    out = []
-    for cell, r in table.records.items():
-        cx, cy = table.centre(cell)
-        out.append(PlaceFigure(
-            x=cx, y=cy, visits=r.visits, mown=r.mown, spared=r.spared,
-            last_seen_s=r.last_seen if np.isfinite(r.last_seen) else None, last_mown_s=r.last_mown,
-            last_density=r.last_density, local_sigma_d=table.local_sigma_d(vectors_of, cell),
-        ))
-    return out
 
 
 def from_state_dir(directory: Path) -> PlaceMap:
@@ -88,7 +76,7 @@ def from_state_dir(directory: Path) -> PlaceMap:
                     notes.append(f"{len(j)} views journalled since the snapshot are not drawn")
         except SnapshotError:
             pass  # in use by the running service, or damaged: the snapshot is still the map
-    return PlaceMap(table.cell_m, figures(table, snap.bank.vectors_of), str(directory), notes)
+    return PlaceMap(table.cell_m, place_figures_of(table, snap.bank), str(directory), notes)
 
 
 def from_recording(path: Path, places: PlaceSettings | None = None) -> PlaceMap:
@@ -148,10 +136,21 @@ def from_recording(path: Path, places: PlaceSettings | None = None) -> PlaceMap:
         rec = table.at(cell, d.frame.capture_ns / 1e9)
         action = None if d.stage == "patrol" else d.action
         table.visit(rec, d.frame.capture_ns / 1e9, action, d.density, latest.get(cell))
-    stacked = np.stack(vectors) if vectors else np.zeros((0, 1), np.float32)
+    bank = _Views(np.stack(vectors) if vectors else np.zeros((0, 1), np.float32))
     notes = [f"{len(pending_decisions)} decisions, {len(track)} poses"]
     if unplaced:
         notes.append(f"{unplaced} decisions without a pose near their capture time are not drawn")
     if bad:
         notes.append(f"{bad} messages could not be decoded and were skipped")
-    return PlaceMap(table.cell_m, figures(table, lambda ids: stacked[[i for i in ids if i is not None]]), str(path), notes)
+    return PlaceMap(table.cell_m, place_figures_of(table, bank), str(path), notes)  # type: ignore[arg-type]
+
+
+class _Views:
+    """The recorded embeddings as a bank for :func:`place_figures_of`: view i has id i."""
+
+    def __init__(self, vectors: np.ndarray) -> None:
+        self._vectors = vectors
+        self.ids = np.arange(len(vectors), dtype=np.int64)
+
+    def vectors_of(self, ids: list[int]) -> np.ndarray:
+        return self._vectors[np.asarray(ids, np.int64)] if ids else self._vectors[:0]
