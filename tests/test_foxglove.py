@@ -543,3 +543,38 @@ def test_a_taken_port_is_a_clear_error(router):
         taken.listen()
         done = biomow("foxglove", "--connect", router.endpoint, "--port", str(taken.getsockname()[1]))
     assert done.returncode == 1 and "cannot serve Foxglove" in done.stderr and "in use" in done.stderr
+
+
+def test_bridge_watches_a_secure_bus_as_the_observer(tmp_path):
+    """With mutual TLS and the router's ACL, the default identity <robot>.observer may subscribe the
+    camera's frames and poses and the density's decisions, and they reach Foxglove."""
+    from shared.security import Credentials
+    from tests.test_secure_bus import SecureRouter
+
+    creds = Credentials(tmp_path / "creds")
+    creds.init_ca()
+    creds.init_robot("mower")
+    board = SecureRouter(creds, "mower.router")
+    camera, density = board.session("mower.camera"), board.session("mower.density")
+    fox = None
+    try:
+        options = options_of(parse_args(["--credentials", str(creds.root), "--connect", board.endpoint, "--port", "0"]))
+        assert options.identity == "mower.observer"
+        with FoxgloveBridge(options) as bridge:
+            assert bridge.wait_connected(10)
+            fox = FoxgloveClient(f"ws://127.0.0.1:{bridge.port}")
+            topics = [KEYS.frame, KEYS.pose, KEYS.decision]
+            fox.wait_channels(topics)
+            fox.subscribe(topics)
+            publish_until(camera, {KEYS.frame: frame(1), KEYS.pose: pose(1, 0.5)}, fox, [KEYS.frame, KEYS.pose])
+            publish_until(density, {KEYS.decision: decision(1)}, fox, [KEYS.decision])
+            fox.close()
+        assert fox.protobuf(KEYS.frame, fox.received(KEYS.frame)[0]).data == frame(1).data
+        assert fox.protobuf(KEYS.pose, fox.received(KEYS.pose)[0]).translation.x == pose(1, 0.5).x
+        assert json.loads(fox.received(KEYS.decision)[0])["reason"] == "patrol"
+    finally:
+        if fox is not None:
+            fox.close()
+        camera.close()
+        density.close()
+        board.stop()
