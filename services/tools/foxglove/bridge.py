@@ -165,22 +165,23 @@ class FoxgloveBridge:
             session.close()
 
     def _declare(self, session: zenoh.Session) -> list[Any]:
-        def handler(inbox: Inbox, expected: type[Message], limit: int):
+        def subscribe(key: str, inbox: Inbox, expected: type[Message]):
+            limit = self.limits.for_key(key)
+
             def on_sample(sample: zenoh.Sample) -> None:
                 if len(sample.payload) > limit:
                     self.counters.inc("rejected_oversized")
                     return
                 inbox.put((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns(), expected))
 
-            return on_sample
+            return session.declare_subscriber(key, on_sample)
 
-        heartbeats = f"{self.keys.root}/*/heartbeat"
         return [
-            session.declare_subscriber(self.keys.frame, handler(self._frames, Frame, self.limits.frame)),
-            session.declare_subscriber(self.keys.pose, handler(self._inbox, Pose, self.limits.decision)),
-            session.declare_subscriber(self.keys.decision, handler(self._inbox, Decision, self.limits.decision)),
-            session.declare_subscriber(self.keys.blade_state, handler(self._inbox, BladeState, self.limits.decision)),
-            session.declare_subscriber(heartbeats, handler(self._inbox, Heartbeat, self.limits.heartbeat)),
+            subscribe(self.keys.frame, self._frames, Frame),
+            subscribe(self.keys.pose, self._inbox, Pose),
+            subscribe(self.keys.decision, self._inbox, Decision),
+            subscribe(self.keys.blade_state, self._inbox, BladeState),
+            subscribe(f"{self.keys.root}/*/heartbeat", self._inbox, Heartbeat),
         ]
 
     def _poll_stats(self, session: zenoh.Session) -> None:
