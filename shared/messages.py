@@ -253,6 +253,7 @@ class DensityStats(Detail):
     k: int = Field(gt=0, description="neighbours in the density ρ")
     metric: str = Field(max_length=32, description="l2 or cosine")
     tau_rule: str = Field(max_length=32, description="how τ is set (patrol-mean, fixed, spare-share)")
+    tau_share: float | None = Field(default=None, description="spare-share: the share in force (an operator's tau-share, else the settings')")
     policy: str = Field(max_length=32, description="how the bank is updated while mowing")
     index: str = Field(max_length=32, description="neighbour index type")
     backbone: str | None = Field(default=None, description="backbone the bank was built with")
@@ -307,8 +308,8 @@ class Stats(Message):
     detail: ServiceStats | None = Field(default=None, description="None for a service without one")
 
 
-#: what a control queryable understands (``density/control``).
-ControlOp = Literal["mow", "reset", "snapshot", "status"]
+#: what a control queryable understands (``density/control``); ``tau-share`` takes ``share``.
+ControlOp = Literal["mow", "reset", "snapshot", "status", "tau-share"]
 
 
 class Command(Message):
@@ -319,8 +320,18 @@ class Command(Message):
     """
 
     SCHEMA: ClassVar[str] = "biomow.Command"
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = 3  # 3: tau-share and its share
     op: ControlOp
+    share: float | None = Field(
+        default=None, gt=0, lt=1, allow_inf_nan=False,
+        description="tau-share: spare about this share of the lawn (τ set again on the bank as it is now)",
+    )
+
+    @model_validator(mode="after")
+    def _share_with_its_op(self) -> Command:
+        if (self.op == "tau-share") != (self.share is not None):
+            raise ValueError("share goes with op 'tau-share' (0 < share < 1), and only with it")
+        return self
 
 
 class Reply(Message):

@@ -124,7 +124,7 @@ def test_control_switches_to_mowing_and_stats_report_the_bank(bus, client, tmp_p
         unknown = msgpack.packb({"schema": Command.SCHEMA, "version": Command.VERSION, "body": {"op": "fly"}})
         refused = feeder.session.get(KEYS.density_control, payload=unknown, timeout=5.0)
         refusal = [decode(r.ok.payload.to_bytes()) for r in refused if r.ok is not None][0]
-        assert isinstance(refusal, Reply) and not refusal.ok and "'snapshot' or 'status'" in refusal.message
+        assert isinstance(refusal, Reply) and not refusal.ok and "'status' or 'tau-share'" in refusal.message
     finally:
         service.shutdown()
 
@@ -134,7 +134,7 @@ def test_every_control_op_has_a_handler_and_answers_with_the_density_stats(tmp_p
     with BankStore(tmp_path / "state") as store:
         core = DensityCore(density_settings(BusSettings(), tmp_path), store)
         for op in get_args(ControlOp):
-            reply = control(core, Command(op=op))
+            reply = control(core, Command(op=op, share=0.15 if op == "tau-share" else None))
             assert isinstance(reply.detail, DensityStats) and reply.detail.stage == "patrol", op
         assert control(core, None) == Reply(ok=True, message="patrol", detail=core.stats())
 

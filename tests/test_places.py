@@ -295,3 +295,30 @@ def test_recalibrate_at_start_sets_tau_again_on_the_bank_as_it_is_now(tmp_path):
             share = float((again.bank.patrol_densities() <= again.bank.tau).mean())
             assert share == pytest.approx(0.2, abs=0.03)
         again.store.close()
+
+
+def test_an_operators_spare_share_sets_tau_on_the_bank_now_and_survives_a_restart(tmp_path):
+    from services.density.service import control
+    from shared.messages import Command
+
+    rng = np.random.default_rng(5)
+    grass, flowers = lawn_vectors(rng, 60, 3)
+    core = _core(tmp_path, update="per-place")
+    reply = control(core, Command(op="tau-share", share=0.3))
+    assert reply.ok and "end of the patrol" in reply.message  # no bank yet
+    for i, v in enumerate(np.concatenate([grass, flowers])):
+        core.accept(v, "b", "h", DIM, where=(0.25 + 0.5 * (i % 20), 0.25 + 0.5 * (i // 20)), t=float(i))
+    tau = core.start_mowing()
+    share = float((core.bank.patrol_densities() <= tau).mean())
+    assert share == pytest.approx(0.3, abs=0.02)
+    reply = control(core, Command(op="tau-share", share=0.1))
+    assert reply.ok and reply.detail.tau_rule == "spare-share" and reply.detail.tau_share == 0.1
+    assert float((core.bank.patrol_densities() <= core.bank.tau).mean()) == pytest.approx(0.1, abs=0.02)
+    tau = core.bank.tau
+    core.store.close()
+    again = _core(tmp_path, update="per-place")
+    assert again.bank.tau == tau and again.stats().tau_share == 0.1
+    with pytest.raises(ValueError, match="share goes with op 'tau-share'"):
+        Command(op="tau-share")
+    with pytest.raises(ValueError):
+        Command(op="tau-share", share=1.5)

@@ -124,7 +124,7 @@ def test_a_service_without_detail_answers_stats_with_none(bus, client):
     ("payload", "says", "counter"),
     [
         pytest.param(_raw_command("fly"), ("mow", "reset", "snapshot", "status"), "rejected_invalid", id="unknown-op"),
-        pytest.param(_raw_command("mow", version=1), ("version", "supported: [2]"), "rejected_version", id="old-version"),
+        pytest.param(_raw_command("mow", version=1), ("version", f"supported: [{Command.VERSION}]"), "rejected_version", id="old-version"),
     ],
 )
 def test_a_command_it_cannot_read_gets_a_refusal_that_says_why(bus, client, payload, says, counter):

@@ -114,15 +114,17 @@ def place_of(rt: Runtime, settings: DensityServiceSettings, track: PoseTrack, em
 
 
 def control(core: DensityCore, command: Command | None) -> Reply:
-    """``density/control``: ``mow`` ends the patrol, ``reset`` starts over, ``snapshot``, ``status``.
+    """``density/control``: ``mow`` ends the patrol, ``reset`` starts over, ``snapshot``, ``status``,
+    ``tau-share`` (with ``share``) spares about that share of the lawn from now on.
 
     No command (a bare query) asks for the status. An unknown op never gets here: it fails
     decoding, and the runtime's refusal names the ops there are.
     """
-    return CONTROL[command.op if command is not None else "status"](core)
+    command = command or Command(op="status")
+    return CONTROL[command.op](core, command)
 
 
-def _mow(core: DensityCore) -> Reply:
+def _mow(core: DensityCore, command: Command) -> Reply:
     try:
         tau = core.start_mowing()
     except BankTooSmall as exc:
@@ -130,21 +132,33 @@ def _mow(core: DensityCore) -> Reply:
     return Reply(ok=True, message=f"mowing, τ={tau:.6g}", detail=core.stats())
 
 
-def _reset(core: DensityCore) -> Reply:
+def _reset(core: DensityCore, command: Command) -> Reply:
     moved = core.reset()
     return Reply(ok=True, message=f"new patrol; old bank files moved aside: {moved or 'none'}", detail=core.stats())
 
 
-def _snapshot(core: DensityCore) -> Reply:
+def _snapshot(core: DensityCore, command: Command) -> Reply:
     written = core.snapshot_if_due(force=True)
     return Reply(ok=True, message="snapshot written" if written else "nothing to snapshot", detail=core.stats())
 
 
-def _status(core: DensityCore) -> Reply:
+def _status(core: DensityCore, command: Command) -> Reply:
     return Reply(ok=True, message=core.stage, detail=core.stats())
 
 
+def _tau_share(core: DensityCore, command: Command) -> Reply:
+    share = command.share
+    assert share is not None  # Command's validator requires it with this op
+    try:
+        tau = core.set_spare_share(share)
+    except (ValueError, BankTooSmall) as exc:
+        return Reply(ok=False, message=str(exc), detail=core.stats())
+    if tau is None:
+        return Reply(ok=True, message=f"spare share {share:g} kept for the end of the patrol", detail=core.stats())
+    return Reply(ok=True, message=f"spare share {share:g}: τ={tau:.6g} on the bank as it is now", detail=core.stats())
+
+
 #: one handler per op of :data:`~shared.messages.ControlOp`.
-CONTROL: dict[ControlOp, Callable[[DensityCore], Reply]] = {
-    "mow": _mow, "reset": _reset, "snapshot": _snapshot, "status": _status,
+CONTROL: dict[ControlOp, Callable[[DensityCore, Command], Reply]] = {
+    "mow": _mow, "reset": _reset, "snapshot": _snapshot, "status": _status, "tau-share": _tau_share,
 }

@@ -26,7 +26,7 @@ from .index import NeighbourIndex, make_index
 from .policies import plan_update
 from .rules import Action, action_for, density_from_distances, tau_from_rule
 from .search import CHUNK_ELEMENTS, LastNearest, NeighbourSearch
-from .settings import DensitySettings, FixedRule
+from .settings import DensitySettings, FixedRule, TauRule
 
 __all__ = ["BankDecision", "BankState", "MemoryBank"]
 
@@ -233,8 +233,11 @@ class MemoryBank:
         hits = np.flatnonzero(self._ids[: self._n] == point_id)
         return int(hits[0]) if hits.size else None
 
-    def calibrate(self) -> float:
+    def calibrate(self, rule: TauRule | None = None) -> float:
         """End of patrol: fit the index on the bank, set τ by the rule and the mow-stage limit.
+
+        Args:
+            rule: τ rule to use instead of the settings' (an operator's spare share).
 
         Returns:
             τ.
@@ -250,7 +253,7 @@ class MemoryBank:
             )
             raise BankTooSmall(msg)
         self._index.train(self._search, self._n)
-        rule = self._settings.tau
+        rule = rule or self._settings.tau
         dist = self._patrol_distances()
         rho = None if isinstance(rule, FixedRule) else density_from_distances(dist, self._settings.eps)
         self._tau = tau_from_rule(rule, rho)

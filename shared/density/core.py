@@ -23,7 +23,7 @@ from shared.actions import Action, Stage
 from shared.density import BankTooSmall, EmbeddingRejected, MemoryBank, check_norm
 from shared.density.journal import NO_CONTEXT
 from shared.density.places import OVERGROWN, PlaceTable, overrule
-from shared.density.settings import DensityCoreSettings
+from shared.density.settings import DensityCoreSettings, SpareShareRule
 from shared.density.store import BankStore
 from shared.messages import DensityStats, PlaceFigure
 
@@ -54,6 +54,8 @@ class DensityCore:
         self.weights_hash: str | None = None
         self.counts = {"patrol": 0, "mown": 0, "spared": 0, "overruled": 0}
         self.places = PlaceTable(settings.places.cell_m)
+        self.tau_share: float | None = None
+        """An operator's spare share (control op ``tau-share``), in force over the settings' τ rule."""
         self.patrol_started = time.monotonic()
         self._last_patrol_add: float | None = None
         self._dirty_since: float | None = None
@@ -75,6 +77,8 @@ class DensityCore:
                 self.backbone, self.weights_hash = meta.get("backbone"), meta.get("weights_hash")
                 self.counts.update({k: int(v) for k, v in meta.get("counts", {}).items() if k in self.counts})
                 self._restore_places(meta.get("places"), found.problems)
+                share = meta.get("tau_share")
+                self.tau_share = float(share) if isinstance(share, (int, float)) and 0 < share < 1 else None
                 self.store.open_journal(self.bank.dim, self._identity())
                 bad = self._replay(found.journal, found.contexts, found.problems)
                 recalibrated = self.stage == "mow" and self.settings.recalibrate == "at-start" and self._recalibrate()
@@ -94,7 +98,7 @@ class DensityCore:
         assert self.bank is not None
         old = self.bank.tau
         try:
-            tau = self.bank.calibrate()
+            tau = self.bank.calibrate(self._tau_rule())
         except BankTooSmall as exc:
             log.warning("τ not recalibrated: %s", exc)
             return False
@@ -254,11 +258,38 @@ class DensityCore:
                 return self.bank.tau
             if self.bank is None:
                 raise BankTooSmall("no patrol embeddings yet; patrol first")
-            tau = self.bank.calibrate()
+            tau = self.bank.calibrate(self._tau_rule())
             self.stage = "mow"
             self.store.snapshot(self.bank, self._metadata())
             self._dirty_since = None
             log.info("patrol done: %d embeddings, σ_D=%.4g, τ=%.4g; mowing", len(self.bank), self.bank.sigma_d(), tau)
+            return tau
+
+    def _tau_rule(self) -> SpareShareRule | None:
+        """The operator's spare share as a rule, or None for the settings' rule."""
+        return SpareShareRule(share=self.tau_share) if self.tau_share is not None else None
+
+    def set_spare_share(self, share: float) -> float | None:
+        """Spare about ``share`` of the lawn from now on: τ set again on the bank as it is now.
+
+        In the patrol the share is kept for the calibration at its end. Kept in the snapshot
+        (over the settings' rule) until a reset. Returns τ, or None during the patrol.
+
+        Raises:
+            ValueError: share outside (0, 1).
+            BankTooSmall: in the mow stage with fewer than k + 1 points (cannot happen after a patrol).
+        """
+        rule = SpareShareRule(share=share)  # validates
+        with self._lock:
+            self.tau_share = rule.share
+            tau = None
+            if self.stage == "mow":
+                assert self.bank is not None
+                tau = self.bank.calibrate(rule)
+            if self.bank is not None:
+                self.store.snapshot(self.bank, self._metadata())
+                self._dirty_since = None
+            log.info("operator's spare share %.3g: τ=%s", share, tau)
             return tau
 
     def reset(self) -> list[str]:
@@ -269,6 +300,7 @@ class DensityCore:
             self.stage = "patrol"
             self.counts = {"patrol": 0, "mown": 0, "spared": 0, "overruled": 0}
             self.places = PlaceTable(self.settings.places.cell_m)
+            self.tau_share = None
             self._places_version += 1
             self.patrol_started = time.monotonic()
             self._dirty_since = None
@@ -289,7 +321,7 @@ class DensityCore:
         return {"backbone": self.backbone, "weights_hash": self.weights_hash}
 
     def _metadata(self) -> dict[str, Any]:
-        return {**self._identity(), "stage": self.stage, "counts": dict(self.counts), "places": self.places.to_json()}
+        return {**self._identity(), "stage": self.stage, "counts": dict(self.counts), "places": self.places.to_json(), "tau_share": self.tau_share}
 
     # -- reporting -------------------------------------------------------------------
     def stats(self) -> DensityStats:
@@ -306,7 +338,8 @@ class DensityCore:
                 sigma_d=sigma,
                 k=d.k,
                 metric=d.metric,
-                tau_rule=d.tau.rule,
+                tau_rule="spare-share" if self.tau_share is not None else d.tau.rule,
+                tau_share=self.tau_share if self.tau_share is not None else getattr(d.tau, "share", None),
                 policy=d.update,
                 index=d.index.type,
                 backbone=self.backbone,

@@ -4,7 +4,8 @@ Starts router, actuator, density, embedder, recorder and the camera on a simulat
 (``sim`` source) as separate processes on a private loopback port. The robot patrols (blades
 off) while the density service learns the lawn, then mows: each frame ahead of the blades is
 embedded, judged common (mow) or rare (spare), and the blades follow. Writes map.png,
-metrics.json, the MCAP recording and the process logs into DIR, and prints a summary.
+places.png (the density's place map), metrics.json, the MCAP recording and the process logs
+into DIR, and prints a summary.
 
 The parts: :mod:`.options` (command line), :mod:`.plan` (what each service is told),
 :mod:`.run` and :mod:`.watch` (the processes and what the bus shows of them), :mod:`.report`
@@ -25,6 +26,8 @@ from services.tools.demo.options import parse_options
 from services.tools.demo.plan import service_overrides
 from services.tools.demo.report import DemoMetrics, LawnReport, banner, summary
 from services.tools.demo.run import DemoError, prepare_out, run
+from services.tools.map.plot import save_place_map
+from services.tools.map.sources import MapSourceError, from_state_dir
 
 
 def cli(argv: list[str] | None = None) -> int:
@@ -46,7 +49,18 @@ def cli(argv: list[str] | None = None) -> int:
     metrics = DemoMetrics.of(lawn, seen, wall_time_s=round(time.monotonic() - started, 1))
     metrics.write(options.out / "metrics.json")
     print(summary(metrics, options.out))
+    print(place_map(options.out))
     return 0
+
+
+def place_map(out) -> str:
+    """places.png, the density's biodiversity map of the session (its state at the end); the line saying so."""
+    try:
+        pm = from_state_dir(out / "state")
+        save_place_map(pm, out / "places.png", title="biomow demo: the density's place map at the end of the session")
+    except (MapSourceError, OSError) as exc:
+        return f"  no place map: {exc}"
+    return f"  wrote {out / 'places.png'}: {len(pm.places)} places of {pm.cell_m:g} m"
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 import threading
@@ -37,10 +38,15 @@ class Observed:
 
 
 def prepare_out(options: DemoOptions) -> None:
-    """Create ``--out`` and remove last run's results, so a failed run leaves none to mistake for its own."""
+    """Create ``--out`` and remove last run's results, so a failed run leaves none to mistake for its own.
+
+    The density's state goes too: every demo is one session from a fresh patrol, not a
+    continuation of the last run's bank.
+    """
     options.out.mkdir(parents=True, exist_ok=True)
-    for stale in ("map.png", "metrics.json", "lawn.json"):
+    for stale in ("map.png", "places.png", "metrics.json", "lawn.json"):
         (options.out / stale).unlink(missing_ok=True)
+    shutil.rmtree(options.out / "state", ignore_errors=True)
 
 
 def run(options: DemoOptions, endpoint: str, overrides: dict[str, list[str]], stop: threading.Event) -> Observed:
