@@ -59,6 +59,9 @@ def test_a_tiny_season_end_to_end_writes_every_file_and_repeats_for_a_seed(tiny,
     names = ["mow-all", "rewilding-zone", "paper", "biomow"]
     for name in ["season.csv", "season.json", "season.png", *(f"season-map-{n}.png" for n in names)]:
         assert (a / name).stat().st_size > 0, name
+    for name in ("paper", "biomow"):  # the camera strategies' place maps (the sim gives them the true pose)
+        assert (a / f"season-places-{name}.png").read_bytes()[:4] == b"\x89PNG", name
+    assert not (a / "season-places-mow-all.png").exists()
     with (a / "season.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert set(COLUMNS) <= set(rows[0])

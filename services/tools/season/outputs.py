@@ -211,7 +211,27 @@ def write_outputs(result: SeasonResult, out: Path) -> list[Path]:
     """Every output file into ``out``; returns their paths."""
     paths = [write_csv(result.rows, out / "season.csv"), write_json(result, out / "season.json"), plot_season(result, out / "season.png")]
     paths += [montage(result, name, out / f"season-map-{name}.png") for name in result.settings.compare]
+    paths += [p for name in result.settings.compare if (p := place_map(result, name, out)) is not None]
     return paths
+
+
+def place_map(result: SeasonResult, name: str, out: Path) -> Path | None:
+    """season-places-<name>.png: a camera strategy's biodiversity map (its density's places) after the last week.
+
+    None for a strategy without a camera, or one whose density never had a place (``pose = false``).
+    """
+    from services.tools.map.plot import save_place_map
+    from services.tools.map.sources import MapSourceError, from_state_dir
+
+    state = out / "state" / name
+    if not state.is_dir():
+        return None
+    try:
+        pm = from_state_dir(state)
+    except MapSourceError:
+        return None
+    title = f"{name}: the density's place map after week {result.settings.weeks}"
+    return save_place_map(pm, out / f"season-places-{name}.png", title=title)
 
 
 def summary(result: SeasonResult) -> str:
