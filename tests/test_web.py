@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import json
 import math
 import os
 import shutil
@@ -24,8 +25,8 @@ from services.tools.web.server import WebServer
 from services.tools.web.state import BusState
 from shared.codec import encode
 from shared.keys import SERVICES, Keys
-from shared.messages import BladeState, Frame, FrameRef
-from tests.harness import Upstream, wait_until
+from shared.messages import BladeState, Command, Frame, FrameRef, Pose
+from tests.harness import Upstream, wait_matched, wait_until
 from tests.jpegs import encode as jpeg
 
 KEYS = Keys()
@@ -149,8 +150,9 @@ def density(bus, tmp_path):
     service.shutdown()
 
 
-def feed(client, n: int, start: int = 0) -> None:
-    """n patrol embeddings into the density service, each one's decision awaited."""
+def feed(client, n: int, start: int = 0, pause_s: float = 0.0) -> None:
+    """n embeddings into the density service, each one's decision awaited (then ``pause_s``, so
+    that views of a moving robot land on different places)."""
     from tests.test_density_service import Feeder
     from tests.test_density_service_core import lawn
 
@@ -158,6 +160,7 @@ def feed(client, n: int, start: int = 0) -> None:
     feeder.seq = start
     for vector in lawn(start + n)[start:]:
         feeder.send(vector)
+        time.sleep(pause_s)
 
 
 def test_end_patrol_refused_while_the_bank_is_too_small_then_switches(state, client, density):
@@ -182,6 +185,55 @@ def test_reset_needs_its_confirmation(state, client, density):
     assert unconfirmed.status_code == 400 and "confirm" in unconfirmed.json()["message"]
     reset = api.post("/api/control/reset", json={"confirm": "reset"})
     assert reset.status_code == 200 and reset.json()["detail"]["stage"] == "patrol" and reset.json()["detail"]["n"] == 0
+
+
+def test_tau_share_sets_the_share_and_tau_in_the_density_service(state, client, density):
+    """In the patrol the share is kept for its end; while mowing τ is set again, and the density itself says so."""
+    from tests.test_density_service import Feeder
+
+    api = TestClient(create_app(state))
+    snap_where(state, lambda s: s["stage"] and s["stage"]["stage"] == "patrol", "density stats")
+    kept = api.post("/api/control/tau-share", json={"share": 0.4})
+    assert kept.status_code == 200 and "end of the patrol" in kept.json()["message"], kept.json()
+    assert kept.json()["detail"]["tau_share"] == 0.4 and kept.json()["detail"]["tau"] is None
+    feed(client, 12)
+    mowing = api.post("/api/control/mow", json={}).json()
+    assert mowing["ok"] and mowing["detail"]["tau_rule"] == "spare-share" and mowing["detail"]["tau_share"] == 0.4
+    fewer = api.post("/api/control/tau-share", json={"share": 0.1})
+    assert fewer.status_code == 200 and fewer.json()["ok"], fewer.json()
+    assert fewer.json()["detail"]["tau_share"] == 0.1
+    assert fewer.json()["detail"]["tau"] < mowing["detail"]["tau"], "sparing a smaller share lowers τ (spare: ρ ≤ τ)"
+    density_says = Feeder(client).ask(KEYS.density_stats)[0].detail
+    assert (density_says.tau_rule, density_says.tau_share, density_says.tau) == ("spare-share", 0.1, fewer.json()["detail"]["tau"])
+    s = snap_where(state, lambda s: s["stage"]["tau_share"] == 0.1, "the share in force in /api/state")
+    assert s["stage"]["tau_rule"] == "spare-share" and s["stage"]["tau"] == density_says.tau
+
+
+@pytest.mark.parametrize(
+    "body, words",
+    [
+        ({"share": 0}, "between 0 and 1"),
+        ({"share": 1}, "between 0 and 1"),
+        ({"share": 15}, "between 0 and 1"),
+        ({"share": -0.1}, "between 0 and 1"),
+        ({"share": "0.15"}, "a number"),
+        ({"share": True}, "a number"),
+        ({"share": None}, "a number"),
+        ({}, "a number"),
+        ([0.15], "a number"),
+    ],
+    ids=["zero", "one", "percent-not-share", "negative", "string", "bool", "null", "missing", "not-an-object"],
+)
+def test_tau_share_refuses_a_bad_share_with_the_reason(state, body, words):
+    got = TestClient(create_app(state)).post("/api/control/tau-share", json=body)
+    assert got.status_code == 400 and not got.json()["ok"] and words in got.json()["message"], got.json()
+
+
+def test_tau_share_refuses_nan_and_a_share_with_another_op(state):
+    got = TestClient(create_app(state)).post("/api/control/tau-share", content=b'{"share": NaN}', headers={"content-type": "application/json"})
+    assert got.status_code == 400 and "between 0 and 1" in got.json()["message"]
+    assert state.control("tau-share", 2.0).status == 400
+    assert state.control("mow", 0.2).status == 400 and "tau-share only" in state.control("mow", 0.2).message
 
 
 @pytest.mark.parametrize(
@@ -224,6 +276,8 @@ def test_an_observer_page_refuses_controls_with_the_reason(bus):
     api = TestClient(create_app(observer))
     got = api.post("/api/control/mow", json={})
     assert got.status_code == 403 and "operator" in got.json()["message"] and "mower.operator" in got.json()["message"]
+    share = api.post("/api/control/tau-share", json={"share": 0.15})
+    assert share.status_code == 403 and "may watch but not control" in share.json()["message"]
     assert api.get("/api/state").json()["bus"] | {} == api.get("/api/state").json()["bus"]
     assert api.get("/api/state").json()["bus"]["controls"] is False
 
@@ -236,6 +290,82 @@ def test_offline_until_a_router_comes():
         body = TestClient(create_app(offline)).get("/api/state").json()
     assert body["bus"]["connected"] is False and body["frame"] is None and body["blade"] is None
     assert all(row["status"] == "absent" for row in body["services"].values())
+
+
+def pose(x: float, y: float, heading: float, mono_ns: int, source: str = "truth") -> bytes:
+    return encode(Pose(robot_id="mower", seq=0, time_ns=time.time_ns(), mono_ns=mono_ns, x=x, y=y, heading=heading, source=source))
+
+
+def sse_events(url: str, n: int) -> list[dict]:
+    """The first ``n`` snapshots of ``GET /api/events`` from a real server (the config event skipped)."""
+    import httpx
+
+    events: list[dict] = []
+    with httpx.stream("GET", url + "api/events", timeout=10) as r:
+        block: list[str] = []
+        for line in r.iter_lines():
+            if line:
+                block.append(line)
+                continue
+            if block and not any(b.startswith("event:") for b in block):
+                events.append(json.loads("".join(b.removeprefix("data: ") for b in block if b.startswith("data: "))))
+                if len(events) == n:
+                    return events
+            block = []
+    raise AssertionError(f"the event stream ended after {len(events)} snapshots")
+
+
+def test_api_state_carries_the_place_map_and_the_pose(bus, client, density):
+    """A density with poses: its place map and the robot's latest pose in /api/state; the event stream
+    sends the map in its first snapshot and again only when it changes."""
+    import httpx
+
+    from tests.test_density_service import Feeder
+    from tests.test_density_service_core import lawn
+    from tests.test_pose import send_at
+
+    options = options_of(parse_args(["--port", "0", "--connect", bus.connect[0]]))
+    feeder = Feeder(client)
+    poses = client.declare_publisher(KEYS.pose)
+    with WebServer(options) as web:
+        assert web.state.wait_connected(10)
+        body = httpx.get(web.url + "api/state").json()
+        assert body["pose"] is None
+        wait_matched(poses)
+        # one pose every 0.1 s along y = 1, heading +x; the density places each view 0.3 m ahead
+        base = time.monotonic_ns()
+        at = [base + i * 100_000_000 for i in range(12)]
+        for i, t in enumerate(at):
+            poses.put(pose(0.5 * i, 1.0, 0.0, t))
+        wait_until(lambda: feeder.ask(KEYS.density_stats)[0].heartbeat.counters.get("poses", 0) == 12, what="the density's poses")
+        vectors = lawn(12)
+        for i in range(8):
+            send_at(feeder, vectors[i], at[i])
+        assert feeder.ask(KEYS.density_control, Command(op="mow"))[0].ok
+        for i in range(8, 12):
+            send_at(feeder, vectors[i], at[i])
+        now = pose(2.0, 1.5, 1.0, time.monotonic_ns(), source="localisation")
+
+        def mapped() -> bool:
+            poses.put(now)  # the latest pose, until the page has it
+            s = httpx.get(web.url + "api/state").json()
+            st = s["stage"]
+            return bool(s["pose"] and st and len(st["places"]) == 12 and sum(p["mown"] + p["spared"] for p in st["places"]) == 4)
+
+        wait_until(mapped, timeout=10, interval=0.1, what="12 places, 4 of them decided, and the pose in /api/state")
+        body = httpx.get(web.url + "api/state").json()
+        events = sse_events(web.url, 3)
+    st = body["stage"]
+    assert st["cell_m"] == 0.5 and st["place_count"] == 12
+    assert {(p["x"], p["y"]) for p in st["places"]} == {(0.25 + 0.5 * i, 1.25) for i in range(12)}
+    assert all(p["visits"] == 1 for p in st["places"])
+    assert set(st["places"][0]) == {"x", "y", "visits", "mown", "spared", "last_seen_s", "last_mown_s", "last_density", "local_sigma_d"}
+    assert body["pose"] == body["pose"] | {"x": 2.0, "y": 1.5, "heading": 1.0, "source": "localisation", "live": True}
+    first, *rest = events
+    assert first["stage"]["places"] == st["places"], "the first snapshot of a stream carries the map"
+    for later in rest:  # unchanged since: not sent again, its version and size say so
+        assert "places" not in later["stage"]
+        assert (later["stage"]["places_version"], later["stage"]["place_count"]) == (first["stage"]["places_version"], 12)
 
 
 # -- login and options ------------------------------------------------------------------------
@@ -387,16 +517,43 @@ def test_page_in_chromium_against_real_services(router, bus, client, density, br
             assert page.evaluate("document.getElementById('frame').naturalWidth") > 0
             for service in ("camera", "density", "actuator", "embedder"):
                 page.wait_for_selector(f"tr[data-service={service}][data-status=ok]", timeout=10_000)
+            # the camera's sim source publishes the robot's pose; no view placed yet: no map, and the note says why
+            page.wait_for_function("document.getElementById('map').dataset.pose === 'live'", timeout=10_000)
+            assert page.is_hidden("#map") and "Poses are on the bus" in page.text_content("#map-none")
 
             # end patrol: refused while the bank is too small, the reason on the page; then the stage switches
             feed(client, 3)
             page.wait_for_function("document.getElementById('stage').textContent.startsWith('patrol 3/12')", timeout=10_000)
             page.click("#end-patrol")
             page.wait_for_function("document.getElementById('control-msg').textContent.includes('refused')", timeout=10_000)
-            feed(client, 9, start=3)
+            feed(client, 9, start=3, pause_s=0.05)
             page.click("#end-patrol")
             page.wait_for_function("document.getElementById('control-msg').textContent.includes('mowing')", timeout=10_000)
             page.wait_for_selector("#stage[data-stage=mow]", timeout=10_000)
+
+            # the place map: the density placed its views at the camera's poses, the robot drawn on it
+            feed(client, 16, start=12, pause_s=0.08)
+            page.wait_for_function("Number(document.getElementById('map').dataset.places) > 1", timeout=10_000)
+            page.wait_for_selector("#map", state="visible", timeout=10_000)
+            assert page.is_hidden("#map-none") and page.get_attribute("#map", "data-pose") == "live"
+            assert "places of 0.5 m" in page.text_content("#map-status") and "robot at" in page.text_content("#map-status")
+            assert "all spared" in page.text_content("#map-legend")
+            page.select_option("#map-mode", "days")
+            page.wait_for_function("document.getElementById('map-legend').textContent.includes('just mown')", timeout=5_000)
+            page.select_option("#map-mode", "sigma")
+            page.wait_for_function("!document.getElementById('map-legend').textContent.includes('just mown')", timeout=5_000)
+            page.select_option("#map-mode", "spared")
+
+            # the τ share: a bad one refused with the reason, a good one round-trips to the density and back
+            page.fill("#share", "0")
+            page.click("#apply-share")
+            page.wait_for_function("document.getElementById('control-msg').textContent.includes('between 0 and 1')", timeout=10_000)
+            assert "refused" in page.text_content("#control-msg")
+            page.fill("#share", "30")
+            page.click("#apply-share")
+            page.wait_for_function("document.getElementById('control-msg').textContent.includes('spare share 0.3')", timeout=10_000)
+            page.wait_for_function("document.getElementById('share-now').textContent.includes('30 %')", timeout=10_000)
+            assert "spare-share" in page.text_content("#tau-rule") and "30 %" in page.text_content("#tau-share-now")
 
             # the blade flips when decisions do
             pump = DecisionPump(upstream)
@@ -426,6 +583,9 @@ def test_page_in_chromium_against_real_services(router, bus, client, density, br
             page.wait_for_function("document.getElementById('control-msg').textContent.includes('new patrol')", timeout=10_000)
             assert dialogs and "Reset" in dialogs[0]
             page.wait_for_selector("#stage[data-stage=patrol]", timeout=10_000)
+            # a new patrol has no places, and the camera (the pose's source) is gone
+            page.wait_for_selector("#map", state="hidden", timeout=10_000)
+            assert "No poses on the bus" in page.text_content("#map-none")
     finally:
         if pump is not None:
             pump.close()

@@ -4,9 +4,11 @@ Routes:
     ``/``                     the page (static/index.html, no build step, nothing from a CDN)
     ``GET /api/state``        the snapshot as JSON (:meth:`BusState.snapshot`)
     ``GET /api/frame``        the latest JPEG exactly as the camera sent it; ``X-Frame-Seq`` names it
-    ``GET /api/events``       server-sent events: the snapshot at ``update_hz``, latest only
-    ``POST /api/control/mow``    end the patrol
-    ``POST /api/control/reset``  start a new patrol; needs ``{"confirm": "reset"}``
+    ``GET /api/events``       server-sent events: the snapshot at ``update_hz``, latest only; the
+                              place map only in the first event and when it changed
+    ``POST /api/control/mow``        end the patrol
+    ``POST /api/control/reset``      start a new patrol; needs ``{"confirm": "reset"}``
+    ``POST /api/control/tau-share``  spare about this share of the lawn: ``{"share": 0.15}``
 
 Controls are POSTs with a JSON body, so another site's form cannot send one (a browser sends
 cross-origin JSON only after a CORS preflight this app never grants). With ``login`` set every
@@ -31,7 +33,7 @@ from starlette.requests import HTTPConnection, Request
 from starlette.responses import FileResponse, JSONResponse, Response, StreamingResponse
 from starlette.routing import Route
 
-from services.tools.web.state import PAGE_OPS, BusState
+from services.tools.web.state import PAGE_OPS, BusState, share_error
 
 STATIC = Path(__file__).resolve().parent / "static"
 
@@ -90,8 +92,11 @@ def create_app(state: BusState, update_hz: float = 5.0, login: tuple[str, str] |
     async def api_events(request: Request) -> Response:
         async def stream():
             yield f"retry: 1000\nevent: config\ndata: {json.dumps({'update_hz': update_hz})}\n\n"
+            sent = None  # the place map can hold thousands of places: sent again only when it changed
             while not await request.is_disconnected():
-                yield f"data: {json.dumps(state.snapshot())}\n\n"
+                version = state.places_version
+                yield f"data: {json.dumps(state.snapshot(places=version != sent))}\n\n"
+                sent = version
                 await asyncio.sleep(period)
 
         return StreamingResponse(stream(), media_type="text/event-stream", headers={"Cache-Control": "no-store", "X-Accel-Buffering": "no"})
@@ -110,7 +115,12 @@ def create_app(state: BusState, update_hz: float = 5.0, login: tuple[str, str] |
             return JSONResponse(
                 {"ok": False, "message": 'reset throws the lawn\'s memory bank away: confirm with {"confirm": "reset"}'}, status_code=400
             )
-        result = await run_in_threadpool(state.control, op)
+        share = None
+        if op == "tau-share":
+            share = body.get("share") if isinstance(body, dict) else None
+            if (why := share_error(share)) is not None:
+                return JSONResponse({"ok": False, "message": why}, status_code=400)
+        result = await run_in_threadpool(state.control, op, share)
         return JSONResponse({"ok": result.ok, "message": result.message, "detail": result.detail}, status_code=result.status)
 
     routes = [

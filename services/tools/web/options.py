@@ -23,7 +23,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="biomow web",
         description="A live page for the person at the lawn: camera frame with its decision, blade state, stage, "
-        "every service's health, and the controls end patrol / reset bank. Loopback only unless --expose.",
+        "the place map (when poses are on the bus), every service's health, and the controls end patrol, reset bank "
+        "and the share of the lawn τ spares. Loopback only unless --expose.",
     )
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1; another needs --expose and --password-file)")
     parser.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")

@@ -1,17 +1,19 @@
 """What the page shows, kept up to date from the bus by an observer session.
 
-:class:`BusState` subscribes frames, decisions, blade state, every heartbeat and liveliness,
-asks ``density/stats`` once a period, and answers :meth:`BusState.snapshot` (the JSON of
-``GET /api/state``) and :meth:`BusState.frame` (the latest JPEG, bytes as the camera sent them).
-Subscriber callbacks only copy bytes into bounded queues (ARCHITECTURE §2); one worker thread
-decodes, keeps the latest of each, and queries. Frames keep a single slot: the page is always
-shown the newest frame and never falls behind. Every value carries its arrival time, so a value
-older than its timeout is reported as stale, never as live.
+:class:`BusState` subscribes frames, poses, decisions, blade state, every heartbeat and
+liveliness, asks ``density/stats`` once a period (stage, τ and its share, σ_D, the place map),
+and answers :meth:`BusState.snapshot` (the JSON of ``GET /api/state``) and :meth:`BusState.frame`
+(the latest JPEG, bytes as the camera sent them). Subscriber callbacks only copy bytes into
+bounded queues (ARCHITECTURE §2); one worker thread decodes, keeps the latest of each, and
+queries. Frames and poses keep a single slot each: the page is always shown the newest and never
+falls behind, nor can a fast localiser crowd decisions out of the shared queue. Every value
+carries its arrival time, so a value older than its timeout is reported as stale, never as live.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -24,15 +26,25 @@ from shared.bus import BusError, BusSettings, open_session
 from shared.codec import DecodeError, decode, encode
 from shared.inbox import Inbox
 from shared.keys import SERVICES, Keys
-from shared.messages import BladeState, Command, Decision, DensityStats, Frame, Heartbeat, Reply, Stats
+from shared.messages import BladeState, Command, Decision, DensityStats, Frame, Heartbeat, Pose, Reply, Stats
 from shared.metrics import Counters
 from shared.runtime import PayloadLimits
 
 log = logging.getLogger("biomow.web")
 
-#: what the page may ask of ``density/control``: end the patrol, or start over. Nothing else, and
-#: nothing that could turn a blade on (only the actuator does that, for a fresh mow decision).
-PAGE_OPS = ("mow", "reset")
+#: what the page may ask of ``density/control``: end the patrol, start over, or set the share of the
+#: lawn τ spares. Nothing else, and nothing that could turn a blade on (only the actuator does that,
+#: for a fresh mow decision; the share only moves τ).
+PAGE_OPS = ("mow", "reset", "tau-share")
+
+
+def share_error(share: object) -> str | None:
+    """Why ``share`` cannot be a ``tau-share`` (None when it can): a number strictly between 0 and 1."""
+    if isinstance(share, bool) or not isinstance(share, (int, float)):
+        return f'tau-share needs "share", a number between 0 and 1 (0.15 spares about 15 % of the lawn), got {share!r}'
+    if not math.isfinite(share) or not 0 < share < 1:
+        return f"the share must be between 0 and 1, both excluded (0.15 spares about 15 % of the lawn), got {share!r}"
+    return None
 
 
 @dataclass(frozen=True)
@@ -95,16 +107,20 @@ class BusState:
         self.counters = Counters()
         self.limits = PayloadLimits()
         self._lock = threading.Lock()
+        self._density_setter = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self._frames = Inbox(1, "drop-oldest", Counters())
+        self._poses = Inbox(1, "drop-oldest", Counters())
         self._inbox = Inbox(256, "drop-oldest", self.counters)
         self._frame: _Timed | None = None
         self._decision: _Timed | None = None
         self._blade: _Timed | None = None
         self._density: _Timed | None = None
+        self._places_version = 0
+        self._pose: _Timed | None = None
         self._beats: dict[str, _Timed] = {}
         self._alive: dict[str, bool] = {}
         self._chart: deque[tuple[float, float | None, float | None, str, str]] = deque(maxlen=history)
@@ -167,6 +183,9 @@ class BusState:
                 frame = self._frames.get(timeout=0.0)
                 if frame is not None:
                     self._on_frame(*frame)
+                pose = self._poses.get(timeout=0.0)
+                if pose is not None:
+                    self._on_pose(*pose)
                 for item in self._inbox.get_batch(64, timeout=0.02):
                     self._on_item(*item)
                 if time.monotonic() >= next_stats:
@@ -191,6 +210,12 @@ class BusState:
                 return
             self._frames.put((sample.payload.to_bytes(), time.monotonic()))
 
+        def on_pose(sample: zenoh.Sample) -> None:
+            if len(sample.payload) > self.limits.pose:
+                self.counters.inc("rejected")
+                return
+            self._poses.put((sample.payload.to_bytes(), time.monotonic()))
+
         def on_sample(kind: str, limit: int):
             def handler(sample: zenoh.Sample) -> None:
                 if len(sample.payload) > limit:
@@ -205,6 +230,7 @@ class BusState:
 
         self._declared += [
             session.declare_subscriber(self.keys.frame, on_frame),
+            session.declare_subscriber(self.keys.pose, on_pose),
             session.declare_subscriber(self.keys.decision, on_sample("decision", self.limits.decision)),
             session.declare_subscriber(self.keys.blade_state, on_sample("blade", self.limits.other)),
             session.declare_subscriber(f"{root}/*/heartbeat", on_sample("heartbeat", self.limits.heartbeat)),
@@ -224,6 +250,26 @@ class BusState:
         if frame is not None and frame.robot_id == self.robot_id:
             with self._lock:
                 self._frame = _Timed(frame, t)
+
+    def _on_pose(self, payload: bytes, t: float) -> None:
+        pose = self._decoded(payload, Pose)
+        if pose is not None and pose.robot_id == self.robot_id:
+            with self._lock:
+                self._pose = _Timed(pose, t)
+
+    def _set_density(self, stats: DensityStats, t: float) -> None:
+        """Keep the latest density stats; a changed place map gets a new version (the page redraws).
+
+        Setters take turns (the worker's stats, a control's reply); the comparison of two maps of
+        maybe thousands of places runs outside the lock :meth:`snapshot` takes.
+        """
+        with self._density_setter:
+            previous = self._density
+            changed = previous is None or previous.value.places != stats.places or previous.value.cell_m != stats.cell_m
+            with self._lock:
+                if changed:
+                    self._places_version += 1
+                self._density = _Timed(stats, t)
 
     def _on_item(self, kind: str, key: str, payload: Any, t: float) -> None:
         if kind == "alive":
@@ -253,8 +299,7 @@ class BusState:
                 continue
             stats = self._decoded(reply.ok.payload.to_bytes(), Stats)
             if stats is not None and isinstance(stats.detail, DensityStats):
-                with self._lock:
-                    self._density = _Timed(stats.detail, time.monotonic())
+                self._set_density(stats.detail, time.monotonic())
                 return
 
     # -- controls ------------------------------------------------------------------------
@@ -262,13 +307,20 @@ class BusState:
     def may_control(self) -> bool:
         return self.role in (None, "operator")
 
-    def control(self, op: str) -> ControlResult:
+    def control(self, op: str, share: float | None = None) -> ControlResult:
         """Send ``op`` (one of :data:`PAGE_OPS`) to ``density/control``; refusals say why.
+
+        Args:
+            share: with ``tau-share`` only: spare about this share of the lawn (0 < share < 1).
 
         Blocking (up to ``control_timeout_s``): call it from a worker thread, not an event loop.
         """
         if op not in PAGE_OPS:
             return ControlResult(False, f"unknown control {op!r}; the page offers {', '.join(PAGE_OPS)}", 400)
+        if op == "tau-share" and (why := share_error(share)) is not None:
+            return ControlResult(False, why, 400)
+        if op != "tau-share" and share is not None:
+            return ControlResult(False, f"a share goes with tau-share only, not with {op}", 400)
         if not self.may_control:
             return ControlResult(
                 False,
@@ -284,7 +336,8 @@ class BusState:
         if alive is False:
             return ControlResult(False, "the density service is gone (its liveliness token was withdrawn)", 503)
         try:
-            replies = list(session.get(self.keys.density_control, payload=encode(Command(op=op)), timeout=self.control_timeout_s))
+            command = Command(op=op, share=float(share) if share is not None else None)
+            replies = list(session.get(self.keys.density_control, payload=encode(command), timeout=self.control_timeout_s))
         except zenoh.ZError as exc:
             return ControlResult(False, f"the query failed: {exc}", 503)
         for reply in replies:
@@ -295,8 +348,7 @@ class BusState:
                 continue
             detail = answer.detail.model_dump(mode="json") if answer.detail is not None else None
             if answer.detail is not None:
-                with self._lock:
-                    self._density = _Timed(answer.detail, time.monotonic())
+                self._set_density(answer.detail, time.monotonic())
             return ControlResult(answer.ok, answer.message or ("done" if answer.ok else "refused"), 200 if answer.ok else 409, detail)
         return ControlResult(
             False,
@@ -313,12 +365,23 @@ class BusState:
                 return None
             return self._frame.value.seq, self._frame.value.data
 
-    def snapshot(self) -> dict[str, Any]:
-        """Everything the page shows, with ages in seconds and ``live`` false once stale."""
+    @property
+    def places_version(self) -> int:
+        """Goes up whenever the density's place map changes (so a stream sends the map only then)."""
+        return self._places_version
+
+    def snapshot(self, places: bool = True) -> dict[str, Any]:
+        """Everything the page shows, with ages in seconds and ``live`` false once stale.
+
+        Args:
+            places: include the place map (``stage.places``); without it only ``stage.places_version``
+                and ``stage.place_count`` tell that it changed (the event stream sends the map only then).
+        """
         now = time.monotonic()
         stale = self.stale_s
         with self._lock:
-            frame, decision, blade, density = self._frame, self._decision, self._blade, self._density
+            frame, decision, blade, density, pose = self._frame, self._decision, self._blade, self._density, self._pose
+            places_version = self._places_version
             beats, alive, chart = dict(self._beats), dict(self._alive), list(self._chart)
         out: dict[str, Any] = {
             "robot_id": self.robot_id,
@@ -337,6 +400,7 @@ class BusState:
             "frame": None,
             "decision": None,
             "blade": None,
+            "pose": None,
             "stage": None,
             "services": {},
             "chart": [],
@@ -354,11 +418,19 @@ class BusState:
             # BladeState comes at ≥ 1 Hz: give it a full period more than a heartbeat before it is stale.
             out["blade"] = {"on": b.on, "reason": b.reason, "latency_ms": b.latency_ms, "seq": b.frame.seq if b.frame else None,
                             "age_s": blade.age(now), "live": blade.age(now) <= max(stale, 1.0) + 1.0}
+        if pose is not None:
+            p: Pose = pose.value
+            out["pose"] = {"x": p.x, "y": p.y, "heading": p.heading, "source": p.source, "seq": p.seq,
+                           "age_s": pose.age(now), "live": pose.age(now) <= stale}
         if density is not None:
             s: DensityStats = density.value
             out["stage"] = {"stage": s.stage, "patrol": s.patrol, "patrol_n": self.patrol_n, "bank": s.n, "sigma_d": s.sigma_d,
-                            "tau": s.tau, "tau_rule": s.tau_rule, "k": s.k, "metric": s.metric, "mown": s.mown, "spared": s.spared,
+                            "tau": s.tau, "tau_rule": s.tau_rule, "tau_share": s.tau_share, "k": s.k, "metric": s.metric,
+                            "mown": s.mown, "spared": s.spared, "cell_m": s.cell_m, "place_count": len(s.places),
+                            "places_version": places_version,
                             "age_s": density.age(now), "live": density.age(now) <= max(stale, 3 * self.stats_period_s)}
+            if places:
+                out["stage"]["places"] = [f.model_dump(mode="json") for f in s.places]
         for service in [*SERVICES, *sorted(set(beats) - set(SERVICES))]:
             out["services"][service] = _health(beats.get(service), alive.get(service), now, stale)
         t0 = time.time()
