@@ -15,6 +15,7 @@ from shared.backbones.preprocess import (
     Normalization,
     center_crop,
     decode_jpeg,
+    input_from_image,
     preprocess_bgr,
     resize_short_side,
 )
@@ -137,16 +138,31 @@ REFERENCE_PHOTOS = [
 ]
 
 
+def _reference_route(rgb: np.ndarray, norm: Normalization) -> np.ndarray:
+    return preprocess_bgr(np.ascontiguousarray(rgb[:, :, ::-1]), norm)
+
+
+def _fast_route(rgb: np.ndarray, norm: Normalization) -> np.ndarray:
+    """The embedder's: the crop's window resized alone, H x W x C into a reused buffer."""
+    out = np.empty((224, 224, 3), np.float32)
+    return input_from_image(Image.fromarray(rgb), norm, out).transpose(2, 0, 1)
+
+
+@pytest.mark.parametrize("route", [pytest.param(_reference_route, id="reference"),
+                                   pytest.param(_fast_route, id="fast")])
 @pytest.mark.parametrize("norm", [pytest.param(IMAGENET, id="imagenet"),
                                   pytest.param(TF_LITE, id="tf-lite")])
 @pytest.mark.parametrize("photo", REFERENCE_PHOTOS)
-def test_network_input_is_the_torchvision_pipelines_within_one_grey_level(photo, norm):
+def test_network_input_is_the_torchvision_pipelines_within_one_grey_level(photo, norm, route):
     rgb = np.ascontiguousarray(photo())
-    ours = preprocess_bgr(np.ascontiguousarray(rgb[:, :, ::-1]), norm)
+    ours = route(rgb, norm)
     reference = _torchvision_reference(rgb, norm)
     grey_levels = np.abs(ours - reference) * 255.0 * np.asarray(norm.std)[:, None, None]
     assert ours.shape == reference.shape == (3, 224, 224)
-    assert grey_levels.max() <= 1.0
+    # One grey level, plus the float32 rounding of the two normalisations (~1e-5 of a level):
+    # the fast route's resized pixels are off by one level where the filter positions round
+    # the other way.
+    assert grey_levels.max() <= 1.0 + 1e-3
 
 
 def test_resize_treats_bgr_and_rgb_alike():
@@ -186,3 +202,10 @@ def test_preprocess_refuses_non_uint8_or_wrong_channels():
         preprocess_bgr(np.zeros((224, 224), np.uint8), IMAGENET)
     with pytest.raises(ValueError, match="uint8 BGR"):
         preprocess_bgr(np.zeros((224, 224, 3), np.float32), IMAGENET)
+
+
+def test_fast_route_expands_a_grey_frame_like_convert_rgb():
+    grey = skdata.camera()  # 512 x 512, mode "L"
+    out = np.empty((224, 224, 3), np.float32)
+    fast = input_from_image(Image.fromarray(grey), TF_LITE, out).transpose(2, 0, 1)
+    assert np.array_equal(fast, _reference_route(np.repeat(grey[:, :, None], 3, axis=2), TF_LITE))

@@ -5,6 +5,10 @@ start-up with a message naming it. Frames queue drop-oldest (a stale frame is wo
 whatever has queued when the network is free is embedded as one batch, in order. A frame whose
 JPEG is not what its header and the Frame say (wrong size, damaged data) is refused and counted
 by kind, never embedded: a decision on a damaged image could start the blades.
+
+Each frame is decoded straight into a reused input buffer in the network's own layout
+(:class:`~shared.backbones.batch.InputBatch`): the same pixels as the reference preprocessing
+within one grey level, without its copies (docs/bench-pipeline.md).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import numpy as np
 
 from services.embedder.settings import EmbedderSettings
 from shared.backbones import load_backbone
-from shared.backbones.preprocess import ImageDecodeError, decode_jpeg
+from shared.backbones.preprocess import ImageDecodeError
 from shared.messages import EmbedderStats, Embedding, Frame
 from shared.runtime import Runtime
 
@@ -30,25 +34,29 @@ def main(settings: EmbedderSettings, stop: threading.Event | None = None) -> Non
         rt.log.info("backbone %s (%d-d, weights %s)", backbone.id, backbone.dim, backbone.weights_hash)
         frames = rt.inbox(rt.keys.frame, maxsize=settings.queue_size, overflow="drop-oldest")
         publish = rt.publisher(rt.keys.embedding)
+        inputs = backbone.input_batch(jpeg_draft=settings.jpeg_draft)
         while not stop.is_set():
             rt.beat()
-            batch = frames.get_batch(settings.backbone.max_batch, timeout=0.1)
-            good: list[tuple[Frame, np.ndarray]] = []
+            batch = frames.get_batch(inputs.capacity, timeout=rt.idle_wait_s)
+            good: list[Frame] = []
+            inputs.clear()
+            t0 = time.perf_counter()
             for item in batch:
                 frame = rt.decode(item, Frame)
                 if frame is None:
                     continue
                 try:
-                    good.append((frame, decode_jpeg(frame.data, frame.width, frame.height)))
+                    inputs.add_jpeg(frame.data, frame.width, frame.height)
                 except ImageDecodeError as exc:  # counted apart: format, size, corrupt
                     rt.reject(exc.reason, f"frame #{frame.seq}: {exc}")
+                    continue
+                good.append(frame)
             if not good:
                 continue
-            t0 = time.perf_counter()
-            vectors = backbone.embed_images([image for _, image in good])
+            vectors = backbone.embed_nhwc(inputs.nhwc)
             ms = (time.perf_counter() - t0) * 1e3
             rt.observe_latency(ms)
-            for (frame, _), vector in zip(good, vectors):
+            for frame, vector in zip(good, vectors):
                 if not np.all(np.isfinite(vector)):
                     rt.reject("nonfinite", f"frame #{frame.seq}: the backbone produced NaN/inf")
                     continue

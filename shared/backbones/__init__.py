@@ -4,12 +4,20 @@ Pure core (torch/numpy/OpenCV, no I/O beyond reading the weights file); the embe
 wraps it. See ARCHITECTURE §5.
 """
 
-from .backbone import Backbone
-from .engine import PrecisionError, cpu_has_bf16
-from .preprocess import ImageDecodeError, decode_jpeg, preprocess_bgr
-from .registry import efficientnet_lite0_weights_path, load_backbone
-from .settings import BackboneSettings, EfficientNetLite0Settings, PlantNetResNet50Settings
-from .weights import WeightsError, save_plantnet_checkpoint
+import os
+
+# torch's OpenMP threads spin after each parallel region by default (GNU libgomp, which reads
+# this once, when torch loads): with threads = 2 that tripled the CPU per image here (38 against
+# 12 ms, docs/bench-pipeline.md) and takes the core from whoever shares it. Set before torch is
+# imported; a value the user exported wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from .backbone import Backbone  # noqa: E402
+from .engine import PrecisionError, cpu_has_bf16  # noqa: E402
+from .preprocess import ImageDecodeError, decode_jpeg, preprocess_bgr  # noqa: E402
+from .registry import efficientnet_lite0_weights_path, load_backbone  # noqa: E402
+from .settings import BackboneSettings, EfficientNetLite0Settings, PlantNetResNet50Settings  # noqa: E402
+from .weights import WeightsError, save_plantnet_checkpoint  # noqa: E402
 
 __all__ = [
     "Backbone",

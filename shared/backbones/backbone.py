@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from .batch import InputBatch
 from .engine import FeatureFn
 from .preprocess import CROP, Normalization, preprocess_bgr
 
@@ -71,6 +72,32 @@ class Backbone:
             for i in range(0, batch.shape[0], self.max_batch):
                 out[i : i + self.max_batch] = self._features(x[i : i + self.max_batch]).numpy()
         return out
+
+    def embed_nhwc(self, batch: np.ndarray) -> np.ndarray:
+        """:meth:`embed` for inputs laid out N x 224 x 224 x 3 (RGB, normalised), without a copy.
+
+        What :class:`~shared.backbones.batch.InputBatch` fills: its N x H x W x C buffer seen
+        as N x C x H x W is the channels-last tensor the network runs on.
+
+        Args:
+            batch: N x 224 x 224 x 3 float32, C-contiguous.
+
+        Returns:
+            N x dim float32.
+        """
+        s = self.input_size
+        if batch.ndim != 4 or batch.shape[1:] != (s, s, 3) or batch.dtype != np.float32:
+            raise ValueError(f"expected N x {s} x {s} x 3 float32, got {batch.dtype} {batch.shape}")
+        out = np.empty((batch.shape[0], self.dim), np.float32)
+        x = torch.from_numpy(np.ascontiguousarray(batch)).permute(0, 3, 1, 2)
+        with torch.inference_mode():
+            for i in range(0, batch.shape[0], self.max_batch):
+                out[i : i + self.max_batch] = self._features(x[i : i + self.max_batch]).numpy()
+        return out
+
+    def input_batch(self, jpeg_draft: bool = False) -> InputBatch:
+        """A reusable buffer for up to ``max_batch`` frames' inputs, for :meth:`embed_nhwc`."""
+        return InputBatch(self.norm, self.max_batch, self.input_size, jpeg_draft=jpeg_draft)
 
     def embed_images(self, images: Sequence[np.ndarray]) -> np.ndarray:
         """List of H x W x 3 uint8 BGR frames (any sizes) → N x dim float32."""

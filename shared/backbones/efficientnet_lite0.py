@@ -51,7 +51,7 @@ class SameConv2d(nn.Conv2d):
     """Conv2d with TF "SAME" padding, computed from the input size at call time.
 
     Stride-1 convs with odd kernels pad symmetrically, so they use the built-in padding and
-    cost nothing extra; only strided convs pay for an explicit ``F.pad``.
+    cost nothing extra; only strided convs pay for an explicit pad (:func:`pad_zeros`).
     """
 
     def __init__(self, in_ch: int, out_ch: int, kernel: int, stride: int = 1, groups: int = 1):
@@ -67,8 +67,37 @@ class SameConv2d(nn.Conv2d):
             k, s = self.kernel_size[0], self.stride[0]
             top, bottom = same_padding(x.shape[-2], k, s)
             left, right = same_padding(x.shape[-1], k, s)
-            x = F.pad(x, (left, right, top, bottom))
+            x = pad_zeros(x, left, right, top, bottom)
         return super().forward(x)
+
+
+def pad_zeros(x: torch.Tensor, left: int, right: int, top: int, bottom: int) -> torch.Tensor:
+    """``F.pad(x, (left, right, top, bottom))`` with zeros, writing only the border zeros.
+
+    ``F.pad`` fills the whole padded tensor and then copies the input over it; on the stride-2
+    layers of Lite0 (96 x 112 x 112 floats the largest) that fill was about half the padding's
+    cost, which profiled at ~10 % of the embedder's CPU (docs/bench-pipeline.md). Same values,
+    same layout (channels-last stays channels-last).
+
+    Args:
+        x: N x C x H x W.
+
+    Returns:
+        N x C x (top + H + bottom) x (left + W + right), zeros outside ``x``.
+    """
+    n, c, h, w = x.shape
+    layout = torch.channels_last if x.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format
+    out = torch.empty((n, c, top + h + bottom, left + w + right), dtype=x.dtype, device=x.device, memory_format=layout)
+    out[:, :, top : top + h, left : left + w].copy_(x)
+    if top:
+        out[:, :, :top].zero_()
+    if bottom:
+        out[:, :, top + h :].zero_()
+    if left:
+        out[:, :, top : top + h, :left].zero_()
+    if right:
+        out[:, :, top : top + h, left + w :].zero_()
+    return out
 
 
 def _bn(channels: int) -> nn.BatchNorm2d:

@@ -84,8 +84,9 @@ def build_features(
         net.to(memory_format=torch.channels_last)
     module = _Features(net, settings.channels_last).eval()
     fn: FeatureFn = module
+    memory_format = torch.channels_last if settings.channels_last else torch.contiguous_format
     if settings.engine == "jit":
-        example = torch.zeros(1, 3, input_size, input_size)
+        example = torch.zeros(1, 3, input_size, input_size).contiguous(memory_format=memory_format)
         with torch.no_grad(), warnings.catch_warnings():
             # TF-SAME padding is computed from the input size, which the trace fixes; that is
             # right because Backbone.embed only accepts input_size x input_size.
@@ -95,9 +96,28 @@ def build_features(
             warnings.simplefilter("ignore", DeprecationWarning)
             traced = torch.jit.freeze(torch.jit.trace(module, example, check_trace=False))
         fn = _JitRunner(traced, settings.onednn_graph)
+    fn = _InLayout(fn, memory_format)
     if settings.warmup:
         _warm(fn, settings.max_batch, input_size)
     return fn
+
+
+class _InLayout:
+    """Hands the graph its input in the layout it was traced and warmed in.
+
+    TorchScript's profiling executor specialises on the input's strides, so an N x C x H x W
+    batch (the reference route) and a channels-last view of an N x H x W x C buffer (the
+    embedder's fast route, :mod:`.batch`) would otherwise each get their own, unwarmed,
+    optimisation. Converting first gives both the same graph; a batch already in the layout
+    passes without a copy.
+    """
+
+    def __init__(self, fn: FeatureFn, memory_format: torch.memory_format):
+        self.fn = fn
+        self.memory_format = memory_format
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fn(x.contiguous(memory_format=self.memory_format))
 
 
 class _JitRunner:

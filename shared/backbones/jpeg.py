@@ -220,7 +220,7 @@ class _TailReader(io.BytesIO):
         return super().read(size)
 
 
-def _decode_checked(data: bytes, layout: JpegLayout) -> Image.Image:
+def _decode_checked(data: bytes, layout: JpegLayout, draft: tuple[int, int] | None = None) -> Image.Image:
     """Decodes with Pillow and refuses a scan whose entropy-coded data does not end where it should.
 
     A damaged Huffman stream loses step, so the decoder finishes the last block either early
@@ -230,6 +230,10 @@ def _decode_checked(data: bytes, layout: JpegLayout) -> Image.Image:
     sound scan stops reading within ``_READ_AHEAD`` bytes past its end; one that stops before
     its end or eats into the padding is corrupt. Progressive and other multi-scan images are
     only decoded (libjpeg needs their EOI before it yields any pixel), not end-checked.
+
+    ``draft`` asks libjpeg for its DCT-domain reduced decode (1/2, 1/4, 1/8), the smallest
+    whose size is still at least ``draft``; the entropy-coded data is read in full either way,
+    so the end check holds the same.
     """
     eoi = layout.eoi
     if layout.single_scan:
@@ -239,6 +243,8 @@ def _decode_checked(data: bytes, layout: JpegLayout) -> Image.Image:
         fp = io.BytesIO(data[: eoi + 2])
     try:
         image = Image.open(fp, formats=["JPEG"])
+        if draft is not None:
+            image.draft("RGB", draft)
         image.load()
     except (OSError, SyntaxError, ValueError) as exc:
         raise ImageCorruptError(f"corrupt JPEG: the decoder failed: {exc}") from None
@@ -274,6 +280,8 @@ def decode_jpeg(
 ) -> np.ndarray:
     """Decodes one JPEG frame to BGR, refusing anything the network should not see.
 
+    :func:`decode_image` does the checks; this only converts its result to a BGR array.
+
     Args:
         data: the encoded frame.
         width, height: the size the sender states (Frame.width/height); when given, the JPEG's
@@ -290,6 +298,31 @@ def decode_jpeg(
         ImageSizeError: zero or absurd dimensions, or not ``width`` x ``height``.
         ImageCorruptError: truncated or corrupt structure or entropy-coded data.
     """
+    return _to_bgr(decode_image(data, width, height, max_side, max_pixels))
+
+
+def decode_image(
+    data: bytes,
+    width: int | None = None,
+    height: int | None = None,
+    max_side: int = MAX_SIDE,
+    max_pixels: int = MAX_PIXELS,
+    draft: tuple[int, int] | None = None,
+) -> Image.Image:
+    """The checks of :func:`decode_jpeg`, returning Pillow's image without a copy to BGR.
+
+    The embedder's fast path resizes and crops this image itself (see
+    :class:`~shared.backbones.batch.InputBatch`), which saves the BGR copy and the channel
+    swap back to RGB.
+
+    Args:
+        draft: ask for libjpeg's DCT-scaled decode, at least this (width, height); the image
+            is then smaller than the header's size by a power of two (checked), and its pixels
+            are no longer the full decode's. None decodes at full size.
+
+    Returns:
+        the loaded image, mode "RGB" or "L" (grey), EXIF orientation ignored.
+    """
     data = bytes(data)
     layout = parse_jpeg(data, max_side, max_pixels)
     if (width is not None and width != layout.width) or (
@@ -299,13 +332,17 @@ def decode_jpeg(
             f"the frame says {width}x{height} but its JPEG header says "
             f"{layout.width}x{layout.height}; the sender's size fields or image bytes are wrong"
         )
-    image = _decode_checked(data, layout)
-    if image.size != (layout.width, layout.height):
+    image = _decode_checked(data, layout, draft)
+    if draft is None:
+        expected = {(layout.width, layout.height)}
+    else:  # libjpeg rounds each side up when it scales by 1/s
+        expected = {(-(-layout.width // s), -(-layout.height // s)) for s in (1, 2, 4, 8)}
+    if image.size not in expected:
         raise ImageSizeError(
             f"JPEG header says {layout.width}x{layout.height}, decoded "
             f"{image.size[0]}x{image.size[1]}"
         )
-    return _to_bgr(image)
+    return image
 
 
 def load_image(path: Path) -> np.ndarray:

@@ -10,10 +10,19 @@ same geometry (TensorFlow's eval crop, 224/256 of the short side, centred) with 
 
 ``decode_jpeg`` and ``ImageDecodeError`` live in :mod:`.jpeg` and are re-exported here, so a
 caller finds the whole frame → network-input path in one place.
+
+Two routes give the same input. :func:`preprocess_bgr` is the reference: resize the whole
+frame, crop, transpose to C x H x W, normalise. :func:`input_from_image` is the embedder's fast
+route: it resizes only the crop's window of the Pillow image (``resize(box=...)`` with the
+full resize's scale, so every output pixel has the same filter taps), keeps RGB and H x W x C,
+and normalises into a buffer the caller reuses. At 1920x1080, decode included, that is about
+half the reference's CPU; its pixels match the reference's within one grey level (float
+rounding of the filter positions), exactly when no resize is needed.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,6 +36,7 @@ from .jpeg import (
     ImageFormatError,
     ImageSizeError,
     check_jpeg,
+    decode_image,
     decode_jpeg,
     load_image,
 )
@@ -37,8 +47,8 @@ CROP = 224
 __all__ = [
     "CROP", "IMAGENET", "MAX_PIXELS", "MAX_SIDE", "RESIZE_SHORT", "TF_LITE", "ImageCorruptError",
     "ImageDecodeError", "ImageFormatError", "ImageSizeError", "Normalization", "center_crop",
-    "check_jpeg", "decode_jpeg", "load_image", "preprocess_bgr", "resize_short_side",
-    "resized_size",
+    "check_jpeg", "crop_box", "decode_image", "decode_jpeg", "input_from_image", "load_image",
+    "preprocess_bgr", "resize_short_side", "resized_size",
 ]
 
 
@@ -121,3 +131,65 @@ def preprocess_bgr(
     bias = (-np.asarray(norm.mean, np.float32) / std)[:, None, None]
     chw = patch[:, :, ::-1].transpose(2, 0, 1).astype(np.float32)  # RGB, C x H x W
     return chw * scale + bias
+
+
+def crop_box(width: int, height: int, resize: int = RESIZE_SHORT, crop: int = CROP) -> tuple[int, int]:
+    """(left, top) of the centre crop in the resized frame, as :func:`center_crop` places it."""
+    new_w, new_h = resized_size(width, height, resize)
+    if new_w < crop or new_h < crop:
+        raise ValueError(f"image {new_w}x{new_h} is smaller than the {crop}x{crop} crop")
+    return int(round((new_w - crop) / 2.0)), int(round((new_h - crop) / 2.0))
+
+
+def input_from_image(
+    image: Image.Image,
+    norm: Normalization,
+    out: np.ndarray,
+    size: tuple[int, int] | None = None,
+    resize: int = RESIZE_SHORT,
+) -> np.ndarray:
+    """Pillow image → normalised network input, written into ``out`` (the fast route).
+
+    Args:
+        image: the decoded frame, mode "RGB" (or "L", expanded like ``convert("RGB")``).
+        norm: the backbone's normalisation.
+        out: crop x crop x 3 float32, written in place (RGB, H x W x C: oneDNN's layout).
+        size: the frame's (width, height) the geometry is computed from; None means the
+            image's own. A DCT-scaled decode passes the full size, so the crop stays where the
+            reference puts it and only the filter's input is smaller.
+        resize: short side after resizing, in pixels.
+
+    Returns:
+        ``out``.
+    """
+    crop = out.shape[0]
+    if out.shape != (crop, crop, 3) or out.dtype != np.float32:
+        raise ValueError(f"out must be crop x crop x 3 float32, got {out.dtype} {out.shape}")
+    if image.mode != "RGB":
+        image = image.convert("RGB")
+    width, height = size or image.size
+    new_w, new_h = resized_size(width, height, resize)
+    left, top = crop_box(width, height, resize, crop)
+    if (new_w, new_h) == image.size:
+        patch = np.asarray(image)[top : top + crop, left : left + crop]
+    else:
+        sx, sy = image.size[0] / new_w, image.size[1] / new_h
+        box = (left * sx, top * sy, (left + crop) * sx, (top + crop) * sy)
+        patch = np.asarray(image.resize((crop, crop), Image.Resampling.BILINEAR, box=box))
+    # One row of the crop is crop * 3 contiguous values: normalising row by row against a
+    # tiled scale and bias keeps numpy's inner loop long (broadcasting a 3-vector over the
+    # channel axis runs it 3 values at a time, 7x slower); the float32 arithmetic is the same.
+    scale, bias = _row_affine(norm, crop)
+    rows = out.reshape(crop, crop * 3)
+    np.multiply(patch.reshape(crop, crop * 3), scale, out=rows)
+    rows += bias
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _row_affine(norm: Normalization, crop: int) -> tuple[np.ndarray, np.ndarray]:
+    """(scale, bias) of :func:`preprocess_bgr`'s normalisation, tiled over one RGB row of ``crop`` pixels."""
+    std = np.asarray(norm.std, np.float32)
+    scale = 1.0 / (255.0 * std)
+    bias = -np.asarray(norm.mean, np.float32) / std
+    return np.tile(scale, crop), np.tile(bias, crop)
