@@ -2,6 +2,11 @@
 
 The relay is opened (and driven OFF) before the bus is joined and closed (OFF) after it is
 left, so start-up, a missing router and shutdown are all blades-off.
+
+The loop re-applies the rule every ``tick_s`` while the blade is on or could turn on without a
+new decision (see :func:`turn_wait_s`); while it is off and only a decision can change that, it
+waits for one, turning only as often as the watchdog needs its kicks: an idle mower's actuator
+wakes 10 times a second, not 50.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import zenoh
 from services.actuator.relays import Relay, make_relay
 from shared.blade_rule import BladeRule, BladeVerdict
 from services.actuator.settings import ActuatorSettings
+from services.actuator.watchdog import KICKS_PER_TIMEOUT
 from shared.codec import DecodeError, decode
 from shared.inbox import Inbox
 from shared.messages import ActuatorStats, BladeState, Decision, FrameRef, Heartbeat
@@ -24,6 +30,11 @@ from shared.runtime import Runtime
 
 #: what the decision inbox holds in place of a payload too large to decode (already counted).
 OVERSIZED = object()
+#: OFF reasons that can end without a new decision: the hold times run out by themselves, and a
+#: heartbeat or liveliness token coming back (not a decision-inbox input) can release a fresh
+#: ``mow`` decision. Every other OFF (startup, deadman, stale, patrol, malformed, a spare
+#: decision, ...) lasts until the next decision arrives, which wakes the loop at once.
+SELF_ENDING_OFF = frozenset({"holdoff", "spare", "heartbeat", "liveliness"})
 
 
 class Blade:
@@ -55,6 +66,10 @@ class Blade:
 
     def due(self, now_ns: int) -> bool:
         return self._published != (self.relay.on, self.reason) or now_ns - self._published_ns >= self.period_ns
+
+    def next_due_ns(self) -> int:
+        """When the next periodic BladeState falls due (a change is due at once, via :meth:`due`)."""
+        return self._published_ns + self.period_ns
 
     def published(self, now_ns: int) -> None:
         self._published_ns, self._published = now_ns, (self.relay.on, self.reason)
@@ -143,7 +158,7 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
     condition hold at the latest one decode after they fall due; payload limits per key keep
     each decode short, and the watchdog covers a decode that hangs.
     """
-    batch = decisions.get_batch(32, timeout=settings.tick_s)
+    batch = decisions.get_batch(32, timeout=turn_wait_s(blade, settings, time.monotonic_ns()))
     for service, payload, rx_ns in heartbeats.get_batch(64, timeout=0):
         guard()
         try:
@@ -178,6 +193,22 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
     guard()
     if blade.due(time.monotonic_ns()):
         send()
+
+
+def turn_wait_s(blade: Blade, settings: ActuatorSettings, now_ns: int) -> float:
+    """How long the loop may wait for a decision before it must turn again.
+
+    ``tick_s`` while the relay is on (so deadman, stale frame and lost heartbeat switch it off
+    within a tick, as always) or while it is off for a reason in :data:`SELF_ENDING_OFF`.
+    Otherwise only a decision can turn the blade on, and a decision ends the wait: the loop then
+    turns once per watchdog kick interval (``watchdog.timeout_s / 5``) or when the next
+    periodic BladeState is due, whichever is sooner, and never more often than ``tick_s``.
+    """
+    if blade.relay.on or blade.reason in SELF_ENDING_OFF:
+        return settings.tick_s
+    kick_s = settings.watchdog.timeout_s / KICKS_PER_TIMEOUT
+    state_s = (blade.next_due_ns() - now_ns) / 1e9
+    return max(settings.tick_s, min(kick_s, state_s))
 
 
 def _heartbeat_item(service: str):

@@ -36,6 +36,8 @@ log = logging.getLogger("biomow.actuator.watchdog")
 
 #: argv flag that starts the decision loop as the watchdog's child (settings JSON on stdin).
 CHILD_FLAG = "--watchdog-child"
+#: kicks the child sends per watchdog timeout, at most (so a few late ones never fire it).
+KICKS_PER_TIMEOUT = 5
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
@@ -55,7 +57,7 @@ class Kicker:
 
     def __init__(self, fd: int | None, timeout_s: float, notifier: SystemdNotifier | None = None) -> None:
         self.fd = fd
-        self.every_ns = int(timeout_s * 1e9 / 5)
+        self.every_ns = int(timeout_s * 1e9 / KICKS_PER_TIMEOUT)
         self.notifier = notifier or SystemdNotifier.from_env()
         self._last_ns = 0
         self._ready = False

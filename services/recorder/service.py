@@ -20,10 +20,6 @@ from services.recorder.settings import RecorderSettings
 from shared.metrics import Counters
 from shared.runtime import Runtime
 
-#: longest pause between looks at the stop event, whatever the flush interval.
-_POLL_S = 0.1
-
-
 def sample_of(counters: Counters):
     """What the recorder keeps of a zenoh sample: zenoh timestamp and wall-clock receive time."""
 
@@ -57,10 +53,15 @@ def main(settings: RecorderSettings, stop: threading.Event | None = None) -> int
             rt.log.info("recording %s into %s/ (%s, %s when behind)", key, files.directory, settings.compression, settings.overflow)
             while not stop.is_set():
                 rt.beat()
-                for sample in box.get_batch(256, timeout=min(_POLL_S, files.seconds_to_next_tick())):
+                # Wakes for samples, for the next flush or rotation, or for stop (the inbox stops
+                # waiting then).
+                samples = box.get_batch(256, timeout=min(rt.idle_wait_s, files.seconds_to_next_tick()))
+                for sample in samples:
                     _write(rt, files, sample)
                 files.tick(rt.counters.get("dropped"))
                 rt.state = "running" if files.state == "recording" else files.state
+                if samples:  # let the next batch gather: one wake-up per batch, not per sample
+                    stop.wait(min(settings.write_batch_s, files.seconds_to_next_tick()))
         # The session is closed: nothing more arrives. Keep what was already queued.
         for sample in box.get_batch(box.maxsize, timeout=0):
             _write(rt, files, sample)

@@ -53,6 +53,11 @@ class RecorderSettings(ServiceSettings):
         default=1.0, gt=0, le=60, description="the open chunk is written at least this often: the most a SIGKILL can lose"
     )
     fsync: bool = Field(default=False, description="fsync after every written chunk (survives power loss; costs I/O)")
+    write_batch_s: float = Field(
+        default=0.1, ge=0, le=10,
+        description="after writing, let samples gather this long before the next write (never past the next "
+        "flush): one wake-up per batch instead of one per sample; 0 writes each sample as it comes",
+    )
     queue_size: int = Field(default=4096, ge=1, le=1_000_000, description="samples buffered between the bus and the disk")
     overflow: Overflow = Field(default="drop-newest", description="which sample to drop when the disk falls behind")
     rotation: RotationSettings = Field(default_factory=RotationSettings)
