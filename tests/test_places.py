@@ -138,18 +138,26 @@ def test_put_replaces_a_places_patrol_view():
 # ------------------------------------------------------------------ rules above the density
 
 
-def test_overgrowth_mows_a_rare_place_unmown_too_long_then_finishes_the_pass():
+def test_overgrowth_mows_a_place_spared_too_long_then_finishes_the_pass_and_starts_its_clock_again():
     s = OvergrowthSettings(max_unmown_days=21, pass_s=30)
     rec = PlaceRecord(first_seen=0.0)
-    assert overrule(s, rec, 20 * DAY_S, "spare", 1.0, 2.0, 0) is None
-    action, reason = overrule(s, rec, 22 * DAY_S, "spare", 1.0, 2.0, 0)
+    table = PlaceTable(0.5)
+    assert overrule(s, rec, 30 * DAY_S, "spare", 1.0, 2.0, 0) is None  # never spared: its clock has not started
+    table.visit(rec, 1 * DAY_S, "spare", 1.0, None)  # the first spare starts the clock
+    table.visit(rec, 2 * DAY_S, "mow", 3.0, None)  # a mow beside the spared patch does not stop it
+    assert rec.rare_since == 1 * DAY_S
+    assert overrule(s, rec, 21 * DAY_S, "spare", 1.0, 2.0, 0) is None
+    action, reason = overrule(s, rec, 23 * DAY_S, "spare", 1.0, 2.0, 0)
     assert action == "mow" and reason.startswith("overgrowth: unmown 22.0 d")
-    rec.forced_until, rec.last_mown = 22 * DAY_S + 30, 22 * DAY_S
-    assert overrule(s, rec, 22 * DAY_S + 10, "spare", 1.0, 2.0, 1)[1] == "overgrowth: finishing the pass"
-    assert overrule(s, rec, 22 * DAY_S + 31, "spare", 1.0, 2.0, 2) is None  # judged by density again
-    assert overrule(s, rec, 22 * DAY_S, "mow", 3.0, 2.0, 0) is None  # nothing to overrule
+    rec.forced_until = 23 * DAY_S + 30
+    rec.settle(23 * DAY_S + 10)
+    assert overrule(s, rec, 23 * DAY_S + 10, "spare", 1.0, 2.0, 1)[1] == "overgrowth: finishing the pass"
+    rec.settle(23 * DAY_S + 31)  # the pass is over
+    assert rec.forced_until is None and rec.rare_since is None
+    assert overrule(s, rec, 23 * DAY_S + 31, "spare", 1.0, 2.0, 2) is None  # judged by its density again
+    assert overrule(s, rec, 23 * DAY_S, "mow", 3.0, 2.0, 0) is None  # nothing to overrule
     assert overrule(s, None, 99 * DAY_S, "spare", 1.0, 2.0, 0) is None  # no place, no overgrowth
-    assert overrule(OvergrowthSettings(), rec, 99 * DAY_S, "spare", 1.0, 2.0, 0) is None  # off by default
+    assert overrule(OvergrowthSettings(), PlaceRecord(rare_since=0.0), 99 * DAY_S, "spare", 1.0, 2.0, 0) is None  # off by default
 
 
 def test_chance_rises_with_density_over_tau_and_is_reproducible():
@@ -235,6 +243,7 @@ def test_core_learns_places_decides_overgrowth_and_resumes_all_of_it_after_a_res
     figures = {(f.x, f.y): f for f in core.stats().places}
     fig = figures[(0.25, 1.75)]
     assert (fig.visits, fig.mown, fig.spared, fig.last_mown_s) == (7, 2, 4, 12 * DAY_S + 5)
+    assert core.places.records[(0, 3)].rare_since == 12 * DAY_S + 60  # the pass ended; the next spare restarted the clock
     assert fig.local_sigma_d is not None and fig.local_sigma_d > 0
     assert core.stats().overruled == 2
     before = (core.stats().model_dump(), core.bank.state().ids.tolist())

@@ -222,6 +222,8 @@ class DensityCore:
         density, tau, action = self.bank.decide(vector)
         reason = "dense: ρ > τ" if action == "mow" else "rare: ρ ≤ τ"
         decided = self.counts["mown"] + self.counts["spared"]
+        if record is not None:
+            record.settle(t_known)
         overruled = overrule(self.settings.overgrowth, record, t_known, action, density, tau, decided)
         if overruled is not None:
             action, reason = overruled

@@ -7,8 +7,11 @@ memory), visits, mow/spare counts, when it was last mown, the last ρ — in its
 reports them as the biodiversity map. Two rules above the density use them (the paper's future
 work, "no patch stays unmown for ever"):
 
-* **overgrowth**: a place not mown for ``max_unmown_days`` is mown even if it looks rare, for
-  the rest of that pass (``pass_s``), then judged by its density again;
+* **overgrowth**: a place spared ever since ``max_unmown_days`` ago — its first spare since its
+  last forced pass was that long ago — is mown even if it looks rare, for ``pass_s`` (the rest of
+  that pass), then judged by its density again. Counted from the first *spare*, not from the last
+  mow: a place where the grass beside a flower patch is mown and the patch spared is still a
+  place whose patch stays unmown;
 * **chance**: a rare view is mown with probability ``share · (ρ/τ)^power`` (seeded, drawn per
   decision from a counter, so a replay draws the same).
 
@@ -102,8 +105,8 @@ class OvergrowthSettings(_Frozen):
     """Rules that keep spared places from becoming jungle (switch each off with ``false``/None).
 
     Attributes:
-        max_unmown_days: A place with no mow decision for longer is mown even if rare (reason
-            ``overgrowth``); None: off. Counted from its first sighting until its first mow.
+        max_unmown_days: A place spared ever since this many days ago (its first spare since its
+            last forced pass) is mown even if rare (reason ``overgrowth``); None: off.
         pass_s: After the rule fires, the place stays mowable this long (the rest of the pass),
             so a whole cell is cut rather than one stripe.
         chance: The probabilistic rule; None: off.
@@ -144,11 +147,16 @@ class PlaceRecord:
     last_mown: float | None = None
     last_density: float | None = None
     forced_until: float | None = None  # overgrowth: mowable until then
+    rare_since: float | None = None  # first spare since the last forced pass (overgrowth's clock)
+
+    def settle(self, t: float | None) -> None:
+        """At ``t``: a forced pass that is over ends, and the overgrowth clock starts again at the next spare."""
+        if t is not None and self.forced_until is not None and t > self.forced_until:
+            self.forced_until = self.rare_since = None
 
     def unmown_s(self, t: float) -> float:
-        """Seconds since the last mow (since first seen, if never mown)."""
-        since = self.last_mown if self.last_mown is not None else self.first_seen
-        return t - since if math.isfinite(since) else 0.0
+        """Seconds the place has kept something spared: since its first spare after its last forced pass (0: none)."""
+        return t - self.rare_since if self.rare_since is not None else 0.0
 
     @property
     def spared_share(self) -> float | None:
@@ -157,13 +165,13 @@ class PlaceRecord:
 
     def to_row(self) -> list[Any]:
         return [self.point, self.visits, self.mown, self.spared, _j(self.first_seen), _j(self.last_seen),
-                self.last_mown, self.last_density, self.forced_until]
+                self.last_mown, self.last_density, self.forced_until, self.rare_since]
 
     @classmethod
     def from_row(cls, row: list[Any]) -> PlaceRecord:
-        p, visits, mown, spared, first, last, last_mown, rho, forced = row
+        p, visits, mown, spared, first, last, last_mown, rho, forced, rare = row
         return cls(None if p is None else int(p), int(visits), int(mown), int(spared), _f(first), _f(last),
-                   last_mown, rho, forced)
+                   last_mown, rho, forced, rare)
 
 
 def _j(v: float) -> float | None:  # JSON has no NaN
@@ -179,6 +187,8 @@ def overrule(
     density: float, tau: float, decision_no: int,
 ) -> tuple[Action, str] | None:
     """Whether a rule above the density mows a view the density spares, and why.
+
+    Call ``record.settle(t)`` first, so a forced pass that is over has ended.
 
     Args:
         settings: the rules.
@@ -247,12 +257,15 @@ class PlaceTable:
         if action is None:
             return
         rec.last_density = density
+        known = t is not None and math.isfinite(t)
         if action == "mow":
             rec.mown += 1
-            if t is not None and math.isfinite(t):
+            if known:
                 rec.last_mown = t
         else:
             rec.spared += 1
+            if known and rec.rare_since is None:
+                rec.rare_since = t
 
     # -- persistence (JSON-ready, for the snapshot's metadata) ---------------------------
     def to_json(self) -> dict[str, Any]:
