@@ -22,6 +22,14 @@ service but the camera and reports each one's CPU as % of a core.
 ``--backbone plantnet-resnet50`` times the paper's ResNet50 structure with random weights,
 written in the Pl@ntNet-300K checkpoint layout to a temporary file (timing only).
 
+Before and after, side by side in one run: ``--baseline DIR`` runs every row twice, once with
+the services' code from DIR (a checkout of the old revision, e.g. ``git worktree add DIR REV``,
+with its own configs/) and once from this tree, back to back, so a change is measured against
+its reference under the same load. ``--priority both`` runs each row also with the niceness the
+shipped systemd units give each service (``Nice=`` in deploy/systemd, applied with ``nice``);
+the busy loops stay at niceness 0, as navigation would on the robot. ``--frame 1920x1080`` sets
+the synthetic camera's frame size (the shipped 455x256 needs no resize in the embedder).
+
 Run: ``python bench/pipeline.py [--fps 10] [--window 20] [--out docs/bench-pipeline.md]``.
 """
 
@@ -30,6 +38,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -49,10 +58,9 @@ sys.path.insert(0, str(ROOT))
 from shared.bus import BusSettings, free_tcp_port, open_session  # noqa: E402
 from shared.codec import DecodeError, decode  # noqa: E402
 from shared.keys import Keys  # noqa: E402
-from shared.launcher import START_ORDER, ProcessGroup  # noqa: E402
+from shared.launcher import START_ORDER, ProcessGroup, service_env  # noqa: E402
 from shared.messages import BladeState, Decision, Heartbeat  # noqa: E402
 
-CONFIGS = ROOT / "configs"
 TICKS = os.sysconf("SC_CLK_TCK")
 KEYS = Keys()
 SERVICES = START_ORDER  # router, actuator, density, embedder, camera, recorder
@@ -61,6 +69,70 @@ BUSY_LOOP = [sys.executable, "-c", "while True: pass"]
 
 class BenchError(RuntimeError):
     """A run cannot give results (a service died or never reached the mow stage); says where the logs are."""
+
+
+# -- which code, which priority -------------------------------------------------------------------
+@dataclass(frozen=True)
+class Variant:
+    """The code a row runs (``tree``: a checkout holding services/, shared/ and configs/) and its priorities."""
+
+    code: str  # "baseline" or "current"
+    tree: Path
+    nice: dict[str, int] = field(default_factory=dict)  # service → niceness; empty: all at 0
+
+    @property
+    def priority(self) -> str:
+        return "deploy" if self.nice else "default"
+
+
+def deploy_niceness(tree: Path = ROOT) -> dict[str, int]:
+    """``Nice=`` of each service's shipped systemd unit (deploy/systemd/biomow-<service>.service); 0 if unset."""
+    nice = {}
+    for name in SERVICES:
+        unit = tree / "deploy" / "systemd" / f"biomow-{name}.service"
+        found = re.search(r"^Nice=(-?\d+)\s*$", unit.read_text(), re.MULTILINE) if unit.exists() else None
+        nice[name] = int(found.group(1)) if found else 0
+    return nice
+
+
+class TreeGroup(ProcessGroup):
+    """A :class:`ProcessGroup` whose children run the code of ``tree``, each at its niceness."""
+
+    def __init__(self, endpoint: str, log_dir: Path, tree: Path, nice: dict[str, int]) -> None:
+        super().__init__(endpoint, log_dir=log_dir)
+        self.tree, self.nice = tree, nice
+
+    def start(self, name: str, *args: str, env=None, capture: bool = False) -> subprocess.Popen:
+        assert self.log_dir is not None and not capture
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        out = open(self.log_dir / f"{name}.log", "w")
+        self._logs.append(out)
+        niceness = self.nice.get(name, 0)
+        prefix = ["nice", "-n", str(niceness)] if niceness else []
+        # cwd puts the tree first on sys.path for `python -m`; the environment points at the bus.
+        proc = subprocess.Popen(
+            [*prefix, sys.executable, "-m", f"services.{name}", *args],
+            cwd=self.tree, env=service_env(name, self.endpoint, self.robot_id, base={**os.environ, **(env or {})}),
+            stdout=out, stderr=subprocess.STDOUT,
+        )
+        self.procs[name] = proc
+        return proc
+
+    def check_niceness(self) -> None:
+        """Every process runs at its niceness (``nice`` only warns when it may not set it)."""
+        for name, proc in self.procs.items():
+            wanted = self.nice.get(name, 0)
+            if _niceness(proc.pid) not in (wanted, None):
+                raise BenchError(f"{name} runs at niceness {_niceness(proc.pid)}, not {wanted} (negative values need "
+                                 "root or CAP_SYS_NICE); run as root or use --priority default")
+
+
+def _niceness(pid: int) -> int | None:
+    """The niceness of ``pid`` (field 19 of /proc/<pid>/stat), None when it is gone."""
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+    except OSError:
+        return None
 
 
 # -- /proc ---------------------------------------------------------------------------------------
@@ -168,6 +240,8 @@ class Result:
     backbone: str
     competitors: int
     window_s: float
+    code: str = "current"
+    priority: str = "default"
     cpu_s: dict[str, float] = field(default_factory=dict)
     rss_mib: dict[str, float] = field(default_factory=dict)
     frames: int = 0  # published by the camera in the window
@@ -201,17 +275,19 @@ def busy_loops(n: int) -> Iterator[None]:
             proc.wait()
 
 
-def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path | None) -> list[str]:
-    """The shipped settings file of ``name`` plus the bench's few overrides."""
+def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path | None, tree: Path = ROOT) -> list[str]:
+    """The shipped settings file of ``name`` (in ``tree``'s configs/) plus the bench's few overrides."""
     if name == "router":
         return []
-    argv = ["--config", str(CONFIGS / f"{name}.toml")]
+    argv = ["--config", str(tree / "configs" / f"{name}.toml")]
     if name == "density":
         argv += ["--set", f'state_dir="{work / "state"}"', "--set", f"patrol.switch_after_n={args.patrol}"]
     elif name == "recorder":
         argv += ["--set", f'directory="{work / "recordings"}"']
     elif name == "camera":
         argv += ["--set", f"fps={args.fps}"]
+        if args.frame is not None:
+            argv += ["--set", f"source.width={args.frame[0]}", "--set", f"source.height={args.frame[1]}"]
     elif name == "embedder" and weights is not None:
         argv += ["--set", "backbone.type=plantnet-resnet50", "--set", f'backbone.weights="{weights}"']
     return argv
@@ -238,26 +314,29 @@ def wait_for(what: str, done, group: ProcessGroup, logs: Path, timeout_s: float)
 
 
 def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | None, competitors: int,
-             camera: bool = True) -> Result:
+             camera: bool = True, variant: Variant | None = None) -> Result:
     """Start the process set, wait for the mow stage (or, without camera, for a quiet bus), measure one window."""
+    variant = variant or Variant("current", ROOT)
     work.mkdir(parents=True)
     logs = work / "logs"
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     names = [s for s in SERVICES if camera or s != "camera"]
-    result = Result(label, "plantnet-resnet50" if weights else "efficientnet-lite0", competitors, args.window)
-    with ProcessGroup(endpoint, log_dir=logs) as group:
+    result = Result(label, "plantnet-resnet50" if weights else "efficientnet-lite0", competitors, args.window,
+                    code=variant.code, priority=variant.priority)
+    with TreeGroup(endpoint, logs, variant.tree, variant.nice) as group:
         group.start("router")
         session = open_session(BusSettings(connect=[endpoint], open_timeout_s=30))
         try:
             watch = Watch(session)
             upstream = [s for s in names if s not in {"router", "camera"}]
             for name in upstream:
-                group.start(name, *service_args(name, work, args, weights))
+                group.start(name, *service_args(name, work, args, weights, variant.tree))
             wait_for("liveliness of every service", lambda: set(upstream) <= watch.alive, group, logs, 120)
             if camera:
-                group.start("camera", *service_args("camera", work, args, weights))
+                group.start("camera", *service_args("camera", work, args, weights, variant.tree))
                 wait_for("mow-stage decision", watch.mowing.is_set, group, logs, 120 + 10 * args.patrol / args.fps)
             time.sleep(args.settle)  # the start-up and the patrol→mow switch (τ, index build) pass
+            group.check_niceness()
             with busy_loops(competitors):
                 time.sleep(1.0 if competitors else 0.0)
                 cpu0 = {name: tree_cpu_s(group.procs[name].pid) for name in names}
@@ -285,32 +364,44 @@ def _f(x: float, digits: int = 1) -> str:
 
 
 def markdown(results: list[Result], args: argparse.Namespace, notes: list[str]) -> str:
-    loaded = [r for r in results if r.label != "idle"]
-    idle = [r for r in results if r.label == "idle"]
-    lines = [f"# Pipeline at {args.fps:g} fps: CPU per frame, RSS, camera→blade latency "
+    loaded = [r for r in results if not r.label.startswith("idle")]
+    idle = [r for r in results if r.label.startswith("idle")]
+    frame = f"{args.frame[0]}x{args.frame[1]}" if args.frame else "455x256"
+    lines = [f"# Pipeline at {args.fps:g} fps, {frame} frames: CPU per frame, RSS, camera→blade latency "
              f"({args.window:g} s windows, {os.cpu_count()} cores)", ""]
     if loaded:
         head = " | ".join(f"{s} ms/frame" for s in SERVICES)
-        lines += [f"| backbone | busy loops | frames | embedded | {head} | **total ms/frame** | "
+        lines += [f"| code | priority | backbone | busy loops | frames | embedded | {head} | **total ms/frame** | "
                   "total % of a core | RSS total (MiB) | camera→blade p50 (ms) | p99 (ms) |",
-                  "|" + "---|" * (len(SERVICES) + 9)]
+                  "|" + "---|" * (len(SERVICES) + 11)]
         for r in loaded:
             per = " | ".join(_f(r.ms_per_frame(s), 2) for s in SERVICES)
-            lines.append(f"| {r.backbone} | {r.competitors} | {r.frames} | {r.embedded} | {per} | "
+            lines.append(f"| {r.code} | {r.priority} | {r.backbone} | {r.competitors} | {r.frames} | {r.embedded} | {per} | "
                          f"**{_f(r.ms_per_frame(), 1)}** | {_f(r.core_pct())} | {_f(sum(r.rss_mib.values()), 0)} | "
                          f"{_f(r.p(50))} | {_f(r.p(99))} |")
         lines += ["", "RSS per process at the end of each window (MiB, process tree summed):", "",
-                  "| backbone | busy loops | " + " | ".join(SERVICES) + " |", "|" + "---|" * (len(SERVICES) + 2)]
+                  "| code | priority | backbone | busy loops | " + " | ".join(SERVICES) + " |",
+                  "|" + "---|" * (len(SERVICES) + 4)]
         for r in loaded:
-            lines.append(f"| {r.backbone} | {r.competitors} | " + " | ".join(_f(r.rss_mib[s], 0) for s in SERVICES) + " |")
-    for r in idle:
-        names = [s for s in SERVICES if s in r.cpu_s]
-        lines += ["", f"Idle, no traffic (camera not started), {r.window_s:.0f} s: % of a core per process "
-                  f"(RSS MiB in brackets)", "",
-                  "| " + " | ".join(names) + " | total |", "|" + "---|" * (len(names) + 1),
-                  "| " + " | ".join(f"{r.core_pct(s):.2f} % ({r.rss_mib[s]:.0f})" for s in names) + f" | {r.core_pct():.2f} % |"]
+            lines.append(f"| {r.code} | {r.priority} | {r.backbone} | {r.competitors} | "
+                         + " | ".join(_f(r.rss_mib[s], 0) for s in SERVICES) + " |")
+    if idle:
+        names = [s for s in SERVICES if s in idle[0].cpu_s]
+        lines += ["", f"Idle, no traffic (camera not started), {idle[0].window_s:.0f} s windows: % of a core per process "
+                  "(RSS MiB in brackets)", "",
+                  "| code | " + " | ".join(names) + " | total |", "|" + "---|" * (len(names) + 2)]
+        for r in idle:
+            lines.append(f"| {r.code} | " + " | ".join(f"{r.core_pct(s):.2f} % ({r.rss_mib[s]:.0f})" for s in names)
+                         + f" | {r.core_pct():.2f} % |")
     lines += ["", *notes] if notes else []
     return "\n".join(lines) + "\n"
+
+
+def variants(args: argparse.Namespace) -> list[Variant]:
+    """Every (code, priority) a row runs in, baseline first."""
+    trees = ([("baseline", args.baseline)] if args.baseline else []) + [("current", ROOT)]
+    nice = {"default": [{}], "deploy": [deploy_niceness()], "both": [{}, deploy_niceness()]}[args.priority]
+    return [Variant(code, tree, n) for code, tree in trees for n in nice]
 
 
 def main(args: argparse.Namespace) -> int:
@@ -319,12 +410,18 @@ def main(args: argparse.Namespace) -> int:
              f"each run a fresh process set, {args.settle:g} s after the first mow decision before the window. "
              "CPU: utime + stime of each process tree (/proc), per frame the camera published in the window. "
              "Latency: the actuator's camera→blade figure on every blade/state it sent in the window."]
+    if args.baseline:
+        notes.append(f"code: baseline = the services, shared/ and configs/ of {args.baseline}; current = this tree; "
+                     "each row runs both back to back.")
+    if args.priority != "default":
+        notes.append("priority: deploy = each service at the Nice= of its systemd unit "
+                     f"({', '.join(f'{k} {v}' for k, v in deploy_niceness().items())}), busy loops at 0; default = all at 0.")
     competitors = [int(c) for c in args.competitors.split(",")]
     results: list[Result] = []
     with tempfile.TemporaryDirectory(prefix="bench-pipeline-") as tmp:
         tmp_path = Path(tmp)
         weights = None
-        backbones = args.backbone.split(",")
+        backbones = [] if args.idle_only else args.backbone.split(",")
         if "plantnet-resnet50" in backbones:
             from shared.backbones import save_plantnet_checkpoint
             from shared.backbones.resnet50 import ResNet50, randomize_
@@ -333,17 +430,22 @@ def main(args: argparse.Namespace) -> int:
             save_plantnet_checkpoint(randomize_(ResNet50(), seed=0).state_dict(), weights)
             notes.append("plantnet-resnet50: the ResNet50 structure with random weights (timing only), "
                          "written as a Pl@ntNet-300K checkpoint to a temporary file.")
-        runs = [(b, c) for b in backbones for c in competitors]
-        for i, (backbone, n) in enumerate(runs):
-            label = f"{backbone}-{n}"
-            print(f"[{i + 1}/{len(runs) + (not args.no_idle)}] {backbone}, {n} busy loop(s) ...", flush=True)
-            r = run_once(label, args, tmp_path / label, weights if backbone == "plantnet-resnet50" else None, n)
+        runs = [(b, c, v) for b in backbones for c in competitors for v in variants(args)]
+        idle_runs = [] if args.no_idle else [v for v in variants(args) if not v.nice]
+        total = len(runs) + len(idle_runs)
+        for i, (backbone, n, variant) in enumerate(runs):
+            label = f"{backbone}-{n}-{variant.code}-{variant.priority}"
+            print(f"[{i + 1}/{total}] {backbone}, {n} busy loop(s), {variant.code} code, {variant.priority} priority ...",
+                  flush=True)
+            r = run_once(label, args, tmp_path / label, weights if backbone == "plantnet-resnet50" else None, n,
+                         variant=variant)
             print(f"    {r.frames} frames, total {r.ms_per_frame():.1f} ms/frame "
                   f"(embedder {r.ms_per_frame('embedder'):.1f}), p50 {r.p(50):.1f} ms, p99 {r.p(99):.1f} ms", flush=True)
             results.append(r)
-        if not args.no_idle:
-            print(f"[{len(runs) + 1}/{len(runs) + 1}] idle, no camera ...", flush=True)
-            r = run_once("idle", args, tmp_path / "idle", None, 0, camera=False)
+        for j, variant in enumerate(idle_runs):
+            print(f"[{len(runs) + j + 1}/{total}] idle, no camera, {variant.code} code ...", flush=True)
+            r = run_once(f"idle-{variant.code}", args, tmp_path / f"idle-{variant.code}", None, 0, camera=False,
+                         variant=variant)
             print("    " + ", ".join(f"{s} {r.core_pct(s):.2f} %" for s in r.cpu_s), flush=True)
             results.append(r)
     table = markdown(results, args, notes)
@@ -352,6 +454,14 @@ def main(args: argparse.Namespace) -> int:
         args.out.write_text(table)
         print(f"wrote {args.out}")
     return 0
+
+
+def _frame_size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 1920x1080, got {text!r}") from None
+    return width, height
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -363,12 +473,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--competitors", default="0,1,2", help="busy-loop counts, comma-separated (default 0,1,2)")
     parser.add_argument("--backbone", default="efficientnet-lite0",
                         help="efficientnet-lite0, plantnet-resnet50 (random weights), or both comma-separated")
+    parser.add_argument("--frame", type=_frame_size, help="synthetic camera frame size, e.g. 1920x1080 (default: configs/camera.toml's)")
+    parser.add_argument("--baseline", type=Path, metavar="DIR",
+                        help="also run every row with the code and configs/ of this checkout (the old revision), side by side")
+    parser.add_argument("--priority", choices=("default", "deploy", "both"), default="default",
+                        help="niceness of the services: all 0 (default), the systemd units' Nice= (deploy), or each row both ways")
     parser.add_argument("--no-idle", action="store_true", help="skip the idle run")
+    parser.add_argument("--idle-only", action="store_true", help="only the idle run(s)")
     parser.add_argument("--out", type=Path, help="write the Markdown table here")
     args = parser.parse_args(argv)
     for b in args.backbone.split(","):
         if b not in {"efficientnet-lite0", "plantnet-resnet50"}:
             parser.error(f"--backbone: unknown {b!r}; give efficientnet-lite0 and/or plantnet-resnet50")
+    if args.baseline is not None and not (args.baseline / "services" / "__init__.py").exists():
+        parser.error(f"--baseline: {args.baseline} is not a biomow checkout (no services/__init__.py); "
+                     "make one with `git worktree add DIR REV`")
+    if args.idle_only and args.no_idle:
+        parser.error("--idle-only and --no-idle exclude each other")
     return args
 
 
