@@ -25,7 +25,9 @@ def test_density_config_validates():
     from services.density.settings import DensityServiceSettings
 
     s = load_settings(DensityServiceSettings, CONFIGS / "density.toml")
-    assert s.density.tau.rule == "patrol-mean" and s.density.index.type == "flat"
+    assert s.density.tau.rule == "spare-share" and s.density.index.type == "flat"
+    defaults = DensityServiceSettings()  # the shipped file says what the defaults are
+    assert (s.density, s.recalibrate, s.places, s.overgrowth) == (defaults.density, defaults.recalibrate, defaults.places, defaults.overgrowth)
 
 
 def test_embedder_config_validates():

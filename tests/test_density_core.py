@@ -34,6 +34,7 @@ def make_bank(points, **kw) -> MemoryBank:
     if points.ndim == 1:
         points = points[:, None]
     kw.setdefault("update", "none")
+    kw.setdefault("tau", PatrolMeanRule())
     bank = MemoryBank(points.shape[1], DensitySettings(**kw))
     bank.add(points)
     return bank
@@ -464,7 +465,7 @@ def test_step_gives_the_recorded_decisions_and_bank(metric, update):
     rng = np.random.default_rng(2024)
     patrol = rng.normal(size=(30, 4)).astype(np.float32) + 0.5
     stream = rng.normal(size=(16, 4)).astype(np.float32) * 1.3 + 0.5
-    bank = MemoryBank(4, DensitySettings(k=3, metric=metric, update=update, capacity=34))
+    bank = MemoryBank(4, DensitySettings(k=3, metric=metric, update=update, capacity=34, tau=PatrolMeanRule()))
     bank.add(patrol)
     assert bank.calibrate() == pytest.approx(tau, rel=1e-12)
     decisions = [bank.step(f) for f in stream]
@@ -609,14 +610,15 @@ def test_vectors_view_is_read_only():
 
 def test_settings_defaults():
     s = DensitySettings()
-    assert (s.k, s.metric, s.update, s.window, s.capacity, s.index.type, s.tau.rule) == (
+    assert (s.k, s.metric, s.update, s.window, s.capacity, s.index.type, s.tau.rule, s.tau.share) == (
         10,
         "l2",
-        "replace-oldest",
+        "per-place",
         "patrol",
         20_000,
         "flat",
-        "patrol-mean",
+        "spare-share",
+        0.2,
     )
 
 

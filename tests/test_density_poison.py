@@ -15,7 +15,7 @@ from pydantic import ValidationError
 
 from shared.density.core import DensityCore
 from services.density.settings import DensityServiceSettings
-from shared.density.settings import PatrolSettings
+from shared.density.settings import PatrolMeanRule, PatrolSettings
 from shared.density.store import BankStore
 from shared.density import DensitySettings, EmbeddingJournal, EmbeddingRejected, MemoryBank, NormBounds
 from tests.harness import service_process, wait_until, write_config
@@ -30,7 +30,8 @@ def settings(tmp_path, metric="l2", n=40, norm: NormBounds | None = None, bus=No
     extra = {"bus": bus, "heartbeat_hz": 10} if bus is not None else {}
     return DensityServiceSettings(
         state_dir=tmp_path / "state", patrol=PatrolSettings(switch_after_n=n),
-        density=DensitySettings(k=5, metric=metric), norm=norm or NormBounds(), **extra,
+        density=DensitySettings(k=5, metric=metric, update="replace-oldest", tau=PatrolMeanRule()),
+        norm=norm or NormBounds(), recalibrate="never", **extra,
     )
 
 

@@ -13,7 +13,7 @@ import pytest
 from shared.density.core import DensityCore
 from services.density.service import CONTROL, control, main as density_main
 from services.density.settings import DensityServiceSettings
-from shared.density.settings import PatrolSettings
+from shared.density.settings import PatrolMeanRule, PatrolSettings
 from shared.density.store import BankStore
 from shared.bus import BusSettings
 from shared.codec import decode, encode
@@ -55,7 +55,8 @@ class Feeder:
 
 def density_settings(bus, tmp_path, n=30) -> DensityServiceSettings:
     return DensityServiceSettings(
-        bus=bus, state_dir=tmp_path / "state", patrol=PatrolSettings(switch_after_n=n), density=DensitySettings(k=5),
+        bus=bus, state_dir=tmp_path / "state", patrol=PatrolSettings(switch_after_n=n), density=DensitySettings(k=5, update="replace-oldest", tau=PatrolMeanRule()),
+        recalibrate="never",
         heartbeat_hz=10,
     )
 

@@ -7,7 +7,7 @@ import pytest
 
 from shared.density.core import DensityCore
 from services.density.settings import DensityServiceSettings
-from shared.density.settings import PatrolSettings
+from shared.density.settings import PatrolMeanRule, PatrolSettings
 from shared.density.store import BankStore
 from shared.density import BankTooSmall, DensitySettings, EmbeddingRejected, MemoryBank
 
@@ -25,7 +25,8 @@ def lawn(n: int, seed: int = 0, rare_share: float = 0.1) -> np.ndarray:
 
 def settings(tmp_path, n=40, **density) -> DensityServiceSettings:
     return DensityServiceSettings(
-        state_dir=tmp_path / "state", patrol=PatrolSettings(switch_after_n=n), density=DensitySettings(k=5, **density)
+        state_dir=tmp_path / "state", patrol=PatrolSettings(switch_after_n=n), density=DensitySettings(**({"k": 5, "update": "replace-oldest", "tau": PatrolMeanRule()} | density)),
+        recalibrate="never"
     )
 
 

@@ -154,12 +154,22 @@ def test_evaluate_default_is_the_frozen_patrol_bank(views, tmp_path):
 
 
 def test_evaluate_sequential_mows_the_rare_patch_it_keeps_seeing(views, tmp_path):
-    run, rows = evaluate(views, "rare", tmp_path / "sequential.csv", "--sequential")
+    """The issue-13 effect with the old default bank (replace-oldest, τ = patrol mean)."""
+    config = tmp_path / "old-default.toml"
+    config.write_text('[density]\nupdate = "replace-oldest"\ntau = { rule = "patrol-mean" }\n')
+    run, rows = evaluate(views, "rare", tmp_path / "sequential.csv", "--sequential", "--config", str(config))
     assert "mode=sequential" in run.stdout and "updated by replace-oldest" in run.stdout
     assert {r["mode"] for r in rows} == {"sequential"} and len(rows) == COPIES
     actions = [r["action"] for r in rows]
     assert actions[0] == "spare" and actions[-1] == "mow"
     assert sum(a == "mow" for a in actions) >= COPIES - 10  # mown at the latest once k = 10 copies are in the bank
+
+
+def test_evaluate_sequential_with_the_default_bank_keeps_sparing_the_patch_it_keeps_seeing(views, tmp_path):
+    """per-place without a pose (image folders have none) falls back to novelty: the copies overwrite one slot."""
+    run, rows = evaluate(views, "rare", tmp_path / "sequential.csv", "--sequential")
+    assert "mode=sequential" in run.stdout and "updated by per-place" in run.stdout
+    assert [r["action"] for r in rows] == ["spare"] * COPIES
 
 
 def test_evaluate_frozen_ignores_frame_order(views, tmp_path):

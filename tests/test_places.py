@@ -157,7 +157,7 @@ def test_overgrowth_mows_a_place_spared_too_long_then_finishes_the_pass_and_star
     assert overrule(s, rec, 23 * DAY_S + 31, "spare", 1.0, 2.0, 2) is None  # judged by its density again
     assert overrule(s, rec, 23 * DAY_S, "mow", 3.0, 2.0, 0) is None  # nothing to overrule
     assert overrule(s, None, 99 * DAY_S, "spare", 1.0, 2.0, 0) is None  # no place, no overgrowth
-    assert overrule(OvergrowthSettings(), PlaceRecord(rare_since=0.0), 99 * DAY_S, "spare", 1.0, 2.0, 0) is None  # off by default
+    assert overrule(OvergrowthSettings(max_unmown_days=False), PlaceRecord(rare_since=0.0), 99 * DAY_S, "spare", 1.0, 2.0, 0) is None  # off
 
 
 def test_chance_rises_with_density_over_tau_and_is_reproducible():
@@ -215,7 +215,8 @@ def test_place_table_round_trips_through_json():
 def _core(tmp_path, **density) -> DensityCore:
     settings = DensityCoreSettings(
         density=DensitySettings(k=5, **density), patrol=PatrolSettings(switch_after_n=63),
-        overgrowth=OvergrowthSettings(max_unmown_days=10), places=PlaceSettings(cell_m=0.5),
+        overgrowth=OvergrowthSettings(max_unmown_days=10, pass_s=30), places=PlaceSettings(cell_m=0.5),
+        recalibrate="never",
     )
     core = DensityCore(settings, BankStore(tmp_path))
     core.restore()
@@ -266,7 +267,7 @@ def test_core_without_poses_has_no_places_and_novelty_keeps_the_flower_rare(tmp_
     assert not off_lawn.places.inside(50.0, 1.0)
 
 
-def test_recalibrate_at_start_sets_tau_again_on_the_bank_as_it_is_now(tmp_path):
+def test_each_session_sets_tau_again_on_the_bank_as_it_is_now_but_a_restart_keeps_it(tmp_path):
     """A new session on a lawn that changed: the spare-share rule keeps its share of the current bank."""
     from shared.density.settings import SpareShareRule
 
@@ -277,32 +278,40 @@ def test_recalibrate_at_start_sets_tau_again_on_the_bank_as_it_is_now(tmp_path):
         c = DensityCore(
             DensityCoreSettings(
                 density=DensitySettings(k=5, update="per-place", tau=SpareShareRule(share=0.2)),
-                patrol=PatrolSettings(switch_after_n=60), recalibrate=recalibrate,
+                patrol=PatrolSettings(switch_after_n=60), recalibrate=recalibrate, session_gap_s=3600,
             ),
             BankStore(tmp_path / recalibrate),
         )
         c.restore()
         return c
 
-    for mode in ("never", "at-start"):
+    def grown():
+        v = (rng.normal(0, 0.9, DIM) + 5).astype(np.float32)
+        v[1] += 2
+        return v
+
+    for mode in ("never", "each-session"):
         c = core(mode)
         for i, v in enumerate(grass):
             c.accept(v, "b", "h", DIM, where=(0.25 + 0.5 * (i % 10), 0.25 + 0.5 * (i // 10)), t=float(i))
         tau0 = c.start_mowing()
-        # the lawn grew: every place now looks like long grass (spread out)
-        for i in range(60):
-            v = (rng.normal(0, 0.9, DIM) + 5).astype(np.float32)
-            v[1] += 2
-            c.accept(v, "b", "h", DIM, where=(0.25 + 0.5 * (i % 10), 0.25 + 0.5 * (i // 10)), t=100.0 + i)
-        c.snapshot_if_due(force=True)
-        c.store.close()
-        again = core(mode)
+        for i in range(60):  # the same session: the lawn is seen grown, τ stays
+            c.accept(grown(), "b", "h", DIM, where=(0.25 + 0.5 * (i % 10), 0.25 + 0.5 * (i // 10)), t=100.0 + i)
+        assert c.bank.tau == tau0
+        c.store.close()  # a crash: the restart is within the session
+        c = core(mode)
+        c.accept(grown(), "b", "h", DIM, where=(0.25, 0.25), t=200.0)
+        assert c.bank.tau == tau0
+        c.accept(grown(), "b", "h", DIM, where=(0.25, 0.25), t=200.0 + 7 * DAY_S)  # next week
         if mode == "never":
-            assert again.bank.tau == tau0
+            assert c.bank.tau == tau0
         else:
-            assert again.bank.tau != tau0
-            share = float((again.bank.patrol_densities() <= again.bank.tau).mean())
-            assert share == pytest.approx(0.2, abs=0.03)
+            assert c.bank.tau != tau0
+            assert float((c.bank.patrol_densities() <= c.bank.tau).mean()) == pytest.approx(0.2, abs=0.03)
+        tau1 = c.bank.tau
+        c.store.close()
+        again = core(mode)  # the journal replays the recalibration at the same record
+        assert again.bank.tau == tau1
         again.store.close()
 
 

@@ -54,6 +54,8 @@ class DensityCore:
         self.weights_hash: str | None = None
         self.counts = {"patrol": 0, "mown": 0, "spared": 0, "overruled": 0}
         self.places = PlaceTable(settings.places.cell_m)
+        self.last_t: float | None = None
+        """Time of the last embedding (the frame's, seconds): a longer gap than session_gap_s starts a new session."""
         self.tau_share: float | None = None
         """An operator's spare share (control op ``tau-share``), in force over the settings' τ rule."""
         self.patrol_started = time.monotonic()
@@ -77,12 +79,13 @@ class DensityCore:
                 self.backbone, self.weights_hash = meta.get("backbone"), meta.get("weights_hash")
                 self.counts.update({k: int(v) for k, v in meta.get("counts", {}).items() if k in self.counts})
                 self._restore_places(meta.get("places"), found.problems)
+                last_t = meta.get("last_t")
+                self.last_t = float(last_t) if isinstance(last_t, (int, float)) else None
                 share = meta.get("tau_share")
                 self.tau_share = float(share) if isinstance(share, (int, float)) and 0 < share < 1 else None
                 self.store.open_journal(self.bank.dim, self._identity())
                 bad = self._replay(found.journal, found.contexts, found.problems)
-                recalibrated = self.stage == "mow" and self.settings.recalibrate == "at-start" and self._recalibrate()
-                if bad or found.old_journal or recalibrated:  # recalibrated: a crash resumes with the new τ
+                if bad or found.old_journal:
                     # Fold the good records into a snapshot so the bad ones are never replayed again.
                     self.store.snapshot(self.bank, self._metadata())
                 elif found.journal:
@@ -94,7 +97,10 @@ class DensityCore:
             return found.problems
 
     def _recalibrate(self) -> bool:
-        """τ again by its rule, on the bank as it is now (a new session on a lawn that has changed)."""
+        """τ again by its rule, on the bank as it is now (a new session on a lawn that has changed).
+
+        Called from :meth:`_apply`, so a journal replay recalibrates at the same record.
+        """
         assert self.bank is not None
         old = self.bank.tau
         try:
@@ -102,7 +108,7 @@ class DensityCore:
         except BankTooSmall as exc:
             log.warning("τ not recalibrated: %s", exc)
             return False
-        log.info("τ recalibrated at start on %d points: %.4g → %.4g", len(self.bank), old or float("nan"), tau)
+        log.info("new session: τ recalibrated on %d points: %.4g → %.4g", len(self.bank), old or float("nan"), tau)
         return True
 
     def _restore_places(self, saved: Any, problems: list[str]) -> None:
@@ -214,11 +220,20 @@ class DensityCore:
         record = self.places.at(self.places.cell(x, y), t_known) if np.isfinite(x) and np.isfinite(y) else None
         per_place = self.settings.density.update == "per-place" and record is not None
         if self.stage == "patrol":
+            if t_known is not None:
+                self.last_t = t_known
             point = self.bank.put(vector, record.point if per_place else None)
             if record is not None:
                 self.places.visit(record, t_known, None, None, point if point >= 0 else None)
             self.counts["patrol"] += 1
             return DensityVerdict("patrol", "spare", None, None, "patrol")
+        if (
+            self.settings.recalibrate == "each-session" and t_known is not None and self.last_t is not None
+            and t_known - self.last_t > self.settings.session_gap_s
+        ):
+            self._recalibrate()
+        if t_known is not None:
+            self.last_t = t_known
         density, tau, action = self.bank.decide(vector)
         reason = "dense: ρ > τ" if action == "mow" else "rare: ρ ≤ τ"
         decided = self.counts["mown"] + self.counts["spared"]
@@ -303,6 +318,7 @@ class DensityCore:
             self.counts = {"patrol": 0, "mown": 0, "spared": 0, "overruled": 0}
             self.places = PlaceTable(self.settings.places.cell_m)
             self.tau_share = None
+            self.last_t = None
             self._places_version += 1
             self.patrol_started = time.monotonic()
             self._dirty_since = None
@@ -323,7 +339,7 @@ class DensityCore:
         return {"backbone": self.backbone, "weights_hash": self.weights_hash}
 
     def _metadata(self) -> dict[str, Any]:
-        return {**self._identity(), "stage": self.stage, "counts": dict(self.counts), "places": self.places.to_json(), "tau_share": self.tau_share}
+        return {**self._identity(), "stage": self.stage, "counts": dict(self.counts), "places": self.places.to_json(), "tau_share": self.tau_share, "last_t": self.last_t}
 
     # -- reporting -------------------------------------------------------------------
     def stats(self) -> DensityStats:

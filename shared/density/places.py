@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from shared.actions import Action
 
@@ -104,6 +104,9 @@ class ChanceRule(_Frozen):
 class OvergrowthSettings(_Frozen):
     """Rules that keep spared places from becoming jungle (switch each off with ``false``/None).
 
+    Defaults from the season simulation (docs/season.md): 28 days, so a patch spared every week is
+    cut once before it has been uncut for six (the jungle mark), for the rest of that session.
+
     Attributes:
         max_unmown_days: A place spared ever since this many days ago (its first spare since its
             last forced pass) is mown even if rare (reason ``overgrowth``); None: off.
@@ -112,9 +115,14 @@ class OvergrowthSettings(_Frozen):
         chance: The probabilistic rule; None: off.
     """
 
-    max_unmown_days: float | None = Field(None, gt=0, allow_inf_nan=False)
-    pass_s: float = Field(30.0, ge=0, allow_inf_nan=False)
+    max_unmown_days: float | None = Field(28.0, gt=0, allow_inf_nan=False)
+    pass_s: float = Field(3600.0, ge=0, allow_inf_nan=False)
     chance: ChanceRule | None = None
+
+    @field_validator("max_unmown_days", "chance", mode="before")
+    @classmethod
+    def _false_is_off(cls, value: Any) -> Any:
+        return None if value is False else value  # TOML has no null: `max_unmown_days = false`
 
 
 def view_point(x: float, y: float, heading: float, ahead_m: float) -> tuple[float, float]:

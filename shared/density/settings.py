@@ -136,8 +136,8 @@ class DensitySettings(_Frozen):
     k: int = Field(10, ge=1)
     metric: Metric = "l2"
     eps: float = Field(1e-8, gt=0, allow_inf_nan=False)
-    tau: TauRule = PatrolMeanRule()
-    update: UpdatePolicy = "replace-oldest"
+    tau: TauRule = SpareShareRule(share=0.2)
+    update: UpdatePolicy = "per-place"
     window: Literal["patrol", "capacity"] = "patrol"
     capacity: int = Field(20_000, ge=2)
     index: IndexSettings = FlatIndexSettings()
@@ -249,10 +249,15 @@ class DensityCoreSettings(BaseModel):
         description="L2 norms an embedding may have before it is journalled or learned; a bound set to false is off",
     )
     snapshot_every_s: float = Field(default=60.0, gt=0, description="periodic snapshot while the bank changes")
-    recalibrate: Literal["never", "at-start"] = Field(
-        default="never",
-        description="at-start: each start in the mow stage (a new session) sets τ again by its rule on the bank as it is now, "
-        "so the spared share follows the lawn as it grows and flowers; never: τ stays as the patrol set it",
+    recalibrate: Literal["never", "each-session"] = Field(
+        default="each-session",
+        description="each-session: at the first mow-stage embedding of a new session (none for session_gap_s before it) τ is "
+        "set again by its rule on the bank as it is now, so the spared share follows the lawn as it grows and flowers; "
+        "never: τ stays as the patrol set it. A restart within a session (a crash) keeps τ",
+    )
+    session_gap_s: float = Field(
+        default=3600.0, gt=0, allow_inf_nan=False,
+        description="embeddings this far apart in time (frame capture times) belong to different sessions",
     )
     places: PlaceSettings = Field(default_factory=PlaceSettings, description="how poses become places (the place map, per-place memory)")
     overgrowth: OvergrowthSettings = Field(

@@ -93,11 +93,21 @@ class DensityStrategy(_Model):
 
 Strategy = Annotated[MowAllStrategy | RewildingZoneStrategy | DensityStrategy, Field(discriminator="type")]
 
+#: The density service's defaults before place-aware memory (issue 13): every decided embedding
+#: enters the bank replacing the oldest, τ = patrol mean set once, no overgrowth rule.
+BIOMOW_V1 = DensityStrategy(
+    core=DensityCoreSettings(
+        density=DensitySettings(k=10, metric="l2", tau=PatrolMeanRule(), update="replace-oldest"),
+        recalibrate="never", overgrowth={"max_unmown_days": None},
+    )
+)
+
 #: The paper's settings from the authors' code (ARCHITECTURE §4): τ = mean patrol density, on a
 #: mow the new point and its nearest neighbour leave the bank, on a spare the point is kept.
 PAPER = DensityStrategy(
     core=DensityCoreSettings(
-        density=DensitySettings(k=10, metric="cosine", tau=PatrolMeanRule(), update="mow-removes-nearest")
+        density=DensitySettings(k=10, metric="cosine", tau=PatrolMeanRule(), update="mow-removes-nearest"),
+        recalibrate="never", overgrowth={"max_unmown_days": None},  # τ set once, no overgrowth rule: as they had
     )
 )
 
@@ -106,6 +116,7 @@ BUILT_IN: dict[str, Strategy] = {
     "rewilding-zone": RewildingZoneStrategy(),
     "paper": PAPER,
     "biomow": DensityStrategy(),
+    "biomow-v1": BIOMOW_V1,
 }
 
 DEFAULT_COMPARISON = ("mow-all", "rewilding-zone", "paper", "biomow")
