@@ -18,7 +18,10 @@ DAY_S = 86_400.0
 
 
 def place_grids(pm: PlaceMap) -> tuple[dict[str, np.ndarray], tuple[float, float, float, float]]:
-    """Grids (rows = y cells, cols = x cells; NaN where no place was seen) and their extent (x0, x1, y1, y0)."""
+    """Grids (rows = y cells, cols = x cells; NaN where no place was seen) and their extent (x0, x1, y1, y0).
+
+    ``days`` holds the age of the last mow in seconds (the map's "now" is the latest view).
+    """
     c = pm.cell_m
     ix = np.array([round(p.x / c - 0.5) for p in pm.places])
     iy = np.array([round(p.y / c - 0.5) for p in pm.places])
@@ -31,12 +34,21 @@ def place_grids(pm: PlaceMap) -> tuple[dict[str, np.ndarray], tuple[float, float
         grids["spared"][j, i] = p.spared / decided if decided else np.nan
         grids["visits"][j, i] = p.visits
         if p.last_mown_s is not None and now is not None:
-            grids["days"][j, i] = max(0.0, (now - p.last_mown_s) / DAY_S)
+            grids["days"][j, i] = max(0.0, now - p.last_mown_s)  # seconds here; save_place_map picks the unit
         elif decided:
             grids["never"][j, i] = 1.0
         grids["sigma"][j, i] = np.nan if p.local_sigma_d is None else p.local_sigma_d
     extent = (x0 * c, (ix.max() + 1) * c, (iy.max() + 1) * c, y0 * c)
     return grids, extent
+
+
+def _age_unit(longest_s: float) -> tuple[str, float]:
+    """Minutes for a session, hours for a day, days for a season: whichever keeps the numbers readable."""
+    if longest_s < 2 * 3600:
+        return "minutes", 60.0
+    if longest_s < 2 * DAY_S:
+        return "hours", 3600.0
+    return "days", DAY_S
 
 
 def save_place_map(pm: PlaceMap, path: Path, title: str | None = None) -> Path:
@@ -46,6 +58,8 @@ def save_place_map(pm: PlaceMap, path: Path, title: str | None = None) -> Path:
     from matplotlib.figure import Figure
 
     grids, extent = place_grids(pm)
+    unit, per = _age_unit(float(np.nanmax(grids["days"])) if np.isfinite(grids["days"]).any() else 0.0)
+    grids["days"] = grids["days"] / per
     w, h = extent[1] - extent[0], extent[2] - extent[3]
     panel_w = 4.2
     fig = Figure(figsize=(2 * panel_w, 2 * panel_w * h / max(w, 1e-9) + 1.4), dpi=110)
@@ -54,7 +68,7 @@ def save_place_map(pm: PlaceMap, path: Path, title: str | None = None) -> Path:
     panels = [
         ("spared", "share of views spared", "RdYlGn", 0.0, 1.0),
         ("visits", "views (patrol included)", "Blues", 0.0, None),
-        ("days", "days since last mown", "YlOrBr", 0.0, None),
+        ("days", f"{unit} since last mown", "YlOrBr", 0.0, None),
         ("sigma", "local σ_D (3 × 3 places)", "viridis", None, None),
     ]
     for ax, (key, label, cmap, vmin, vmax) in zip(axes, panels):
