@@ -340,3 +340,19 @@ def test_an_operators_spare_share_sets_tau_on_the_bank_now_and_survives_a_restar
         Command(op="tau-share")
     with pytest.raises(ValueError):
         Command(op="tau-share", share=1.5)
+
+
+def test_without_a_pose_a_per_place_bank_keeps_to_the_patrols_size():
+    rng = np.random.default_rng(6)
+    grass, _ = lawn_vectors(rng, 60, 0)
+    bank = MemoryBank(DIM, DensitySettings(k=5, update="per-place"))
+    bank.add(grass)
+    bank.calibrate()
+    for _ in range(200):  # a pose outage: many novel views
+        f = (rng.normal(0, 2.0, DIM) + 5).astype(np.float32)
+        bank.update(f, bank.decide(f).action)
+    assert len(bank) == 60
+    for i in range(50):  # views of new places may grow it
+        f = (rng.normal(0, 2.0, DIM) + 5).astype(np.float32)
+        bank.update(f, bank.decide(f).action, place=True, replaces=None)
+    assert len(bank) == 110

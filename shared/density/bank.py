@@ -259,7 +259,7 @@ class MemoryBank:
         self._tau = tau_from_rule(rule, rho)
         self._same_distance = float(np.quantile(dist[:, 0], self._settings.same_quantile))
         replace_window = (
-            self._settings.update in ("replace-oldest", "novelty") and self._settings.window == "patrol"
+            self._settings.update in ("replace-oldest", "novelty", "per-place") and self._settings.window == "patrol"
         )
         self._limit = self._n if replace_window else self.capacity
         self._touch()
@@ -511,9 +511,12 @@ class MemoryBank:
                 search = self._search_form(x) if search is None else search
                 _, slots = self._knn(x, search, 1)
                 nearest = int(slots[0, 0])
-        oldest = int(np.argmin(self._ids[: self._n])) if self._n >= self._limit else None
+        # A view of a new place may grow the bank to capacity (places bound it); one without a place
+        # keeps to the patrol's size, so a pose outage cannot grow the bank without end.
+        limit = self.capacity if s.update == "per-place" and place else self._limit
+        oldest = int(np.argmin(self._ids[: self._n])) if self._n >= limit else None
         plan = plan_update(
-            s.update, action, size=self._n, limit=self._limit, k=s.k, oldest=oldest, nearest=nearest, same=same
+            s.update, action, size=self._n, limit=limit, k=s.k, oldest=oldest, nearest=nearest, same=same
         )
         if plan.delete is not None:
             self._delete(plan.delete)

@@ -16,7 +16,8 @@ can be read and tested without a bank.
 * ``per-place`` (needs the robot's pose): one memory slot per place. A new view of a place
   overwrites that place's earlier embedding (``same``), so revisits do not add votes and the bank
   approximates the lawn whatever the path; a place seen for the first time is stored like
-  ``replace-oldest``. A view without a place falls back to ``novelty``.
+  ``replace-oldest`` but up to ``capacity`` (the places bound the bank). A view without a place
+  falls back to ``novelty`` within the patrol's size, so a pose outage cannot grow the bank.
 * ``novelty`` (no pose): a view whose nearest bank point lies within the bank's "same look"
   distance overwrites that point instead of adding a vote — consecutive views of one patch, or a
   flower seen again and again, keep one slot; a novel view is stored like ``replace-oldest``.
