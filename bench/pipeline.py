@@ -30,7 +30,8 @@ shipped systemd units give each service (``Nice=`` in deploy/systemd, applied wi
 the busy loops stay at niceness 0, as navigation would on the robot. ``--frame 1920x1080`` sets
 the synthetic camera's frame size (the shipped 455x256 needs no resize in the embedder).
 
-Run: ``python bench/pipeline.py [--fps 10] [--window 20] [--out docs/bench-pipeline.md]``.
+Run: ``python bench/pipeline.py [--fps 10] [--window 20] [--baseline DIR] [--out FILE]``; the tables in
+docs/bench-pipeline.md come from such runs, with the profile and the reading around them.
 """
 
 from __future__ import annotations
