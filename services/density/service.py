@@ -44,7 +44,7 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
             try:
                 while not stop.is_set():
                     rt.beat()
-                    for item in embeddings.get_batch(64, timeout=0.1):
+                    for item in embeddings.get_batch(64, timeout=rt.idle_wait_s):
                         take_poses(rt, settings, poses.get_batch(256, timeout=0), track)
                         embedding = rt.decode(item, Embedding)
                         if embedding is None:
