@@ -25,6 +25,7 @@ from shared.config import ConfigError, deep_merge, load_settings, set_overrides
 from shared.logs import setup_logging
 
 S = TypeVar("S", bound=BaseModel)
+T = TypeVar("T")
 
 
 class ExitCode(int):
@@ -158,5 +159,40 @@ def run_main(name: str, settings: S, main: Callable[[S, threading.Event], object
         # Start-up problems (weights, devices, files) are the user's to fix: say what, not a traceback.
         logging.getLogger(f"biomow.{name}").debug("start-up failed", exc_info=True)
         print(f"biomow {name}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 1
+    return int(code) if isinstance(code, ExitCode) else 0
+
+
+def run_tool(
+    name: str,
+    check: Callable[[], T],
+    main: Callable[[T, threading.Event], object],
+    *,
+    refused: tuple[type[Exception], ...] = (),
+    failed: tuple[type[Exception], ...] = (),
+    log_level: str | None = "INFO",
+) -> int:
+    """Run a flag-driven tool (web, foxglove, tap, replay): check its command line, then ``main`` until a signal.
+
+    ``check()`` parses and validates before anything opens; logging and the stop signals are set
+    up only after it. A ``refused`` error (a value that cannot work) ends it with exit code 2, a
+    ``failed`` one (a port taken, an unreadable file) with 1, either as ``biomow NAME: message``
+    on stderr, wherever it was raised. ``main`` may return an :class:`ExitCode`; else 0.
+
+    Args:
+        log_level: for :func:`setup_logging`; None leaves logging as Python starts it.
+    """
+    try:
+        checked = check()
+        if log_level is not None:
+            setup_logging(log_level)
+        stop = threading.Event()
+        install_stop_signals(stop)
+        code = main(checked, stop)
+    except refused as exc:
+        print(f"biomow {name}: {exc}", file=sys.stderr)
+        return 2
+    except failed as exc:
+        print(f"biomow {name}: {exc}", file=sys.stderr)
         return 1
     return int(code) if isinstance(code, ExitCode) else 0

@@ -6,10 +6,10 @@ import sys
 import threading
 
 from services.tools.foxglove.bridge import FoxgloveBridge
-from services.tools.foxglove.options import FoxgloveArgumentError, FoxgloveOptions, options_of, parse_args
+from services.tools.foxglove.options import FoxgloveOptions, options_of, parse_args
+from services.tools.observer import ObserverArgumentError
 from shared.bus import is_loopback_host
-from shared.entrypoint import install_stop_signals, run_cli
-from shared.logs import setup_logging
+from shared.entrypoint import run_cli, run_tool
 
 
 def main(options: FoxgloveOptions, stop: threading.Event) -> int:
@@ -28,20 +28,7 @@ def main(options: FoxgloveOptions, stop: threading.Event) -> int:
 
 
 def cli(argv=None) -> int:
-    args = parse_args(argv)
-    try:
-        options = options_of(args)
-    except FoxgloveArgumentError as exc:
-        print(f"biomow foxglove: {exc}", file=sys.stderr)
-        return 2
-    setup_logging("INFO")
-    stop = threading.Event()
-    install_stop_signals(stop)
-    try:
-        return main(options, stop)
-    except OSError as exc:
-        print(f"biomow foxglove: {exc}", file=sys.stderr)
-        return 1
+    return run_tool("foxglove", lambda: options_of(parse_args(argv)), main, refused=(ObserverArgumentError,), failed=(OSError,))
 
 
 if __name__ == "__main__":

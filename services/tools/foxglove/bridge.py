@@ -21,10 +21,12 @@ import zenoh
 
 from services.tools.foxglove.convert import SchemaSpec, convert, spec_for
 from services.tools.foxglove.options import FoxgloveOptions
+from services.tools.observer import serve_url
 from shared.bus import BusError, open_session
 from shared.codec import DecodeError, decode
 from shared.inbox import Inbox
 from shared.keys import SERVICES, Keys
+from shared.lifecycle import Lifecycle
 from shared.messages import BladeState, Decision, Frame, Heartbeat, Message, Pose, Stats
 from shared.metrics import Counters
 from shared.runtime import PayloadLimits
@@ -32,7 +34,7 @@ from shared.runtime import PayloadLimits
 log = logging.getLogger("biomow.foxglove")
 
 
-class FoxgloveBridge:
+class FoxgloveBridge(Lifecycle):
     """``with FoxgloveBridge(options) as bridge:`` serves ``bridge.url`` until the block ends.
 
     The server is up at once, with the robot's channels advertised, and the bus is joined in the
@@ -41,6 +43,8 @@ class FoxgloveBridge:
     Raises:
         OSError: on entry, when the WebSocket cannot be served (port taken, not this machine's address).
     """
+
+    what = "the Foxglove bridge"
 
     def __init__(self, options: FoxgloveOptions) -> None:
         self.options = options
@@ -56,33 +60,21 @@ class FoxgloveBridge:
         self._stop = threading.Event()
         self._connected = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._phase = "new"
 
     # -- lifecycle ---------------------------------------------------------------------------
-    def __enter__(self) -> FoxgloveBridge:
-        if self._phase != "new":
-            raise RuntimeError(f"the Foxglove bridge is {self._phase}; create a new one")
-        self._phase = "open"
+    def _open(self) -> None:
         try:
             self._server = foxglove.start_server(
                 name=f"biomow {self.options.robot_id}", host=self.options.host, port=self.options.port,
                 context=self._context, capabilities=[],
             )
         except RuntimeError as exc:  # FoxgloveError: the bind failed
-            self._phase = "closed"
             reason = str(exc).removeprefix("FoxgloveError: ")
             raise OSError(f"cannot serve Foxglove on {self.options.host}:{self.options.port}: {reason}") from None
         self._declare_known_channels()
         self._start_thread(self._run, "foxglove-bus")
-        return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        if self._phase != "open":
-            return
-        self._phase = "closed"
+    def _close(self) -> None:
         self._stop.set()
         for thread in self._threads:
             thread.join(timeout=5)
@@ -94,8 +86,7 @@ class FoxgloveBridge:
 
     @property
     def url(self) -> str:
-        host = f"[{self.options.host}]" if ":" in self.options.host else self.options.host
-        return f"ws://{host}:{self.port}"
+        return serve_url("ws", self.options.host, self.port)
 
     def wait_connected(self, timeout: float) -> bool:
         """Whether the bus session is open and subscribed within ``timeout`` seconds."""

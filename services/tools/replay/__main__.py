@@ -8,12 +8,11 @@ import threading
 
 from pydantic import ValidationError
 
-from shared.recording import RecordingError
-from services.tools.replay.player import ReplayRefused, ReplaySettings, plan, replay
+from services.tools.replay.player import ReplayRefused, ReplayResult, ReplaySettings, plan, replay
 from shared.bus import DEFAULT_ROUTER, BusError, BusSettings
-from shared.config import format_validation_error
-from shared.entrypoint import install_stop_signals, run_cli
-from shared.logs import setup_logging
+from shared.config import ConfigError, format_validation_error
+from shared.entrypoint import run_cli, run_tool
+from shared.recording import RecordingError, RecordingInfo
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -39,17 +38,27 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def settings_from(args: argparse.Namespace) -> ReplaySettings:
-    return ReplaySettings(
-        files=args.files,
-        speed=0.0 if args.as_fast_as_possible else args.speed,
-        keys=args.keys,
-        robot_id=args.robot_id,
-        restamp=args.restamp,
-        max_gap_s=args.max_gap,
-        wait_subscribers_s=args.wait_subscribers,
-        allow_live_actuator=args.allow_live_actuator,
-        bus=BusSettings(connect=[args.connect], open_timeout_s=args.wait_router),
-    )
+    """Validated settings; a bad value is a :class:`ConfigError` naming the field (exit code 2)."""
+    try:
+        return ReplaySettings(
+            files=args.files,
+            speed=0.0 if args.as_fast_as_possible else args.speed,
+            keys=args.keys,
+            robot_id=args.robot_id,
+            restamp=args.restamp,
+            max_gap_s=args.max_gap,
+            wait_subscribers_s=args.wait_subscribers,
+            allow_live_actuator=args.allow_live_actuator,
+            bus=BusSettings(connect=[args.connect], open_timeout_s=args.wait_router),
+        )
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, source="command line")) from None
+
+
+def planned(argv=None) -> tuple[ReplaySettings, list[RecordingInfo]]:
+    """The settings and every file's summary: a bad file fails before anything is published."""
+    settings = settings_from(parse_args(argv))
+    return settings, plan(settings)
 
 
 def _count(n: int, noun: str) -> str:
@@ -58,21 +67,16 @@ def _count(n: int, noun: str) -> str:
 
 def cli(argv=None, out=None) -> int:
     out = out or sys.stdout
-    args = parse_args(argv)
-    try:
-        settings = settings_from(args)
-    except ValidationError as exc:
-        print(f"biomow replay: {format_validation_error(exc, source='command line')}", file=sys.stderr)
-        return 2
-    try:
-        infos = plan(settings)  # every file checked before anything is published
-        setup_logging("INFO")
-        stop = threading.Event()
-        install_stop_signals(stop)
-        result = replay(settings, stop, infos)
-    except (RecordingError, ReplayRefused, BusError) as exc:
-        print(f"biomow replay: {exc}", file=sys.stderr)
-        return 1
+
+    def run(checked: tuple[ReplaySettings, list[RecordingInfo]], stop: threading.Event) -> None:
+        settings, infos = checked
+        report(settings, replay(settings, stop, infos), stop.is_set(), out)
+
+    return run_tool("replay", lambda: planned(argv), run, refused=(ConfigError,), failed=(RecordingError, ReplayRefused, BusError))
+
+
+def report(settings: ReplaySettings, result: ReplayResult, stopped: bool, out) -> None:
+    """What went out: messages per key, frames restamped, and whether a signal cut it short."""
     pace = "no pacing" if settings.speed == 0 else f"speed {settings.speed:g}×"
     print(
         f"replayed {_count(result.published, 'message')} on {_count(len(result.per_key), 'key')} "
@@ -83,9 +87,8 @@ def cli(argv=None, out=None) -> int:
         print(f"  {key}  {count}", file=out)
     if result.restamped:
         print(f"  {result.restamped} frames restamped", file=out)
-    if stop.is_set():
+    if stopped:
         print("stopped early by a signal", file=out)
-    return 0
 
 
 if __name__ == "__main__":

@@ -7,16 +7,16 @@ import queue
 import sys
 import threading
 import time
-from pathlib import Path
 
 import zenoh
-from pydantic import ValidationError
 
+from services.tools import observer
 from services.tools.tap.rates import RateTable
-from shared.bus import DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER, BusError, BusSettings, open_session
+from shared.bus import BusError, BusSettings, open_session
 from shared.codec import DecodeError, decode
-from shared.entrypoint import install_stop_signals, run_cli
-from shared.keys import Keys
+from shared.entrypoint import run_cli, run_tool
+
+TapArgumentError = observer.ObserverArgumentError  # the name tap's callers know
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -26,10 +26,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         "Relative keys are under biomow/<robot>/, e.g. `biomow tap camera/frame` or `biomow tap '**'`.",
     )
     parser.add_argument("key", nargs="?", default="**", help="key expression (default: everything of this robot)")
-    parser.add_argument("--robot-id", default="mower", help="robot whose keys relative names refer to (default mower)")
-    parser.add_argument("--connect", help=f"router endpoint (default {DEFAULT_ROUTER}; {DEFAULT_SECURE_ROUTER} with --credentials)")
-    parser.add_argument("--credentials", type=Path, metavar="DIR", help="join a secure bus with an identity from DIR (biomow certs)")
-    parser.add_argument("--identity", metavar="NAME", help="identity in DIR (default <robot-id>.observer: may subscribe and query stats only)")
+    observer.add_bus_arguments(parser, robot_help="robot whose keys relative names refer to (default mower)")
     parser.add_argument("--hz", action="store_true", help="print message rates per key every second instead of messages")
     parser.add_argument("--count", type=int, default=None, help="exit after this many messages")
     parser.add_argument("--timeout", type=float, default=None, help="exit after this many seconds")
@@ -46,16 +43,9 @@ def describe(key: str, payload: bytes) -> str:
     return f"{key} {message.SCHEMA} v{message.VERSION} {message.summary()}"
 
 
-class TapArgumentError(ValueError):
-    """A command-line value that cannot work (exit code 2): the message names the flag and the fix."""
-
-
 def key_of(args: argparse.Namespace) -> str:
     """The absolute key expression to subscribe, checked before anything opens."""
-    try:
-        keys = Keys(args.robot_id)
-    except ValueError as exc:
-        raise TapArgumentError(f"--robot-id: {exc}") from None
+    keys = observer.robot_keys(args.robot_id)
     try:
         key = keys.resolve(args.key)
     except ValueError as exc:
@@ -75,22 +65,8 @@ def bus_of(args: argparse.Namespace) -> BusSettings:
     for flag, value in (("--count", args.count), ("--timeout", args.timeout), ("--wait-router", args.wait_router)):
         if value is not None and value < 0:
             raise TapArgumentError(f"{flag} must be 0 or more, got {value}")
-    if args.identity and not args.credentials:
-        raise TapArgumentError("--identity needs --credentials DIR")
-    try:
-        if args.credentials:
-            from shared.security import CredentialsError, service_bus
-
-            identity = args.identity or f"{args.robot_id}.observer"
-            try:
-                secure = service_bus(args.credentials, identity, [args.connect or DEFAULT_SECURE_ROUTER])
-            except CredentialsError as exc:
-                raise TapArgumentError(f"--credentials {args.credentials}: {exc}") from None
-            return BusSettings.model_validate({**secure, "open_timeout_s": args.wait_router})
-        return BusSettings(connect=[args.connect or DEFAULT_ROUTER], open_timeout_s=args.wait_router)
-    except ValidationError as exc:
-        reason = exc.errors()[0]["msg"].removeprefix("Value error, ")
-        raise TapArgumentError(f"--connect {args.connect!r}: {reason}") from None
+    observer.check_identity(args)
+    return observer.bus_settings(args, observer.identity(args), open_timeout_s=args.wait_router)
 
 
 def main(args: argparse.Namespace, stop: threading.Event, out=sys.stdout) -> int:
@@ -137,18 +113,10 @@ def main(args: argparse.Namespace, stop: threading.Event, out=sys.stdout) -> int
 
 
 def cli(argv=None) -> int:
-    args = parse_args(argv)
-    stop = threading.Event()
-    install_stop_signals(stop)
-    try:
-        main(args, stop)
-    except TapArgumentError as exc:
-        print(f"biomow tap: {exc}", file=sys.stderr)
-        return 2
-    except (BusError, ValueError) as exc:
-        print(f"biomow tap: {exc}", file=sys.stderr)
-        return 1
-    return 0
+    # the key and the bus are checked inside main, which tests call too: still before the bus opens
+    return run_tool(
+        "tap", lambda: parse_args(argv), main, refused=(observer.ObserverArgumentError,), failed=(BusError, ValueError), log_level=None
+    )
 
 
 if __name__ == "__main__":

@@ -5,10 +5,10 @@ from __future__ import annotations
 import sys
 import threading
 
-from services.tools.web.options import WebArgumentError, WebOptions, options_of, parse_args
+from services.tools.observer import ObserverArgumentError
+from services.tools.web.options import WebOptions, options_of, parse_args
 from services.tools.web.server import WebServer
-from shared.entrypoint import install_stop_signals, run_cli
-from shared.logs import setup_logging
+from shared.entrypoint import run_cli, run_tool
 
 
 def main(options: WebOptions, stop: threading.Event) -> int:
@@ -23,20 +23,7 @@ def main(options: WebOptions, stop: threading.Event) -> int:
 
 
 def cli(argv=None) -> int:
-    args = parse_args(argv)
-    try:
-        options = options_of(args)
-    except WebArgumentError as exc:
-        print(f"biomow web: {exc}", file=sys.stderr)
-        return 2
-    setup_logging("INFO")
-    stop = threading.Event()
-    install_stop_signals(stop)
-    try:
-        return main(options, stop)
-    except OSError as exc:
-        print(f"biomow web: {exc}", file=sys.stderr)
-        return 1
+    return run_tool("web", lambda: options_of(parse_args(argv)), main, refused=(ObserverArgumentError,), failed=(OSError,))
 
 
 if __name__ == "__main__":

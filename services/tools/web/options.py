@@ -8,15 +8,10 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
-from pydantic import ValidationError
-
-from shared.bus import DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER, BusSettings, is_loopback_host
+from services.tools import observer
 from shared.density.settings import PatrolSettings
-from shared.keys import Keys
 
-
-class WebArgumentError(ValueError):
-    """A command-line value that cannot work (exit code 2): the message names the flag and the fix."""
+WebArgumentError = observer.ObserverArgumentError  # the name web's callers know
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -26,19 +21,19 @@ def parse_args(argv=None) -> argparse.Namespace:
         "the place map (when poses are on the bus), every service's health, and the controls end patrol, reset bank "
         "and the share of the lawn τ spares. Loopback only unless --expose.",
     )
-    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1; another needs --expose and --password-file)")
-    parser.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
-    parser.add_argument("--expose", action="store_true", help="allow a non-loopback --host (e.g. 0.0.0.0 for a phone on the robot's Wi-Fi)")
+    observer.add_serve_arguments(
+        parser, port=8080,
+        host_help="address to serve on (default 127.0.0.1; another needs --expose and --password-file)",
+        port_help="port (default 8080; 0 picks a free one)",
+        expose_help="allow a non-loopback --host (e.g. 0.0.0.0 for a phone on the robot's Wi-Fi)",
+    )
     parser.add_argument("--password-file", type=Path, metavar="FILE", help="the login's password (one line, mode 0600); required with --expose")
     parser.add_argument("--user", default="biomow", help="the login's user name (default biomow)")
     parser.add_argument("--certfile", type=Path, help="serve HTTPS with this certificate (PEM), e.g. with --expose")
     parser.add_argument("--keyfile", type=Path, help="its private key (PEM)")
-    parser.add_argument("--robot-id", default="mower", help="robot to watch (default mower)")
-    parser.add_argument("--connect", help=f"router endpoint (default {DEFAULT_ROUTER}; {DEFAULT_SECURE_ROUTER} with --credentials)")
-    parser.add_argument("--credentials", type=Path, metavar="DIR", help="join a secure bus with an identity from DIR (biomow certs)")
-    parser.add_argument(
-        "--identity", metavar="NAME",
-        help="identity in DIR (default <robot-id>.operator if DIR holds its key, else <robot-id>.observer, "
+    observer.add_bus_arguments(
+        parser,
+        identity_help="identity in DIR (default <robot-id>.operator if DIR holds its key, else <robot-id>.observer, "
         "which may watch but not use the controls)",
     )
     parser.add_argument("--update-hz", type=float, default=5.0, help="page updates (and so frames) per second at most (default 5)")
@@ -49,15 +44,10 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 @dataclass(frozen=True)
-class WebOptions:
-    """Checked options: how to join the bus, as whom, and how to serve."""
+class WebOptions(observer.ServeOptions):
+    """Checked options: how to join the bus, as whom (and so with which role), and how to serve."""
 
-    bus: BusSettings
-    robot_id: str
     role: str | None
-    identity: str | None
-    host: str
-    port: int
     login: tuple[str, str] | None
     certfile: Path | None
     keyfile: Path | None
@@ -99,50 +89,27 @@ def identity_of(args: argparse.Namespace) -> tuple[str, str]:
 
 
 def options_of(args: argparse.Namespace) -> WebOptions:
-    try:
-        Keys(args.robot_id)
-    except ValueError as exc:
-        raise WebArgumentError(f"--robot-id: {exc}") from None
-    if not 0 <= args.port <= 65535:
-        raise WebArgumentError(f"--port must be 0–65535, got {args.port}")
+    observer.robot_keys(args.robot_id)
+    observer.check_port(args.port)
     if not 0 < args.update_hz <= 30:
         raise WebArgumentError(f"--update-hz must be in (0, 30], got {args.update_hz}")
     if args.stale_s <= 0:
         raise WebArgumentError(f"--stale-s must be more than 0, got {args.stale_s}")
     if args.patrol_n is not None and args.patrol_n < 1:
         raise WebArgumentError(f"--patrol-n must be 1 or more, got {args.patrol_n}")
-    if args.identity and not args.credentials:
-        raise WebArgumentError("--identity needs --credentials DIR")
+    observer.check_identity(args)
     if (args.certfile is None) != (args.keyfile is None):
         raise WebArgumentError("--certfile and --keyfile go together")
-    login = None
-    if not is_loopback_host(args.host):
-        if not args.expose:
-            raise WebArgumentError(
-                f"--host {args.host} reaches beyond this machine: anyone there could watch the robot and end its patrol. "
-                "Add --expose and --password-file FILE (a login), see docs/web.md"
-            )
-        if args.password_file is None:
-            raise WebArgumentError(f"--host {args.host} with --expose needs a login: --password-file FILE (mode 0600)")
-    if args.password_file is not None:
-        login = (args.user, read_password(args.password_file))
-    role = identity = None
-    try:
-        if args.credentials:
-            from shared.security import CredentialsError, service_bus
-
-            identity, role = identity_of(args)
-            try:
-                secure = service_bus(args.credentials, identity, [args.connect or DEFAULT_SECURE_ROUTER])
-            except CredentialsError as exc:
-                raise WebArgumentError(f"--credentials {args.credentials}: {exc}") from None
-            bus = BusSettings.model_validate(secure)
-        else:
-            bus = BusSettings(connect=[args.connect or DEFAULT_ROUTER])
-    except ValidationError as exc:
-        reason = exc.errors()[0]["msg"].removeprefix("Value error, ")
-        raise WebArgumentError(f"--connect {args.connect!r}: {reason}") from None
+    beyond = (
+        f"--host {args.host} reaches beyond this machine: anyone there could watch the robot and end its patrol. "
+        "Add --expose and --password-file FILE (a login), see docs/web.md"
+    )
+    if observer.exposed(args.host, args.expose, beyond) and args.password_file is None:
+        raise WebArgumentError(f"--host {args.host} with --expose needs a login: --password-file FILE (mode 0600)")
+    login = None if args.password_file is None else (args.user, read_password(args.password_file))
+    identity, role = identity_of(args) if args.credentials else (None, None)
     return WebOptions(
-        bus=bus, robot_id=args.robot_id, role=role, identity=identity, host=args.host, port=args.port, login=login,
-        certfile=args.certfile, keyfile=args.keyfile, update_hz=args.update_hz, stale_s=args.stale_s, patrol_n=args.patrol_n,
+        bus=observer.bus_settings(args, identity), robot_id=args.robot_id, identity=identity, host=args.host, port=args.port,
+        role=role, login=login, certfile=args.certfile, keyfile=args.keyfile, update_hz=args.update_hz, stale_s=args.stale_s,
+        patrol_n=args.patrol_n,
     )

@@ -8,19 +8,23 @@ import time
 
 import uvicorn
 
+from services.tools.observer import serve_url
 from services.tools.web.app import create_app
 from services.tools.web.options import WebOptions
 from services.tools.web.state import BusState
+from shared.lifecycle import Lifecycle
 
 log = logging.getLogger("biomow.web")
 
 
-class WebServer:
+class WebServer(Lifecycle):
     """``with WebServer(options) as web:`` serves ``web.url`` until the block ends.
 
     The bus is joined in the background, so the page is up (showing "offline") while the
     router is not; uvicorn runs in its own thread and is told to exit on close.
     """
+
+    what = "the web server"
 
     def __init__(self, options: WebOptions) -> None:
         self.options = options
@@ -34,7 +38,6 @@ class WebServer:
         )
         self._server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self._server.run, name="web-http", daemon=True)
-        self._phase = "new"
 
     @property
     def port(self) -> int:
@@ -42,14 +45,9 @@ class WebServer:
 
     @property
     def url(self) -> str:
-        scheme = "https" if self.options.certfile else "http"
-        host = f"[{self.options.host}]" if ":" in self.options.host else self.options.host
-        return f"{scheme}://{host}:{self.port}/"
+        return serve_url("https" if self.options.certfile else "http", self.options.host, self.port) + "/"
 
-    def __enter__(self) -> WebServer:
-        if self._phase != "new":
-            raise RuntimeError(f"the web server is {self._phase}; create a new one")
-        self._phase = "open"
+    def _open(self) -> None:
         self.state.start()
         self._thread.start()
         deadline = time.monotonic() + 10
@@ -58,15 +56,8 @@ class WebServer:
                 self.state.close()
                 raise OSError(f"could not serve on {self.options.host}:{self.options.port} (taken, or not an address of this machine?)")
             time.sleep(0.02)
-        return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
-        if self._phase != "open":
-            return
-        self._phase = "closed"
+    def _close(self) -> None:
         self._server.should_exit = True
         self._thread.join(timeout=5)
         self.state.close()

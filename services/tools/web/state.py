@@ -26,6 +26,7 @@ from shared.bus import BusError, BusSettings, open_session
 from shared.codec import DecodeError, decode, encode
 from shared.inbox import Inbox
 from shared.keys import SERVICES, Keys
+from shared.lifecycle import Lifecycle
 from shared.messages import BladeState, Command, Decision, DensityStats, Frame, Heartbeat, Pose, Reply, Stats
 from shared.metrics import Counters
 from shared.runtime import PayloadLimits
@@ -66,7 +67,7 @@ class _Timed:
         return now - self.mono
 
 
-class BusState:
+class BusState(Lifecycle):
     """Latest bus values for the page, each with its age.
 
     Args:
@@ -82,6 +83,8 @@ class BusState:
         stats_period_s: how often ``density/stats`` is asked.
         control_timeout_s: how long a control request waits for the density's answer.
     """
+
+    what = "the bus state"
 
     def __init__(
         self,
@@ -126,28 +129,17 @@ class BusState:
         self._chart: deque[tuple[float, float | None, float | None, str, str]] = deque(maxlen=history)
         self._bus_error: str | None = None
         self._connected = False
-        self._phase = "new"
 
     # -- lifecycle ---------------------------------------------------------------------
-    def __enter__(self) -> BusState:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
     def start(self) -> BusState:
         """Join the bus in the background: the page is served (offline) while the router is away."""
-        if self._phase != "new":
-            raise RuntimeError(f"the bus state is {self._phase}; create a new one")
-        self._phase = "open"
+        return self.__enter__()
+
+    def _open(self) -> None:
         self._thread = threading.Thread(target=self._run, name="web-bus", daemon=True)
         self._thread.start()
-        return self
 
-    def close(self) -> None:
-        if self._phase != "open":
-            return
-        self._phase = "closed"
+    def _close(self) -> None:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5)
