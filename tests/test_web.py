@@ -144,7 +144,9 @@ def density(bus, tmp_path):
     from tests.harness import ServiceThread
 
     settings = DensityServiceSettings(bus=bus, state_dir=tmp_path / "density", patrol=PatrolSettings(switch_after_n=None),
-                                      density=DensitySettings(k=5), heartbeat_hz=10)
+                                      # every embedding a bank point (the page is under test, not the bank's policy):
+                                      # per-place would fold the fake embeddings of nearby camera poses into few places
+                                      density=DensitySettings(k=5, update="replace-oldest"), heartbeat_hz=10)
     service = ServiceThread(density_main, settings).start()
     yield service
     service.shutdown()
