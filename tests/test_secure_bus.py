@@ -39,6 +39,7 @@ def creds(tmp_path_factory) -> Credentials:
     assert certs_cli(["init", str(root), "--robot", "mower", "--robot", "other"]) == 0
     assert certs_cli(["issue", "depot", "--role", "router", "--robot", "*", "--dir", str(root)]) == 0
     assert certs_cli(["issue", "depot-tap", "--role", "observer", "--robot", "*", "--dir", str(root)]) == 0
+    assert certs_cli(["issue", "mower.localiser", "--role", "localiser", "--robot", "mower", "--dir", str(root)]) == 0
     return Credentials(root)
 
 
@@ -283,6 +284,31 @@ def test_embedder_heartbeat_from_the_density_identity_is_refused(board, actuator
         assert not any(s.on for s in actuator.states.messages)
     finally:
         upstream.close()
+        density.close()
+
+
+def test_only_the_localiser_and_the_camera_put_poses_and_the_density_reads_them(board):
+    """A pose chooses the memory slot a view updates: a stranger's must not reach the density."""
+    from shared.messages import Pose
+
+    density = board.session("mower.density")
+    got = Collector(density, Keys().pose, Pose)
+    senders = {name: board.session(name) for name in ("mower.localiser", "mower.camera", "mower.embedder")}
+    try:
+        def put(name: str, x: float) -> None:
+            pose = Pose(robot_id="mower", seq=0, time_ns=time.time_ns(), mono_ns=time.monotonic_ns(), x=x, y=0.0, heading=0.0)
+            senders[name].put(Keys().pose, encode(pose))
+
+        for _ in range(ATTEMPTS):
+            put("mower.localiser", 1.0)
+            put("mower.camera", 2.0)
+            put("mower.embedder", 3.0)
+            time.sleep(0.02)
+        wait_until(lambda: {m.x for m in got.messages} >= {1.0, 2.0}, timeout=10)
+        assert 3.0 not in {m.x for m in got.messages}
+    finally:
+        for session in senders.values():
+            session.close()
         density.close()
 
 
