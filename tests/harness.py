@@ -207,11 +207,16 @@ class Upstream:
         from shared.codec import encode
         from shared.messages import Heartbeat
 
+        import zenoh
+
         while not self._stop.wait(0.1):
             for service, pub in self._beat_pubs.items():
                 if self.beating[service]:
-                    pub.put(encode(Heartbeat(service=service, robot_id=self.robot_id, time_ns=time.time_ns(), uptime_s=1.0,
-                                             state=self.state, counters={}, queue_depth=0)))
+                    try:
+                        pub.put(encode(Heartbeat(service=service, robot_id=self.robot_id, time_ns=time.time_ns(), uptime_s=1.0,
+                                                 state=self.state, counters={}, queue_depth=0)))
+                    except zenoh.ZError:
+                        return  # the test closed the session under us: its upstream has stopped beating
 
     def decide(self, action: str = "mow", stage: str = "mow", age_s: float = 0.0) -> None:
         from shared.codec import encode
