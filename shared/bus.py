@@ -42,6 +42,17 @@ class BusError(RuntimeError):
     """The bus could not be opened: an endpoint is taken, malformed, or never came up."""
 
 
+def check_private(path: Path, what: str) -> None:
+    """Refuse a secret (private key, password) that others on the board can read, as ssh does.
+
+    Raises:
+        ValueError: the file's mode grants group or others any access.
+    """
+    mode = Path(path).stat().st_mode & 0o777
+    if mode & 0o077:
+        raise ValueError(f"{what}: {path} is open to other users (mode {mode:o}); make it private: chmod 600 {path}")
+
+
 class TlsSettings(BaseModel):
     """Mutual TLS on every link: trust ``root_ca``, present ``certificate`` (its common name is the identity)."""
 
@@ -57,6 +68,7 @@ class TlsSettings(BaseModel):
             path = getattr(self, name)
             if not Path(path).is_file():
                 raise ValueError(f"tls.{name}: {path} does not exist; create credentials with `biomow certs init DIR`")
+        check_private(self.private_key, "tls.private_key")
         return self
 
 
@@ -70,6 +82,14 @@ class UserPasswordSettings(BaseModel):
     user: str = Field(min_length=1, description="user name (the ACL subject)")
     password_file: Path = Field(description="file holding the password (mode 0600)")
     dictionary_file: Path | None = Field(default=None, description="router: `user:password` lines it accepts")
+
+    @model_validator(mode="after")
+    def _secrets_private(self) -> UserPasswordSettings:
+        for name in ("password_file", "dictionary_file"):
+            path = getattr(self, name)
+            if path is not None and Path(path).is_file():  # a missing file is reported when it is read
+                check_private(path, f"usrpwd.{name}")
+        return self
 
     def password(self) -> str:
         try:

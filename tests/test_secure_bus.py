@@ -365,8 +365,10 @@ def test_usrpwd_router_admits_only_known_users_and_applies_their_roles(creds, tm
 
     users = {"mower.router": "r-secret", "mower.density": "d-secret", "mower.observer": "o-secret"}
     (tmp_path / "dictionary").write_text("".join(f"{u}:{p}\n" for u, p in users.items()))
+    (tmp_path / "dictionary").chmod(0o600)  # secrets are refused when others can read them
     for user, password in {**users, "intruder": "guess"}.items():
         (tmp_path / f"{user}.pw").write_text(password)
+        (tmp_path / f"{user}.pw").chmod(0o600)
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     acl = access_control(creds.identities(), ["mower"], subjects="username")
     router = open_session(BusSettings.model_validate({
@@ -454,3 +456,25 @@ def test_tap_watches_a_secure_bus_as_the_observer_and_shows_refusals(board, cred
 def test_the_loopback_and_tls_checks_cannot_be_bypassed(settings):
     with pytest.raises(ValueError, match="bus.extra may not set|beyond loopback without TLS"):
         BusSettings.model_validate(settings)
+
+
+def test_a_private_key_or_password_others_can_read_is_refused_with_the_fix(creds, tmp_path):
+    """As ssh does: a secret open to other users of the board is a leak, not a configuration."""
+    import shutil
+
+    from shared.bus import TlsSettings, UserPasswordSettings
+
+    key = tmp_path / "density.key"
+    shutil.copy(creds.key("mower.density"), key)
+    key.chmod(0o644)
+    with pytest.raises(ValueError, match=r"open to other users \(mode 644\); make it private: chmod 600"):
+        TlsSettings(root_ca=creds.ca_cert, certificate=creds.cert("mower.density"), private_key=key)
+    key.chmod(0o600)
+    TlsSettings(root_ca=creds.ca_cert, certificate=creds.cert("mower.density"), private_key=key)
+    password = tmp_path / "password"
+    password.write_text("secret")
+    password.chmod(0o640)
+    with pytest.raises(ValueError, match="usrpwd.password_file"):
+        UserPasswordSettings(user="u", password_file=password)
+    password.chmod(0o600)
+    assert UserPasswordSettings(user="u", password_file=password).password() == "secret"
