@@ -360,3 +360,35 @@ def test_a_moderately_full_disk_keeps_the_recordings_it_could_not_free_enough_by
     with RecordingSeries(settings) as files:
         assert files.write(Sample(KEYS.frame, encode(frame(0, size=1000)), 0, 0))
     assert all(p.exists() for p in old) and files.counters.get("deleted_files") == 0
+
+
+def test_samples_lost_with_an_abandoned_file_are_not_counted_as_written_per_key(tmp_path, monkeypatch):
+    """recorder/stats says per key what the files hold: a chunk the disk refused is not in them."""
+    import errno
+
+    from services.recorder.series import RecordingSeries
+    from shared.recording import RecordingWriter, Sample
+
+    settings = RecorderSettings(directory=tmp_path / "rec", compression="none", chunk_bytes=1 << 20,
+                                retention=RetentionSettings(min_free_bytes=0, max_total_bytes=None))
+    decisions = "biomow/mower/density/decision"
+
+    def sample(i: int, key: str = KEYS.frame) -> Sample:
+        return Sample(key, encode(frame(i)), time.time_ns(), time.time_ns())
+
+    with RecordingSeries(settings) as series:
+        for i in range(5):
+            assert series.write(sample(i))
+        series._flush()  # these five reach the disk
+        for i in range(3):
+            assert series.write(sample(10 + i))
+            assert series.write(sample(20 + i, decisions))
+
+        def refuse(self):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        monkeypatch.setattr(RecordingWriter, "flush", refuse)
+        series._flush()  # the disk refuses the open chunk: the file is abandoned
+        detail = series.detail()
+        assert detail.state == "disk-full" and detail.lost_to_disk == 6
+        assert detail.per_key == {KEYS.frame: 5} and detail.messages == 5

@@ -62,6 +62,7 @@ class RecordingSeries:
         self.messages = 0
         self.lost = 0
         self.per_key: dict[str, int] = {}
+        self._unflushed: dict[str, int] = {}  # per key, samples of the open chunk: lost if the file is abandoned
         self.counters = Counters()
         self._clock = clock
         self._file: RecordingWriter | None = None
@@ -128,6 +129,7 @@ class RecordingSeries:
             return False
         self.messages += 1
         self.per_key[sample.key] = self.per_key.get(sample.key, 0) + 1
+        self._unflushed[sample.key] = self._unflushed.get(sample.key, 0) + 1
         if file.pending_bytes >= self.settings.chunk_bytes:
             self._flush()
         if self._file is file and file.size_bytes >= self._file_limit():
@@ -233,6 +235,7 @@ class RecordingSeries:
             except OSError as exc:
                 self._fail(exc)
                 return
+            self._unflushed.clear()
             if self._problem is not None and file.flushed_messages > 0:
                 self._recovered(file)
         self._last_flush = self._clock()
@@ -248,6 +251,7 @@ class RecordingSeries:
             self._fail(exc)
             return False
         self._file = None
+        self._unflushed.clear()
         self._remember(file.path)
         log.info("closed %s (%s): %d messages, %d dropped", file.path, why, file.messages, file.dropped)
         return True
@@ -296,6 +300,13 @@ class RecordingSeries:
                 self._remember(file.path)
             self.messages -= unflushed
             self._lose(unflushed)
+            for key, n in self._unflushed.items():  # what was never written is not "written per key"
+                left = self.per_key.get(key, 0) - n
+                if left > 0:
+                    self.per_key[key] = left
+                else:
+                    self.per_key.pop(key, None)
+        self._unflushed.clear()
         self.counters.inc("write_failures")
         if exc.errno in _NO_ROOM:
             self._enforce_retention(rescan=True, want_free=self._room_wanted())
