@@ -24,6 +24,7 @@ from shared.bus import BusSettings, open_session
 from shared.codec import DecodeError, decode, encode
 from shared.inbox import Inbox, Overflow, Received
 from shared.keys import IDENT, Keys, check_ident
+from shared.lifecycle import Lifecycle
 from shared.messages import Command, Frame, FrameRef, Heartbeat, Message, Reply, ServiceStats, Stats
 from shared.metrics import Counters, LatencyWindow, SeqGaps
 
@@ -81,7 +82,7 @@ class RuntimeStateError(RuntimeError):
     """A runtime was used outside its ``with`` block, or entered twice."""
 
 
-class Runtime:
+class Runtime(Lifecycle):
     """Session, liveliness, heartbeat and stats for one service.
 
     Args:
@@ -111,7 +112,7 @@ class Runtime:
         self._handlers: dict[str, Callable[[Command | None], Message]] = {}
         self._queries: queue.Queue = queue.Queue(maxsize=64)
         self._session: zenoh.Session | None = None
-        self._phase = "new"
+        self.what = f"{self.service} runtime"
         self._started = time.monotonic()
         self._last_reject_log = 0.0
         self._callback_rejects: deque[str] = deque(maxlen=8)
@@ -120,10 +121,9 @@ class Runtime:
         self._token: Any = None
 
     # -- lifecycle -------------------------------------------------------------------
-    def __enter__(self) -> Runtime:
-        if self._phase != "new":
-            raise RuntimeStateError(f"{self.service} runtime is {self._phase}; create a new one")
-        self._phase = "open"
+    state_error = RuntimeStateError
+
+    def _open(self) -> None:
         self._session = open_session(self.settings.bus, self.stop)
         self._heartbeat_pub = self._session.declare_publisher(self.keys.heartbeat(self.service))
         self.serve(self.keys.stats(self.service), lambda _cmd: self.stats())
@@ -131,16 +131,9 @@ class Runtime:
         self._start_thread("queries", self._query_loop)
         self.state = "running"
         self.log.info("started (robot=%s, bus=%s %s)", self.settings.robot_id, self.settings.bus.mode, self.settings.bus.connect)
-        return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def close(self) -> None:
+    def _close(self) -> None:
         """Stop background threads, undeclare everything and close the session."""
-        if self._phase != "open":
-            return
-        self._phase = "closed"
         self.state = "stopping"
         self.stop.set()
         self._wake_waiters()
