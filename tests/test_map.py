@@ -99,3 +99,21 @@ def test_a_recording_without_poses_says_so(tmp_path, capsys):
     assert "holds no poses" in capsys.readouterr().err
     (tmp_path / "junk.mcap").write_bytes(b"not mcap")
     assert cli([str(tmp_path / "junk.mcap")]) == 2
+
+
+def test_views_journalled_since_the_snapshot_are_counted_without_touching_the_journal(tmp_path):
+    state, _ = _state_dir(tmp_path)
+    core = DensityCore(
+        DensityCoreSettings(density=DensitySettings(k=3, update="per-place"), patrol=PatrolSettings(switch_after_n=20)),
+        BankStore(state),
+    )
+    core.restore()
+    rng = np.random.default_rng(9)
+    for i in range(3):
+        core.accept(rng.normal(5, 1, DIM).astype(np.float32), "b", "h", DIM, where=(0.25, 0.25), t=2000.0 + i)
+    journal = state / "journal.bin"
+    before = journal.read_bytes()
+    pm = from_state_dir(state)  # the service still holds the state directory
+    assert "3 views journalled since the snapshot are not drawn" in pm.notes
+    assert journal.read_bytes() == before
+    core.store.close()

@@ -35,7 +35,7 @@ from .embeddings import as_vector
 from .errors import SnapshotError
 from .fileformat import FileFormat, atomic_file, check_metadata
 
-__all__ = ["JOURNAL_FORMAT", "EmbeddingJournal"]
+__all__ = ["JOURNAL_FORMAT", "EmbeddingJournal", "count_records"]
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +45,30 @@ _SEQ = struct.Struct("<Q")
 #: context values per record: x, y (metres, lawn frame) and t (seconds); NaN = unknown.
 CONTEXT = ("x", "y", "t")
 NO_CONTEXT = (math.nan, math.nan, math.nan)
+
+
+def _record_size(dim: int, context: int) -> int:
+    """Bytes of one record: seq, ``dim`` float32, ``context`` float64, CRC."""
+    return _SEQ.size + 4 * dim + 8 * context + _U32.size
+
+
+def count_records(path: Path, dim: int) -> int:
+    """Whole records in a journal, read without a lock or a repair (for tools beside a running service).
+
+    Raises:
+        SnapshotError: not a journal, or another version.
+        OSError: unreadable.
+    """
+    with path.open("rb") as f:
+        prefix = f.read(JOURNAL_FORMAT.prefix.size)
+        version, length = JOURNAL_FORMAT.read_versioned_prefix(prefix, path)
+        try:
+            header = json.loads(f.read(length))
+        except ValueError as exc:
+            raise SnapshotError(f"{JOURNAL_FORMAT.where(path)} has a corrupt header") from exc
+    context = len(header.get("context", [])) if version >= 2 else 0
+    body = path.stat().st_size - (JOURNAL_FORMAT.prefix.size + length + _U32.size)
+    return max(0, body // _record_size(dim, context))
 
 
 class EmbeddingJournal:
@@ -89,7 +113,7 @@ class EmbeddingJournal:
         self._fd = fd
         try:
             self._metadata, self._header_len = self._read_header()
-            self._record = _SEQ.size + 4 * dim + 8 * self._context + _U32.size
+            self._record = _record_size(dim, self._context)
             check_metadata(self._where, self._metadata, metadata)
             self._count = self._scan()
         except BaseException:

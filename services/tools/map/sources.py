@@ -19,10 +19,10 @@ import numpy as np
 from shared.codec import DecodeError, decode
 from shared.density import SnapshotError, load
 from shared.density.core import place_figures_of
-from shared.density.journal import EmbeddingJournal
+from shared.density.journal import count_records
 from shared.density.places import PlaceSettings, PlaceTable, view_point
 from shared.density.store import JOURNAL, SNAPSHOT
-from shared.messages import Decision, Embedding, PlaceFigure, Pose  # noqa: F401 (PlaceFigure: PlaceMap's type)
+from shared.messages import Decision, Embedding, PlaceFigure, Pose
 from shared.pose import PoseTrack, TimedPose
 from shared.recording import RecordingReader
 
@@ -70,12 +70,12 @@ def from_state_dir(directory: Path) -> PlaceMap:
     notes = [f"stage {snap.metadata.get('stage', '?')}, bank {len(snap.bank)} points, τ {tau}"]
     journal = directory / JOURNAL
     if journal.exists():
-        try:
-            with EmbeddingJournal(journal, snap.bank.dim) as j:
-                if len(j):
-                    notes.append(f"{len(j)} views journalled since the snapshot are not drawn")
-        except SnapshotError:
-            pass  # in use by the running service, or damaged: the snapshot is still the map
+        try:  # read-only: opening an EmbeddingJournal would lock it and repair a torn record
+            pending = count_records(journal, snap.bank.dim)
+        except (SnapshotError, OSError):
+            pending = 0  # damaged or unreadable: the snapshot is still the map
+        if pending:
+            notes.append(f"{pending} views journalled since the snapshot are not drawn")
     return PlaceMap(table.cell_m, place_figures_of(table, snap.bank), str(directory), notes)
 
 
