@@ -22,7 +22,7 @@ import numpy as np
 from shared.actions import Action, Stage
 from shared.density import BankTooSmall, EmbeddingRejected, MemoryBank, check_norm
 from shared.density.journal import NO_CONTEXT
-from shared.density.places import OVERGROWN, PlaceTable, overrule
+from shared.density.places import PlaceTable, overrule
 from shared.density.settings import DensityCoreSettings, SpareShareRule
 from shared.density.store import BankStore
 from shared.messages import DensityStats, PlaceFigure
@@ -96,7 +96,7 @@ class DensityCore:
                 )
             return found.problems
 
-    def _recalibrate(self) -> bool:
+    def _recalibrate(self) -> None:
         """τ again by its rule, on the bank as it is now (a new session on a lawn that has changed).
 
         Called from :meth:`_apply`, so a journal replay recalibrates at the same record.
@@ -107,9 +107,8 @@ class DensityCore:
             tau = self.bank.calibrate(self._tau_rule())
         except BankTooSmall as exc:
             log.warning("τ not recalibrated: %s", exc)
-            return False
+            return
         log.info("new session: τ recalibrated on %d points: %.4g → %.4g", len(self.bank), old or float("nan"), tau)
-        return True
 
     def _restore_places(self, saved: Any, problems: list[str]) -> None:
         """The place table from the snapshot; one built on another cell size starts over (said why)."""
@@ -243,7 +242,7 @@ class DensityCore:
         if overruled is not None:
             action, reason = overruled
             self.counts["overruled"] += 1
-            if record is not None and t_known is not None and reason.startswith(OVERGROWN):
+            if record is not None and t_known is not None and overruled.starts_pass:
                 record.forced_until = t_known + self.settings.overgrowth.pass_s  # the rest of this pass
         point = self.bank.update(
             vector, action, place=per_place, replaces=record.point if record is not None else None
@@ -389,10 +388,10 @@ class DensityCore:
 def place_figures_of(places: PlaceTable, bank: MemoryBank | None) -> list[PlaceFigure]:
     """One :class:`PlaceFigure` per place of ``places``, the local σ_D from the views ``bank`` still holds."""
     by_id: dict[int, np.ndarray] = {}
-    if bank is not None:
-        ids = [r.point for r in places.records.values() if r.point is not None]
-        live = bank.ids[np.isin(bank.ids, np.asarray(ids, np.int64))] if ids else []
-        by_id = dict(zip((int(i) for i in live), bank.vectors_of([int(i) for i in live])))
+    ids = [r.point for r in places.records.values() if r.point is not None]
+    if bank is not None and ids:
+        held = np.isin(bank.ids, np.asarray(ids, np.int64))
+        by_id = dict(zip(bank.ids[held].tolist(), bank.vectors[held]))
     vectors_of = lambda ids: np.asarray([by_id[i] for i in ids if i in by_id])  # noqa: E731
     out = []
     for cell, r in places.records.items():

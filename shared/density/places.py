@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -37,6 +37,7 @@ __all__ = [
     "PlaceTable",
     "chance_of_mowing",
     "overrule",
+    "Overruled",
     "view_point",
     "OVERGROWN",
     "DAY_S",
@@ -190,10 +191,22 @@ def _f(v: float | None) -> float:
     return math.nan if v is None else float(v)
 
 
+class Overruled(NamedTuple):
+    """A rule above the density mows a view it spared: the action (always ``mow``) and why."""
+
+    action: Action
+    reason: str
+
+    @property
+    def starts_pass(self) -> bool:
+        """Whether this starts a forced overgrowth pass (the caller records until when it lasts)."""
+        return self.reason.startswith(OVERGROWN)
+
+
 def overrule(
     settings: OvergrowthSettings, record: PlaceRecord | None, t: float | None, action: Action,
     density: float, tau: float, decision_no: int,
-) -> tuple[Action, str] | None:
+) -> Overruled | None:
     """Whether a rule above the density mows a view the density spares, and why.
 
     Call ``record.settle(t)`` first, so a forced pass that is over has ended.
@@ -214,15 +227,15 @@ def overrule(
     days = settings.max_unmown_days
     if days is not None and record is not None and t is not None and math.isfinite(t):
         if record.forced_until is not None and t <= record.forced_until:
-            return "mow", "overgrowth: finishing the pass"
+            return Overruled("mow", "overgrowth: finishing the pass")
         unmown = record.unmown_s(t)
         if unmown > days * DAY_S:
-            return "mow", f"{OVERGROWN} {unmown / DAY_S:.1f} d > {days:g} d"
+            return Overruled("mow", f"{OVERGROWN} {unmown / DAY_S:.1f} d > {days:g} d")
     rule = settings.chance
     if rule is not None:
         p = chance_of_mowing(rule, density, tau)
         if p > 0 and chance_draw(rule, decision_no) < p:
-            return "mow", f"chance: p={p:.3f}"
+            return Overruled("mow", f"chance: p={p:.3f}")
     return None
 
 

@@ -149,8 +149,5 @@ class _Views:
     """The recorded embeddings as a bank for :func:`place_figures_of`: view i has id i."""
 
     def __init__(self, vectors: np.ndarray) -> None:
-        self._vectors = vectors
+        self.vectors = vectors
         self.ids = np.arange(len(vectors), dtype=np.int64)
-
-    def vectors_of(self, ids: list[int]) -> np.ndarray:
-        return self._vectors[np.asarray(ids, np.int64)] if ids else self._vectors[:0]
