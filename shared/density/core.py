@@ -21,7 +21,6 @@ import numpy as np
 
 from shared.actions import Action, Stage
 from shared.density import BankTooSmall, EmbeddingRejected, MemoryBank, check_norm
-from shared.density.journal import NO_CONTEXT
 from shared.density.places import PlaceTable, overrule
 from shared.density.settings import DensityCoreSettings, SpareShareRule
 from shared.density.store import BankStore
@@ -84,7 +83,7 @@ class DensityCore:
                 share = meta.get("tau_share")
                 self.tau_share = float(share) if isinstance(share, (int, float)) and 0 < share < 1 else None
                 self.store.open_journal(self.bank.dim, self._identity())
-                bad = self._replay(found.journal, found.contexts, found.problems)
+                bad = self._replay(found.journal, found.problems)
                 if bad or found.old_journal:
                     # Fold the good records into a snapshot so the bad ones are never replayed again.
                     self.store.snapshot(self.bank, self._metadata())
@@ -127,15 +126,13 @@ class DensityCore:
             return
         self.places = table
 
-    def _replay(
-        self, journal: list[np.ndarray], contexts: list[tuple[float, float, float]], problems: list[str]
-    ) -> int:
+    def _replay(self, journal: list[tuple[np.ndarray, tuple[float, float, float]]], problems: list[str]) -> int:
         """Re-apply journalled embeddings in order; quarantine each that fails. Returns how many did."""
         bad = 0
-        for i, vector in enumerate(journal):
+        for i, (vector, context) in enumerate(journal):
             try:
                 self._check_values(vector)
-                self._apply(vector, contexts[i] if i < len(contexts) else NO_CONTEXT)
+                self._apply(vector, context)
             except Exception as exc:  # whatever a record does, the restart must go on
                 reason = getattr(exc, "reason", type(exc).__name__)
                 moved = self.store.quarantine_record(i, vector, f"{reason}: {exc}")

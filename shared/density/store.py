@@ -52,8 +52,7 @@ class Restored:
 
     bank: MemoryBank | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
-    journal: list[np.ndarray] = field(default_factory=list)
-    contexts: list[tuple[float, float, float]] = field(default_factory=list)  # one per journal record
+    journal: list[tuple[np.ndarray, tuple[float, float, float]]] = field(default_factory=list)  # (embedding, context)
     problems: list[str] = field(default_factory=list)
     old_journal: bool = False  # a format-1 journal: snapshot after replay so new records keep their context
 
@@ -121,9 +120,7 @@ class BankStore:
             try:
                 with EmbeddingJournal(self.journal_path, found.bank.dim) as journal:
                     if journal.metadata.get("epoch") == self.epoch:
-                        records = list(journal.records())
-                        found.journal = [v for v, _ in records]
-                        found.contexts = [c for _, c in records]
+                        found.journal = list(journal.records())
                         found.old_journal = not journal.keeps_context
             except SnapshotError as exc:
                 moved = quarantine(self.journal_path)
