@@ -191,7 +191,7 @@ def load(
             seen=int(header["seen"]),
             tau=header["tau"],
             limit=header["limit"],
-            same_distance=header.get("same_distance"),  # absent before format 1 banks had it
+            same_distance=header.get("same_distance"),  # absent in snapshots written before novelty existed
             index_state={
                 n.removeprefix("index."): a.copy()
                 for n, a in arrays.items()
