@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections import deque
 from dataclasses import dataclass
 from typing import Literal
 
@@ -48,33 +47,31 @@ class PoseTrack:
     """
 
     def __init__(self, size: int = 512) -> None:
-        self._times: deque[int] = deque(maxlen=size)
-        self._poses: deque[TimedPose] = deque(maxlen=size)
+        self._size = size
+        self._times: list[int] = []  # ascending; bisected in place, no copy per lookup
+        self._poses: list[TimedPose] = []
 
     def __len__(self) -> int:
         return len(self._poses)
 
     def add(self, pose: TimedPose) -> None:
         """Keep ``pose``; the oldest falls out once ``size`` are held."""
-        if not self._times or pose.mono_ns > self._times[-1]:
-            self._times.append(pose.mono_ns)
-            self._poses.append(pose)
-            return
-        times = list(self._times)
-        i = bisect.bisect_left(times, pose.mono_ns)
-        if i < len(times) and times[i] == pose.mono_ns:
+        i = bisect.bisect_left(self._times, pose.mono_ns)
+        if i < len(self._times) and self._times[i] == pose.mono_ns:
             self._poses[i] = pose
             return
-        if len(times) == self._times.maxlen and i == 0:
+        if len(self._times) == self._size and i == 0:
             return  # older than everything held in a full track: of no use
         self._times.insert(i, pose.mono_ns)
         self._poses.insert(i, pose)
+        if len(self._times) > self._size:
+            del self._times[0], self._poses[0]
 
     def at(self, mono_ns: int, max_gap_ns: int) -> JoinResult:
         """The pose at ``mono_ns``: interpolated between neighbours both within ``max_gap_ns``, else the nearest within it."""
-        if not self._times:
+        times = self._times
+        if not times:
             return JoinResult(None, "missing")
-        times = list(self._times)
         i = bisect.bisect_left(times, mono_ns)
         if i == len(times):
             last = self._poses[-1]
