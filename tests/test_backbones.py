@@ -39,6 +39,7 @@ FAST_PATHS = [
     pytest.param(dict(engine="jit"), id="jit-onednn-fp32"),
     pytest.param(dict(engine="eager", precision="bf16"), id="eager-bf16", marks=needs_bf16),
     pytest.param(dict(engine="jit", precision="bf16"), id="jit-onednn-bf16", marks=needs_bf16),
+    pytest.param(dict(engine="onnxruntime"), id="onnxruntime-fp32"),
 ]
 
 
@@ -99,7 +100,8 @@ def test_lite0_is_identified_by_its_file_hash(lite0_ref):
 @pytest.mark.parametrize(
     "settings",
     [pytest.param(REFERENCE, id="reference"), pytest.param({}, id="defaults"),
-     pytest.param(dict(precision="bf16"), id="bf16", marks=needs_bf16)],
+     pytest.param(dict(precision="bf16"), id="bf16", marks=needs_bf16),
+     pytest.param(dict(engine="onnxruntime"), id="onnxruntime")],
 )
 def test_lite0_sees_the_cat_and_the_coffee(photos, settings):
     # max_batch=2 only shortens the warm-up; classification goes through the same fast path.
@@ -208,6 +210,31 @@ def test_bf16_is_refused_without_native_support(monkeypatch):
     monkeypatch.setattr(engine, "cpu_has_bf16", lambda: False)
     with pytest.raises(PrecisionError, match="set precision: fp32"):
         load_backbone(EfficientNetLite0Settings(precision="bf16"))
+
+
+def test_onnxruntime_refuses_bf16():
+    with pytest.raises(PrecisionError, match="onnxruntime.*set precision: fp32"):
+        load_backbone(EfficientNetLite0Settings(engine="onnxruntime", precision="bf16"))
+
+
+def test_onnxruntime_folds_every_tf_same_pad_into_its_convolution(tmp_path):
+    """The stride-2 layers' explicit pads must reach ONNX Runtime as constants it can fold into
+    the convolutions; a Pad left in the graph costs a layout round trip per layer."""
+    import onnx
+    import onnxruntime as ort
+
+    from shared.backbones.efficientnet_lite0 import EfficientNetLite0
+    from shared.backbones.onnx_engine import export_onnx
+
+    options = ort.SessionOptions()
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.optimized_model_filepath = str(tmp_path / "optimised.onnx")
+    options.log_severity_level = 3
+    exported = export_onnx(EfficientNetLite0(), 224)
+    assert sum(n.op_type == "Pad" for n in onnx.load_from_string(exported).graph.node) == 5
+    ort.InferenceSession(exported, options, providers=["CPUExecutionProvider"])
+    optimised = [n.op_type for n in onnx.load(tmp_path / "optimised.onnx").graph.node]
+    assert "Pad" not in optimised and optimised.count("Conv") == 49
 
 
 # -- every fast path matches the fp32 eager reference -----------------------------------------

@@ -63,9 +63,10 @@ def _min_cosine(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.min(np.sum(a * b, 1) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)))
 
 
-@pytest.fixture(scope="module")
-def lite0():
-    return load_backbone(EfficientNetLite0Settings(threads=1, max_batch=4))
+@pytest.fixture(scope="module", params=["jit", "onnxruntime"])
+def lite0(request):
+    """Both engines the shipped configs may run: the fast route must hold for each."""
+    return load_backbone(EfficientNetLite0Settings(threads=1, max_batch=4, engine=request.param))
 
 
 # -- the input ------------------------------------------------------------------------------------
@@ -117,15 +118,16 @@ def test_fast_path_embeddings_match_the_reference(lite0, frames, size):
     assert _min_cosine(fast, reference) >= 0.999
 
 
+@pytest.mark.parametrize("engine", ["jit", "onnxruntime"])
 @pytest.mark.parametrize("backbone", ["efficientnet-lite0", "plantnet-resnet50"])
-def test_both_layouts_run_the_same_graph(tmp_path, backbone):
+def test_both_layouts_run_the_same_graph(tmp_path, backbone, engine):
     """N x H x W x C (fast) and N x C x H x W (reference) inputs give the same features."""
     if backbone == "plantnet-resnet50":
         weights = tmp_path / "resnet50_weights_best_acc.tar"
         save_plantnet_checkpoint(randomize_(ResNet50(), seed=0).state_dict(), weights)
-        net = load_backbone(PlantNetResNet50Settings(weights=weights, threads=1, max_batch=2))
+        net = load_backbone(PlantNetResNet50Settings(weights=weights, threads=1, max_batch=2, engine=engine))
     else:
-        net = load_backbone(EfficientNetLite0Settings(threads=1, max_batch=2))
+        net = load_backbone(EfficientNetLite0Settings(threads=1, max_batch=2, engine=engine))
     nhwc = np.random.default_rng(0).uniform(-2, 2, (3, 224, 224, 3)).astype(np.float32)  # 3 > max_batch: chunked
     np.testing.assert_allclose(net.embed_nhwc(nhwc), net.embed(np.ascontiguousarray(nhwc.transpose(0, 3, 1, 2))),
                                rtol=1e-5, atol=1e-6)

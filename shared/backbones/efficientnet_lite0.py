@@ -65,8 +65,10 @@ class SameConv2d(nn.Conv2d):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self._explicit_pad:
             k, s = self.kernel_size[0], self.stride[0]
-            top, bottom = same_padding(x.shape[-2], k, s)
-            left, right = same_padding(x.shape[-1], k, s)
+            # int(): a trace (TorchScript or ONNX export) records the padding as constants
+            # for the traced input size instead of shape arithmetic on every call.
+            top, bottom = same_padding(int(x.shape[-2]), k, s)
+            left, right = same_padding(int(x.shape[-1]), k, s)
             x = pad_zeros(x, left, right, top, bottom)
         return super().forward(x)
 
@@ -85,6 +87,8 @@ def pad_zeros(x: torch.Tensor, left: int, right: int, top: int, bottom: int) -> 
     Returns:
         N x C x (top + H + bottom) x (left + W + right), zeros outside ``x``.
     """
+    if torch.onnx.is_in_onnx_export():
+        return _OnnxPad.apply(x, (left, right, top, bottom))
     n, c, h, w = x.shape
     layout = torch.channels_last if x.is_contiguous(memory_format=torch.channels_last) else torch.contiguous_format
     out = torch.empty((n, c, top + h + bottom, left + w + right), dtype=x.dtype, device=x.device, memory_format=layout)
@@ -98,6 +102,21 @@ def pad_zeros(x: torch.Tensor, left: int, right: int, top: int, bottom: int) -> 
     if right:
         out[:, :, top : top + h, left + w :].zero_()
     return out
+
+
+class _OnnxPad(torch.autograd.Function):
+    """Exports as one ONNX ``Pad`` with constant pads, which ONNX Runtime folds into the next
+    Conv's own (asymmetric) padding; ``F.pad`` exports as a shape computation it cannot fold."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, pads: tuple[int, int, int, int]) -> torch.Tensor:
+        return F.pad(x, pads)
+
+    @staticmethod
+    def symbolic(g, x, pads):  # noqa: ANN001 - torch.onnx's graph-building signature
+        left, right, top, bottom = pads
+        value = torch.tensor([0, 0, top, left, 0, 0, bottom, right], dtype=torch.int64)
+        return g.op("Pad", x, g.op("Constant", value_t=value), mode_s="constant")
 
 
 def _bn(channels: int) -> nn.BatchNorm2d:

@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from .fuse import fold_all
+from .onnx_engine import build_onnx_features
 from .settings import CommonSettings
 
 FeatureFn = Callable[[torch.Tensor], torch.Tensor]
@@ -75,15 +76,23 @@ def build_features(
             "precision 'bf16' needs a CPU with AVX-512-BF16 or AMX (this one has neither, so "
             "bf16 would be emulated and slower); set precision: fp32"
         )
+    if settings.engine == "onnxruntime" and settings.precision != "fp32":
+        raise PrecisionError("engine 'onnxruntime' runs fp32 only; set precision: fp32")
     net.eval().requires_grad_(False)
     if settings.fuse_bn:
         fold_all(net, conv_bn_pairs)
+    if settings.engine == "onnxruntime":
+        fn: FeatureFn = build_onnx_features(net, settings, input_size)
+        fn = _InLayout(fn, torch.channels_last)
+        if settings.warmup:
+            _warm(fn, settings.max_batch, input_size)
+        return fn
     if settings.precision == "bf16":
         to_mixed_bf16(net)
     if settings.channels_last:
         net.to(memory_format=torch.channels_last)
     module = _Features(net, settings.channels_last).eval()
-    fn: FeatureFn = module
+    fn = module
     memory_format = torch.channels_last if settings.channels_last else torch.contiguous_format
     if settings.engine == "jit":
         example = torch.zeros(1, 3, input_size, input_size).contiguous(memory_format=memory_format)

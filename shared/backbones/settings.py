@@ -30,10 +30,12 @@ class CommonSettings(BaseModel):
     fuse_bn: bool = Field(
         default=True, description="Fold BatchNorm into the preceding convolution at load time."
     )
-    engine: Literal["eager", "jit"] = Field(
+    engine: Literal["eager", "jit", "onnxruntime"] = Field(
         default="jit",
         description="eager: plain PyTorch modules. jit: TorchScript trace + freeze, which lets "
-        "oneDNN fuse conv/bias/ReLU chains (no compiler needed, builds in about a second).",
+        "oneDNN fuse conv/bias/ReLU chains (no compiler needed, builds in about a second). "
+        "onnxruntime: the same folded network exported at start-up and run by ONNX Runtime "
+        "(fp32 only; the least CPU per frame on one thread, docs/bench-pipeline.md).",
     )
     onednn_graph: bool = Field(
         default=True, description="With engine=jit, use the oneDNN Graph fuser (LLGA)."
