@@ -202,6 +202,8 @@ def _run(args: argparse.Namespace, plantnet: Path) -> list[Row]:
         record("baseline", default_threads, make(**BASELINE), [1])
         for engine in args.engine.split(","):
             for precision in precisions:
+                if engine == "onnxruntime" and precision != "fp32":
+                    continue  # ONNX Runtime runs this network in fp32 only
                 for n in threads:
                     settings = make(engine=engine, precision=precision,
                                     max_batch=max(args.batches), threads=n)
@@ -237,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter,
                                      epilog=__doc__.split("\n", 1)[1])
     parser.add_argument("--backbones", default="efficientnet-lite0,plantnet-resnet50")
-    parser.add_argument("--engine", default="jit", help="comma list of eager,jit")
+    parser.add_argument("--engine", default="jit,onnxruntime", help="comma list of eager,jit,onnxruntime")
     parser.add_argument("--precision", default="fp32,bf16",
                         help="comma list; bf16 is skipped on CPUs without native bf16")
     parser.add_argument("--threads", default="default",

@@ -100,8 +100,8 @@ def test_lite0_is_identified_by_its_file_hash(lite0_ref):
 @pytest.mark.parametrize(
     "settings",
     [pytest.param(REFERENCE, id="reference"), pytest.param({}, id="defaults"),
-     pytest.param(dict(precision="bf16"), id="bf16", marks=needs_bf16),
-     pytest.param(dict(engine="onnxruntime"), id="onnxruntime")],
+     pytest.param(dict(engine="jit", precision="bf16"), id="bf16", marks=needs_bf16),
+     pytest.param(dict(engine="jit"), id="jit")],
 )
 def test_lite0_sees_the_cat_and_the_coffee(photos, settings):
     # max_batch=2 only shortens the warm-up; classification goes through the same fast path.
@@ -209,12 +209,12 @@ def test_pickled_code_is_not_executed(tmp_path):
 def test_bf16_is_refused_without_native_support(monkeypatch):
     monkeypatch.setattr(engine, "cpu_has_bf16", lambda: False)
     with pytest.raises(PrecisionError, match="set precision: fp32"):
-        load_backbone(EfficientNetLite0Settings(precision="bf16"))
+        load_backbone(EfficientNetLite0Settings(engine="jit", precision="bf16"))
 
 
-def test_onnxruntime_refuses_bf16():
-    with pytest.raises(PrecisionError, match="onnxruntime.*set precision: fp32"):
-        load_backbone(EfficientNetLite0Settings(engine="onnxruntime", precision="bf16"))
+def test_bf16_asks_for_a_torch_engine():
+    with pytest.raises(ValidationError, match='bf16.*engine = "jit"'):
+        EfficientNetLite0Settings(engine="onnxruntime", precision="bf16")
 
 
 def test_onnxruntime_folds_every_tf_same_pad_into_its_convolution(tmp_path):

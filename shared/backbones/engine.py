@@ -76,8 +76,6 @@ def build_features(
             "precision 'bf16' needs a CPU with AVX-512-BF16 or AMX (this one has neither, so "
             "bf16 would be emulated and slower); set precision: fp32"
         )
-    if settings.engine == "onnxruntime" and settings.precision != "fp32":
-        raise PrecisionError("engine 'onnxruntime' runs fp32 only; set precision: fp32")
     net.eval().requires_grad_(False)
     if settings.fuse_bn:
         fold_all(net, conv_bn_pairs)

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class CommonSettings(BaseModel):
@@ -31,7 +31,7 @@ class CommonSettings(BaseModel):
         default=True, description="Fold BatchNorm into the preceding convolution at load time."
     )
     engine: Literal["eager", "jit", "onnxruntime"] = Field(
-        default="jit",
+        default="onnxruntime",
         description="eager: plain PyTorch modules. jit: TorchScript trace + freeze, which lets "
         "oneDNN fuse conv/bias/ReLU chains (no compiler needed, builds in about a second). "
         "onnxruntime: the same folded network exported at start-up and run by ONNX Runtime "
@@ -48,6 +48,15 @@ class CommonSettings(BaseModel):
     max_batch: int = Field(
         default=8, ge=1, le=256, description="Largest micro-batch one forward pass takes."
     )
+
+    @model_validator(mode="after")
+    def _bf16_needs_torch(self) -> "CommonSettings":
+        if self.precision == "bf16" and self.engine == "onnxruntime":
+            raise ValueError(
+                "precision 'bf16' runs on torch only: set engine = \"jit\" (or \"eager\") with it, "
+                "or precision = \"fp32\" for onnxruntime"
+            )
+        return self
 
 
 class EfficientNetLite0Settings(CommonSettings):
