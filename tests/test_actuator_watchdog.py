@@ -138,6 +138,23 @@ def test_a_frozen_decision_loop_is_killed_and_the_relay_driven_off(actuator, cli
     assert not relay_on(log)
 
 
+def test_a_frozen_idle_loop_is_still_killed_and_replaced(actuator, client):
+    """Blades off, only idle kicks: the parent waits longer for them, but a frozen loop is still replaced."""
+    start, upstream = actuator
+    log, config = start()
+    rig = Rig(client, log, upstream)
+    with service_process("actuator", config) as proc:
+        child = the_child(proc.proc.pid)
+        rig.states.wait_where(lambda s: not s.on and s.reason == "startup", timeout=30)
+        os.kill(child, signal.SIGSTOP)
+        wait_until(lambda: not alive(child), timeout=30, what="the frozen idle loop to be gone")
+        rig.states.wait_where(lambda s: s.reason == "watchdog", timeout=30)
+        rig.turn_on()  # the fresh loop arms its watchdog and works
+        proc.signal(signal.SIGTERM)
+        assert proc.wait(timeout=5) == 0
+    assert not relay_on(log)
+
+
 def test_a_crashed_decision_loop_ends_the_parent_with_its_code_and_the_relay_off(actuator, client):
     with blades_on(actuator, client) as (proc, child, rig, log):
         t0 = time.monotonic_ns()

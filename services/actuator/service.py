@@ -5,15 +5,14 @@ left, so start-up, a missing router and shutdown are all blades-off.
 
 The loop re-applies the rule every ``tick_s`` while the blade is on or could turn on without a
 new decision (see :func:`turn_wait_s`); while it is off and only a decision can change that, it
-waits for one, turning only as often as the watchdog needs its kicks: an idle mower's actuator
-wakes 10 times a second, not 50.
+waits for one, turning only when the periodic BladeState is due: there the watchdog's kicks are
+idle ones (:mod:`services.actuator.watchdog`), so an idle mower's actuator wakes twice a second.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from contextlib import ExitStack
 
 import zenoh
@@ -21,11 +20,12 @@ import zenoh
 from services.actuator.relays import Relay, make_relay
 from shared.blade_rule import BladeRule, BladeVerdict
 from services.actuator.settings import ActuatorSettings
-from services.actuator.watchdog import KICKS_PER_TIMEOUT
+from services.actuator.watchdog import Kicker
 from shared.codec import DecodeError, decode
 from shared.inbox import Inbox
 from shared.messages import ActuatorStats, BladeState, Decision, FrameRef, Heartbeat
 from shared.runtime import Runtime
+from shared.sdnotify import SystemdNotifier
 
 
 #: what the decision inbox holds in place of a payload too large to decode (already counted).
@@ -78,19 +78,20 @@ class Blade:
 def main(
     settings: ActuatorSettings,
     stop: threading.Event | None = None,
-    kick: Callable[[], bool] | None = None,
+    kick: Kicker | None = None,
     watchdog_fired: int = 0,
 ) -> None:
     """Drive the blade until ``stop`` is set.
 
     Args:
-        kick: called on every loop turn to tell the watchdog parent the loop is alive; when
-            it returns False (the parent is gone) the blade goes off and the loop stops.
+        kick: called on every loop turn to tell the watchdog parent the loop is alive (armed
+            before the relay goes on, idle once it is off); when it returns False (the parent is
+            gone) the blade goes off and the loop stops. None: no parent, no systemd.
         watchdog_fired: how often the watchdog has killed earlier loops (0 for the first one);
             reported as the counter ``watchdog_fired`` and as the start-up reason ``watchdog``.
     """
     stop = stop or threading.Event()
-    kick = kick or (lambda: True)
+    kick = kick or Kicker(None, settings.watchdog.timeout_s, SystemdNotifier(None))
     with ExitStack() as stack:
         relay = stack.enter_context(make_relay(settings.relay))
         indicator = stack.enter_context(make_relay(settings.indicator)) if settings.indicator else None
@@ -126,17 +127,28 @@ def main(
             blade.published(now)
 
         def guard() -> None:
-            """Re-apply the rule and tell the watchdog: done before every input, whatever its key."""
-            blade.apply(rule.verdict(time.monotonic_ns()))
-            if not kick():
+            """Re-apply the rule and tell the watchdog: done before every input, whatever its key, and after each.
+
+            The watchdog is armed before the relay may go on and told "idle" only once it is off.
+            """
+            verdict = rule.verdict(time.monotonic_ns())
+            if verdict.on:
+                alive = kick(armed=True)
+                if alive:
+                    blade.apply(verdict)
+            else:
+                blade.apply(verdict)
+                alive = kick(armed=False)
+            if not alive:
                 rt.log.error("the watchdog parent is gone; blades off and stopping")
+                blade.force_off("shutdown")
                 stop.set()
 
         try:
             while not stop.is_set():
                 rt.beat()
                 try:
-                    _turn(rt, rule, blade, decisions, heartbeats, settings, send, guard)
+                    _turn(rt, rule, blade, decisions, heartbeats, settings, send, guard, kick.longest_wait_s)
                 except Exception:
                     rt.counters.inc("faults")
                     rt.log.exception("actuator loop failed; blades off")
@@ -151,14 +163,15 @@ def main(
                 pass
 
 
-def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbeats: Inbox, settings: ActuatorSettings, send, guard) -> None:
+def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbeats: Inbox, settings: ActuatorSettings,
+          send, guard, longest_wait_s: float | None = None) -> None:
     """One loop turn: take every queued input in order, apply the rule, publish if due.
 
     The rule is re-applied before each input is decoded, so the deadman and every other OFF
     condition hold at the latest one decode after they fall due; payload limits per key keep
     each decode short, and the watchdog covers a decode that hangs.
     """
-    batch = decisions.get_batch(32, timeout=turn_wait_s(blade, settings, time.monotonic_ns()))
+    batch = decisions.get_batch(32, timeout=turn_wait_s(blade, settings, time.monotonic_ns(), longest_wait_s))
     for service, payload, rx_ns in heartbeats.get_batch(64, timeout=0):
         guard()
         try:
@@ -176,7 +189,7 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
         decision = None if item is OVERSIZED else rt.decode(item, Decision)
         if decision is None:
             rule.malformed()
-            blade.apply(rule.verdict(time.monotonic_ns()))
+            guard()
             send()
             continue
         if (decision.frame.robot_id, decision.frame.camera_id) != (settings.robot_id, settings.camera_id):
@@ -184,7 +197,7 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
                                   f"not this blade's {settings.robot_id}/{settings.camera_id}")
             continue
         rule.decision(decision, item.recv_mono_ns)
-        blade.apply(rule.verdict(time.monotonic_ns()))
+        guard()
         blade.frame = decision.frame
         blade.latency_ms = (time.monotonic_ns() - decision.frame.capture_mono_ns) / 1e6
         rt.observe_latency(blade.latency_ms)
@@ -195,20 +208,22 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
         send()
 
 
-def turn_wait_s(blade: Blade, settings: ActuatorSettings, now_ns: int) -> float:
+def turn_wait_s(blade: Blade, settings: ActuatorSettings, now_ns: int, longest_s: float | None = None) -> float:
     """How long the loop may wait for a decision before it must turn again.
 
     ``tick_s`` while the relay is on (so deadman, stale frame and lost heartbeat switch it off
     within a tick, as always) or while it is off for a reason in :data:`SELF_ENDING_OFF`.
     Otherwise only a decision can turn the blade on, and a decision ends the wait: the loop then
-    turns once per watchdog kick interval (``watchdog.timeout_s / 5``) or when the next
-    periodic BladeState is due, whichever is sooner, and never more often than ``tick_s``.
+    turns when the next periodic BladeState is due (its watchdog kicks are idle ones then), or
+    after ``longest_s`` (systemd's ping interval) if that is sooner, and never more often than
+    ``tick_s``.
     """
     if blade.relay.on or blade.reason in SELF_ENDING_OFF:
         return settings.tick_s
-    kick_s = settings.watchdog.timeout_s / KICKS_PER_TIMEOUT
-    state_s = (blade.next_due_ns() - now_ns) / 1e9
-    return max(settings.tick_s, min(kick_s, state_s))
+    wait_s = (blade.next_due_ns() - now_ns) / 1e9
+    if longest_s is not None:
+        wait_s = min(wait_s, longest_s)
+    return max(settings.tick_s, wait_s)
 
 
 def _heartbeat_item(service: str):

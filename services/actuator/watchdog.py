@@ -9,6 +9,13 @@ drives the relay OFF itself (opening a relay drives it OFF), so the blade is off
 the released line falls back through the pull-down. Then it starts a fresh child, whose first
 BladeState says ``watchdog``.
 
+A kick says which of two promises the loop makes. ``k`` (armed): the relay may be on, watch me
+within ``timeout_s``. ``i`` (idle): the relay is off and only my next turn can switch it on,
+which I announce with a ``k`` before I do. The loop arms before it switches the relay on and
+disarms only after it has switched it off, so the relay is never on under the idle deadline
+(:func:`idle_timeout_s`, seconds); an idle loop and its parent then wake twice a second, not ten
+times. A frozen idle loop holds nothing on and is still killed and restarted, only later.
+
 A child that exits by itself ends the parent with the same exit code, so the process
 supervisor sees a crash as a crash. If the parent dies, the child's next kick fails and it
 turns the blade off and stops (at once: the kernel sends it SIGTERM when the parent dies). Under systemd the child also pings ``WatchdogSec`` from the
@@ -17,6 +24,7 @@ same loop (:mod:`shared.sdnotify`), which covers a parent and child frozen toget
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
 import os
@@ -38,6 +46,10 @@ log = logging.getLogger("biomow.actuator.watchdog")
 CHILD_FLAG = "--watchdog-child"
 #: kicks the child sends per watchdog timeout, at most (so a few late ones never fire it).
 KICKS_PER_TIMEOUT = 5
+#: the kick bytes: the relay may be on (watch within ``timeout_s``), or it is off (see the module doc).
+ARMED, IDLE = b"k", b"i"
+#: how often the parent looks at its stop event when no signal can wake its select (not the main thread).
+POLL_S = 0.1
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
@@ -53,34 +65,56 @@ class WatchdogSettings(BaseModel):
 
 
 class Kicker:
-    """The child's side: one byte per ``every_s`` on the pipe, plus systemd's watchdog ping."""
+    """The child's side: one byte per ``every_s`` on the pipe (at once when it changes), plus systemd's ping."""
 
     def __init__(self, fd: int | None, timeout_s: float, notifier: SystemdNotifier | None = None) -> None:
         self.fd = fd
         self.every_ns = int(timeout_s * 1e9 / KICKS_PER_TIMEOUT)
         self.notifier = notifier or SystemdNotifier.from_env()
         self._last_ns = 0
+        self._sent = IDLE  # what the parent was last told; before the first kick it watches nothing yet
         self._ready = False
         if fd is not None:
             os.set_blocking(fd, False)
 
-    def __call__(self) -> bool:
-        """Say "the loop turned"; False once the watchdog parent is gone (the caller must stop)."""
+    @property
+    def longest_wait_s(self) -> float | None:
+        """How long an idle loop may go between turns for systemd's watchdog (half its interval); None: no limit."""
+        every = self.notifier.every_ns
+        return None if every is None else every / 1e9
+
+    def __call__(self, armed: bool = True) -> bool:
+        """Say "the loop turned", armed (the relay may be on) or idle; False once the watchdog parent is gone.
+
+        An arming kick is written at once, however recent the last one: call it before the relay
+        is switched on, and the idle one only after it is off. The caller must stop on False.
+        """
         if not self._ready:
             self._ready = True
             self.notifier.ready()
         now = time.monotonic_ns()
         self.notifier.watchdog(now)
-        if self.fd is None or now - self._last_ns < self.every_ns:
+        byte = ARMED if armed else IDLE
+        if self.fd is None or (byte == self._sent and now - self._last_ns < self.every_ns):
             return True
-        self._last_ns = now
         try:
-            os.write(self.fd, b"k")
+            os.write(self.fd, byte)
         except BlockingIOError:
-            pass  # the parent has unread kicks already
+            return True  # the parent has unread kicks already (and this one is tried again next turn)
         except OSError:  # EPIPE: nobody watches any more
             return False
+        self._last_ns, self._sent = now, byte
         return True
+
+
+def idle_timeout_s(settings) -> float:
+    """The parent's deadline after an idle kick: as many idle turns (one per BladeState) as kicks per ``timeout_s``."""
+    return max(settings.watchdog.timeout_s, KICKS_PER_TIMEOUT / settings.state_hz)
+
+
+def deadline_after(kicks: bytes, now: float, timeout_s: float, idle_s: float) -> float:
+    """When the parent fires after reading ``kicks`` (non-empty) at ``now``: the last byte is the loop's latest word."""
+    return now + (timeout_s if kicks[-1:] == ARMED else idle_s)
 
 
 def follow_parent(parent_pid: int) -> None:
@@ -130,7 +164,7 @@ def guard(settings, stop: threading.Event, argv_extra: tuple[str, ...] = ()) -> 
         child.stdin.write(settings.model_dump_json().encode())
         child.stdin.close()
         try:
-            outcome = _watch(child, read_fd, w.timeout_s, stop, notifier)
+            outcome = _watch(child, read_fd, (w.timeout_s, idle_timeout_s(settings)), stop, notifier)
         finally:
             os.close(read_fd)
             if child.poll() is None:
@@ -153,35 +187,79 @@ def guard(settings, stop: threading.Event, argv_extra: tuple[str, ...] = ()) -> 
             return ExitCode(0)
 
 
-def _watch(child: subprocess.Popen, read_fd: int, timeout_s: float, stop: threading.Event, notifier: SystemdNotifier) -> str:
+def _watch(child: subprocess.Popen, read_fd: int, timeouts: tuple[float, float], stop: threading.Event,
+           notifier: SystemdNotifier) -> str:
     """Wait on the child: ``stopped`` (asked to stop), ``exited`` (by itself) or ``fired``.
 
-    The deadline is armed by the first kick: before its first turn the child has opened the
-    relay OFF and cannot turn it on.
+    ``timeouts`` are the deadlines after an armed and after an idle kick. The deadline is armed
+    by the first kick: before its first turn the child has opened the relay OFF and cannot turn
+    it on. A child's exit shows as the pipe's end of file and a stop signal wakes the select
+    (:func:`_signal_wakeup`), so between kicks the parent sleeps until the deadline.
     """
     deadline: float | None = None
-    while True:
-        if stop.is_set():
-            child.send_signal(signal.SIGTERM)
-            try:
-                child.wait(timeout=2.5)
-            except subprocess.TimeoutExpired:
+    with _signal_wakeup() as wake_fd:
+        fds = [read_fd] if wake_fd is None else [read_fd, wake_fd]
+        while True:
+            if stop.is_set():
+                child.send_signal(signal.SIGTERM)
+                try:
+                    child.wait(timeout=2.5)
+                except subprocess.TimeoutExpired:
+                    child.kill()
+                    child.wait()
+                return "stopped"
+            if deadline is None:
+                notifier.watchdog()
+                wait = POLL_S
+            else:
+                wait = max(0.0, deadline - time.monotonic())
+                if wake_fd is None:
+                    wait = min(POLL_S, wait)
+            ready, _, _ = select.select(fds, [], [], wait)
+            if wake_fd in ready:
+                _drain(wake_fd)
+            if read_fd in ready:
+                kicks = os.read(read_fd, 4096)
+                if kicks:
+                    deadline = deadline_after(kicks, time.monotonic(), *timeouts)
+                    continue
+                child.wait()  # EOF: the child closed its end, i.e. it has exited
+                return "exited"
+            if child.poll() is not None:
+                return "exited"
+            if deadline is not None and time.monotonic() >= deadline:
                 child.kill()
                 child.wait()
-            return "stopped"
-        if deadline is None:
-            notifier.watchdog()
-        wait = 0.1 if deadline is None else min(0.1, max(0.0, deadline - time.monotonic()))
-        ready, _, _ = select.select([read_fd], [], [], wait)
-        if ready:
-            if os.read(read_fd, 4096):
-                deadline = time.monotonic() + timeout_s
-                continue
-            child.wait()  # EOF: the child closed its end, i.e. it has exited
-            return "exited"
-        if child.poll() is not None:
-            return "exited"
-        if deadline is not None and time.monotonic() >= deadline:
-            child.kill()
-            child.wait()
-            return "fired"
+                return "fired"
+
+
+@contextlib.contextmanager
+def _signal_wakeup():
+    """A pipe the C signal handler writes to (``signal.set_wakeup_fd``), so SIGTERM ends a long select at once.
+
+    Yields its read end, or None where it cannot be set (not the main thread): the caller polls then.
+    """
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(read_fd, False)
+    os.set_blocking(write_fd, False)
+    try:
+        previous = signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+    except ValueError:
+        os.close(read_fd)
+        os.close(write_fd)
+        yield None
+        return
+    try:
+        yield read_fd
+    finally:
+        signal.set_wakeup_fd(previous)
+        os.close(read_fd)
+        os.close(write_fd)
+
+
+def _drain(fd: int) -> None:
+    try:
+        while os.read(fd, 4096):
+            pass
+    except BlockingIOError:
+        pass
