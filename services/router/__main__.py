@@ -2,11 +2,17 @@
 
 With ``--credentials DIR`` it is the secure router: mutual TLS on tls/127.0.0.1:7447 (plain TCP
 off) and zenoh's access control built from DIR's identity registry (docs/security.md).
+
+zenoh's shared-memory transport is off by default: once a client connects, it makes the router
+and every client wake 20 times a second (its buffer watchdog), about 0.15 % of a core per process
+with no traffic at all, while the board's messages (a 23 kB frame at most) cost less to copy
+through loopback TCP than to manage as shared buffers.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import threading
 from pathlib import Path
@@ -30,6 +36,11 @@ class RouterSettings(ServiceSettings):
     credentials: Path | None = Field(default=None, description="credentials directory (biomow certs init): TLS + access control")
     identity: str | None = Field(default=None, description="this router's identity in the credentials; default <robot_id>.router")
     log_refusals: bool = Field(default=False, description="log every message the access control refuses (zenoh trace log, stderr)")
+    shared_memory: bool = Field(
+        default=False,
+        description="zenoh's shared-memory transport between the processes on this board; off: no 20 Hz watchdog "
+        "in the router and every client (the loopback TCP copy of a frame costs less)",
+    )
 
     @model_validator(mode="after")
     def _identity_needs_credentials(self) -> RouterSettings:
@@ -38,7 +49,18 @@ class RouterSettings(ServiceSettings):
         return self
 
 
-def resolve_bus(settings: RouterSettings) -> BusSettings:
+class RouterBus(BusSettings):
+    """The router's bus settings plus zenoh's shared-memory switch (BusSettings leaves it to zenoh)."""
+
+    shared_memory: bool = False
+
+    def to_zenoh(self) -> zenoh.Config:
+        conf = super().to_zenoh()
+        conf.insert_json5("transport/shared_memory/enabled", json.dumps(self.shared_memory))
+        return conf
+
+
+def resolve_bus(settings: RouterSettings) -> RouterBus:
     """The router's bus: joins other routers only when ``connect`` was given explicitly.
 
     The client default (connect to tcp/127.0.0.1:7447) would make a demo's private router
@@ -48,14 +70,16 @@ def resolve_bus(settings: RouterSettings) -> BusSettings:
     explicit = settings.bus.model_fields_set
     connect = settings.bus.connect if "connect" in explicit else []
     if settings.credentials is None:
-        return settings.bus.model_copy(update={"mode": "router", "connect": connect})
-    from shared.security import router_bus as secure_router_bus  # the credentials' router identity + ACL
+        bus = settings.bus.model_copy(update={"mode": "router", "connect": connect})
+    else:
+        from shared.security import router_bus as secure_router_bus  # the credentials' router identity + ACL
 
-    name = settings.identity or f"{settings.robot_id}.router"
-    listen = settings.bus.listen if "listen" in explicit and settings.bus.listen != [DEFAULT_ROUTER] else None
-    secure = secure_router_bus(settings.credentials, name, listen=listen, connect=connect)
-    base = settings.bus.model_dump(exclude_unset=True, exclude={"listen", "connect", "tls", "access_control", "mode"})
-    return BusSettings.model_validate(deep_merge(base, secure))
+        name = settings.identity or f"{settings.robot_id}.router"
+        listen = settings.bus.listen if "listen" in explicit and settings.bus.listen != [DEFAULT_ROUTER] else None
+        secure = secure_router_bus(settings.credentials, name, listen=listen, connect=connect)
+        base = settings.bus.model_dump(exclude_unset=True, exclude={"listen", "connect", "tls", "access_control", "mode"})
+        bus = BusSettings.model_validate(deep_merge(base, secure))
+    return RouterBus.model_validate({**dict(bus), "shared_memory": settings.shared_memory})
 
 
 def main(settings: RouterSettings, stop: threading.Event) -> None:
