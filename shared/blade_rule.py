@@ -12,6 +12,7 @@ without waiting.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -107,6 +108,29 @@ class BladeRule:
         self._on = wanted.on
         return wanted
 
+    def next_change_ns(self, now_ns: int) -> int | None:
+        """The first instant after ``now_ns`` at which :meth:`verdict` may change without a new input; None: never.
+
+        Every time limit the rule keeps (heartbeats, deadman, the frame's age, spare hold, off
+        hold), whether or not it decides the verdict now: a caller may sleep until then and
+        still switch at the very nanosecond a limit passes. A few such instants change nothing.
+        """
+        s = self.settings
+        limits = [_first_past(seen, s.heartbeat_timeout_s) for seen in self._heartbeat_ns.values()]
+        if self._decision is not None and self._decision_rx_ns is not None:
+            captured = self._decision.frame.capture_mono_ns
+            limits += [_first_past(self._decision_rx_ns, s.deadman_s), captured, _first_past(captured, s.max_age_s)]
+        if self._last_spare_ns is not None:
+            limits.append(_first_not_within(self._last_spare_ns, s.spare_hold_s))
+        if self._off_since_ns is not None:
+            limits.append(_first_not_within(self._off_since_ns, s.min_off_s))
+        return min((t for t in limits if t > now_ns), default=None)
+
+    def heartbeat_expiry_ns(self) -> int | None:
+        """When the stalest watched heartbeat seen so far stops counting (its first instant past the timeout)."""
+        seen = [self._heartbeat_ns[service] for service in self.settings.watch if service in self._heartbeat_ns]
+        return _first_past(min(seen), self.settings.heartbeat_timeout_s) if seen else None
+
     def _evaluate(self, now_ns: int) -> BladeVerdict:
         s = self.settings
         for service in s.watch:
@@ -130,3 +154,13 @@ class BladeRule:
         if d.stage != "mow":
             return BladeVerdict(False, "patrol")
         return BladeVerdict(d.action == "mow", "decision")
+
+
+def _first_past(since_ns: int, limit_s: float) -> int:
+    """The first ns ``t`` with ``t - since_ns > limit_s * NS`` (the rule's "older than" test)."""
+    return since_ns + math.floor(limit_s * NS) + 1
+
+
+def _first_not_within(since_ns: int, limit_s: float) -> int:
+    """The first ns ``t`` with ``not t - since_ns < limit_s * NS`` (the rule's "still within" test)."""
+    return since_ns + math.ceil(limit_s * NS)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import copy
+import random
+
 import pytest
 
 from shared.blade_rule import NS, BladeRule, SafetySettings
@@ -123,3 +126,54 @@ def test_every_reason_the_actuator_can_give_is_in_the_blade_state_contract():
                 given |= {c.value for c in ast.walk(node.value) if isinstance(c, ast.Constant) and isinstance(c.value, str)}
     assert {"holdoff", "spare", "deadman", "watchdog", "fault", "shutdown"} <= given
     assert given <= contract, f"reasons missing from BladeReason: {sorted(given - contract)}"
+
+
+def _probe(rule: BladeRule, at_ns: int):
+    """The verdict at ``at_ns`` without recording it (verdict() keeps the off-time hold's state)."""
+    v = copy.deepcopy(rule).verdict(at_ns)
+    return v.on, v.reason
+
+
+def _random_rule(rng: random.Random) -> tuple[BladeRule, int]:
+    s = SafetySettings(deadman_s=rng.choice([0.1, 0.3, 0.5]), max_age_s=rng.choice([0.1, 0.3, 0.4]),
+                       heartbeat_timeout_s=rng.choice([0.3, 1.0, 1.5]), min_off_s=rng.choice([0.0, 0.2, 0.3]),
+                       spare_hold_s=rng.choice([0.0, 0.25, 1.0]))
+    rule, now = BladeRule(s), T0
+    for service in s.watch:
+        rule.liveliness(service, rng.random() > 0.05)
+    for _ in range(rng.randrange(1, 12)):  # inputs spread over a few seconds, the rule applied between them
+        now += rng.randrange(0, NS // 2)
+        kind = rng.random()
+        if kind < 0.4:
+            rule.heartbeat(rng.choice(s.watch), now)
+        elif kind < 0.9:
+            captured = now - rng.randrange(-NS // 10, NS // 2)  # sometimes in the future
+            rule.decision(decision(action=rng.choice(["mow", "mow", "spare"]), stage=rng.choice(["mow", "mow", "patrol"]),
+                                   captured_ns=captured), now)
+        else:
+            rule.malformed()
+        rule.verdict(now)
+    return rule, now
+
+
+def test_the_verdict_holds_until_the_rules_next_change_and_no_later():
+    """next_change_ns is exact: no time limit passes before it (the actuator sleeps until then)."""
+    rng = random.Random(0)
+    changed_at_limit = 0
+    for _ in range(400):
+        rule, now = _random_rule(rng)
+        before = _probe(rule, now)
+        limit = rule.next_change_ns(now)
+        end = now + 5 * NS if limit is None else limit
+        assert limit is None or limit > now
+        for t in [now + 1, end - 1, *(rng.randrange(now, end) for _ in range(20))]:
+            assert _probe(rule, t) == before, f"verdict changed at {t - now} ns, before the limit at {end - now} ns"
+        changed_at_limit += limit is not None and _probe(rule, limit) != before
+    assert changed_at_limit > 50  # the instants it gives are the ones the verdict turns at
+
+
+def test_the_stalest_heartbeat_says_when_the_heartbeats_expire():
+    rule = healthy_rule()
+    rule.heartbeat("density", T0 + NS)
+    assert rule.heartbeat_expiry_ns() == T0 + int(S.heartbeat_timeout_s * NS) + 1  # the embedder's, seen at T0
+    assert BladeRule(S).heartbeat_expiry_ns() is None

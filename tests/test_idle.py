@@ -17,14 +17,14 @@ import time
 import pytest
 
 from services.actuator.relays import SimRelaySettings, make_relay
-from services.actuator.service import SELF_ENDING_OFF, Blade, turn_wait_s
+from services.actuator.service import MIN_WAIT_S, Blade, turn_wait_s
 from services.actuator.service import main as actuator_main
 from services.actuator.settings import ActuatorSettings
 from services.actuator.watchdog import ARMED, IDLE, Kicker, deadline_after, idle_timeout_s
-from shared.blade_rule import BladeVerdict, SafetySettings
+from shared.blade_rule import NS, BladeRule, BladeVerdict, SafetySettings
 from shared.inbox import Inbox
 from shared.keys import Keys
-from shared.messages import BladeState
+from shared.messages import BladeState, Decision, FrameRef
 from shared.runtime import Runtime, ServiceSettings
 from shared.sdnotify import SystemdNotifier
 from tests.harness import Collector, ServiceThread, Upstream, wait_until
@@ -68,58 +68,86 @@ def test_an_inbox_made_after_stop_does_not_wait(bus):
 
 
 # -- the actuator's turn rate ----------------------------------------------------------------------
+SAFE = SafetySettings(deadman_s=0.5, max_age_s=0.4, heartbeat_timeout_s=1.0, min_off_s=0.0)
+SETTINGS = ActuatorSettings(safety=SAFE, state_hz=1.0)  # BladeState due every second
+T0 = 100 * NS
+NO_PARENT = Kicker(None, SETTINGS.watchdog.timeout_s, SystemdNotifier(None))
+
+
 @pytest.fixture
 def blade():
     with make_relay(SimRelaySettings()) as relay:
-        yield Blade(relay, None, state_hz=2.0)
+        b = Blade(relay, None, state_hz=SETTINGS.state_hz)
+        b.published(T0)
+        yield b
 
 
-SETTINGS = ActuatorSettings()  # tick 0.02 s, watchdog 0.5 s: a kick every 0.1 s
-KICK_S = SETTINGS.watchdog.timeout_s / 5
+def _rule(decided: bool = True, beats_ns: int = T0, at_ns: int = T0) -> BladeRule:
+    rule = BladeRule(SAFE)
+    for service in SAFE.watch:
+        rule.liveliness(service, True)
+        rule.heartbeat(service, beats_ns)
+    if decided:
+        ref = FrameRef(robot_id="mower", camera_id="front", seq=1, capture_ns=0, capture_mono_ns=at_ns)
+        rule.decision(Decision(frame=ref, stage="mow", density=2.0, tau=1.0, action="mow", reason="t"), at_ns)
+    return rule
 
 
-def test_the_blade_on_is_re_evaluated_every_tick(blade):
-    blade.apply(BladeVerdict(True, "decision"))
-    blade.published(0)
-    assert turn_wait_s(blade, SETTINGS, 0) == SETTINGS.tick_s
+def _on(blade: Blade, rule: BladeRule, now_ns: int) -> None:
+    verdict = rule.verdict(now_ns)
+    assert verdict.on
+    blade.apply(verdict)
 
 
-@pytest.mark.parametrize("reason", sorted(SELF_ENDING_OFF))
-def test_an_off_that_can_end_by_itself_is_re_evaluated_every_tick(blade, reason):
-    blade.apply(BladeVerdict(False, reason))
-    blade.published(0)
-    assert turn_wait_s(blade, SETTINGS, 0) == SETTINGS.tick_s
+def test_the_blade_on_waits_exactly_until_the_rules_next_limit(blade):
+    rule = _rule()
+    _on(blade, rule, T0)
+    stale_ns = T0 + int(SAFE.max_age_s * NS) + 1  # the first instant the frame is too old
+    assert rule.next_change_ns(T0) == stale_ns
+    assert turn_wait_s(blade, rule, NO_PARENT, SETTINGS, T0) == pytest.approx(SAFE.max_age_s)
+    assert turn_wait_s(blade, rule, NO_PARENT, SETTINGS, stale_ns - 1) == MIN_WAIT_S  # never a spin
+    assert rule.verdict(stale_ns - 1).on and rule.verdict(stale_ns).reason == "stale"
+
+
+def test_the_blade_on_turns_for_every_watchdog_kick(blade, pipe):
+    _, write_fd = pipe
+    kick = Kicker(write_fd, SETTINGS.watchdog.timeout_s, SystemdNotifier(None))
+    now = time.monotonic_ns()  # the kicker's clock
+    rule = _rule(beats_ns=now, at_ns=now)
+    blade.published(now)
+    _on(blade, rule, now)
+    assert kick(armed=True)
+    wait = turn_wait_s(blade, rule, kick, SETTINGS, now)
+    assert wait == pytest.approx((kick.next_kick_ns() - now) / 1e9)  # a kick interval after the last, not the stale frame
+
+
+def test_heartbeats_are_taken_in_one_tick_before_the_stalest_expires(blade):
+    beats_ns = T0 - int(0.9 * NS)  # expire 0.1 s from now, before the frame goes stale
+    rule = _rule(beats_ns=beats_ns)
+    _on(blade, rule, T0)
+    expiry_ns = beats_ns + int(SAFE.heartbeat_timeout_s * NS) + 1
+    assert rule.heartbeat_expiry_ns() == expiry_ns
+    assert turn_wait_s(blade, rule, NO_PARENT, SETTINGS, T0) == pytest.approx((expiry_ns - T0) / 1e9 - SETTINGS.tick_s)
+    late = expiry_ns - int(SETTINGS.tick_s * NS) // 2  # within the last tick: wait for the expiry itself
+    assert turn_wait_s(blade, rule, NO_PARENT, SETTINGS, late) == pytest.approx((expiry_ns - late) / 1e9)
+
+
+def test_an_off_for_a_missing_heartbeat_is_re_evaluated_every_tick(blade):
+    blade.apply(BladeVerdict(False, "heartbeat"))
+    assert turn_wait_s(blade, _rule(), NO_PARENT, SETTINGS, T0) == SETTINGS.tick_s
 
 
 @pytest.mark.parametrize("reason", ["startup", "watchdog", "deadman", "stale", "patrol", "malformed", "decision"])
 def test_an_off_only_a_decision_can_end_waits_until_the_blade_state_is_due(blade, reason):
     blade.apply(BladeVerdict(False, reason))
-    blade.published(0)
-    assert turn_wait_s(blade, SETTINGS, 0) == pytest.approx(1 / SETTINGS.state_hz)
-
-
-def test_an_idle_wait_ends_when_the_periodic_blade_state_is_due(blade):
-    blade.apply(BladeVerdict(False, "deadman"))
-    blade.published(0)
-    due_in_s = 0.05
-    now_ns = blade.next_due_ns() - int(due_in_s * 1e9)
-    assert turn_wait_s(blade, SETTINGS, now_ns) == pytest.approx(due_in_s)
-    assert turn_wait_s(blade, SETTINGS, blade.next_due_ns()) == SETTINGS.tick_s  # never below a tick
+    rule = _rule(decided=False, beats_ns=T0 + 5 * NS)  # nothing of the rule's falls due within the second
+    assert turn_wait_s(blade, rule, NO_PARENT, SETTINGS, T0) == pytest.approx(1 / SETTINGS.state_hz)
 
 
 def test_an_idle_wait_keeps_systemds_ping_interval(blade):
     blade.apply(BladeVerdict(False, "deadman"))
-    blade.published(0)
-    assert turn_wait_s(blade, SETTINGS, 0, longest_s=0.2) == pytest.approx(0.2)
-
-
-def test_a_tick_longer_than_the_idle_wait_keeps_the_tick():
-    settings = ActuatorSettings(tick_s=0.2, state_hz=10.0)  # BladeState due every 0.1 s < tick
-    with make_relay(SimRelaySettings()) as relay:
-        blade = Blade(relay, None, settings.state_hz)
-        blade.apply(BladeVerdict(False, "deadman"))
-        blade.published(0)
-        assert turn_wait_s(blade, settings, 0) == settings.tick_s
+    systemd = Kicker(None, SETTINGS.watchdog.timeout_s, SystemdNotifier("/nonexistent", watchdog_usec=400_000))
+    assert turn_wait_s(blade, _rule(decided=False, beats_ns=T0 + 5 * NS), systemd, SETTINGS, T0) == pytest.approx(0.2)
 
 
 # -- the watchdog's kicks ---------------------------------------------------------------------------
@@ -162,7 +190,7 @@ def test_a_kick_says_when_the_parent_is_gone(pipe):
 
 
 def test_the_parent_reads_the_last_kick_as_the_loops_word():
-    settings = ActuatorSettings()
+    settings = ActuatorSettings(state_hz=2.0)
     idle_s = idle_timeout_s(settings)
     assert idle_s == pytest.approx(5 / settings.state_hz) and idle_s > settings.watchdog.timeout_s
     assert deadline_after(IDLE + ARMED, 100.0, 0.5, idle_s) == pytest.approx(100.5)

@@ -3,16 +3,19 @@
 The relay is opened (and driven OFF) before the bus is joined and closed (OFF) after it is
 left, so start-up, a missing router and shutdown are all blades-off.
 
-The loop re-applies the rule every ``tick_s`` while the blade is on or could turn on without a
-new decision (see :func:`turn_wait_s`); while it is off and only a decision can change that, it
-waits for one, turning only when the periodic BladeState is due: there the watchdog's kicks are
-idle ones (:mod:`services.actuator.watchdog`), so an idle mower's actuator wakes twice a second.
+The loop turns when an input arrives (a decision, or a watched service's liveliness changing)
+and otherwise exactly when the rule's next time limit passes, the periodic BladeState is due or
+the watchdog wants its next kick (see :func:`turn_wait_s`): a mowing actuator turns about twice
+per decision, not 50 times a second, and still switches OFF the moment a limit passes. While the
+blade is off the watchdog's kicks are idle ones (:mod:`services.actuator.watchdog`), so an idle
+mower's actuator wakes twice a second.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 
 import zenoh
@@ -30,11 +33,14 @@ from shared.sdnotify import SystemdNotifier
 
 #: what the decision inbox holds in place of a payload too large to decode (already counted).
 OVERSIZED = object()
-#: OFF reasons that can end without a new decision: the hold times run out by themselves, and a
-#: heartbeat or liveliness token coming back (not a decision-inbox input) can release a fresh
-#: ``mow`` decision. Every other OFF (startup, deadman, stale, patrol, malformed, a spare
-#: decision, ...) lasts until the next decision arrives, which wakes the loop at once.
-SELF_ENDING_OFF = frozenset({"holdoff", "spare", "heartbeat", "liveliness"})
+#: what the decision inbox is handed when a watched service's liveliness changes: turn now.
+WAKE = object()
+#: OFF reasons whose end the loop is not woken for: a heartbeat coming back is taken in at the
+#: next turn (heartbeats wake nothing; they arrive 8 times a second), so while this holds the loop
+#: turns every ``tick_s``. Every other OFF ends at one of the rule's time limits or with an input.
+TICK_WHILE_OFF = frozenset({"heartbeat"})
+#: the shortest wait between turns (a limit that has just passed never makes the loop spin).
+MIN_WAIT_S = 0.001
 
 
 class Blade:
@@ -113,7 +119,8 @@ def main(
         for service in settings.safety.watch:
             key = rt.keys.heartbeat(service)
             rt.own(rt.session.declare_subscriber(key, rt.sample_handler(key, heartbeats.put, _heartbeat_item(service))))
-            rt.own(rt.session.liveliness().declare_subscriber(rt.keys.alive(service), _liveliness(rule, service), history=True))
+            rt.own(rt.session.liveliness().declare_subscriber(
+                rt.keys.alive(service), _liveliness(rule, service, lambda: decisions.put(WAKE)), history=True))
 
         def send() -> None:
             """Publish the relay's actual state, with the last decision's frame and latency."""
@@ -148,7 +155,7 @@ def main(
             while not stop.is_set():
                 rt.beat()
                 try:
-                    _turn(rt, rule, blade, decisions, heartbeats, settings, send, guard, kick.longest_wait_s)
+                    _turn(rt, rule, blade, decisions, heartbeats, settings, send, guard, kick)
                 except Exception:
                     rt.counters.inc("faults")
                     rt.log.exception("actuator loop failed; blades off")
@@ -164,14 +171,14 @@ def main(
 
 
 def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbeats: Inbox, settings: ActuatorSettings,
-          send, guard, longest_wait_s: float | None = None) -> None:
+          send, guard, kick: Kicker) -> None:
     """One loop turn: take every queued input in order, apply the rule, publish if due.
 
     The rule is re-applied before each input is decoded, so the deadman and every other OFF
     condition hold at the latest one decode after they fall due; payload limits per key keep
     each decode short, and the watchdog covers a decode that hangs.
     """
-    batch = decisions.get_batch(32, timeout=turn_wait_s(blade, settings, time.monotonic_ns(), longest_wait_s))
+    batch = decisions.get_batch(32, timeout=turn_wait_s(blade, rule, kick, settings, time.monotonic_ns()))
     for service, payload, rx_ns in heartbeats.get_batch(64, timeout=0):
         guard()
         try:
@@ -186,6 +193,8 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
             rule.heartbeat(service, rx_ns)
     for item in batch:
         guard()
+        if item is WAKE:
+            continue
         decision = None if item is OVERSIZED else rt.decode(item, Decision)
         if decision is None:
             rule.malformed()
@@ -208,22 +217,34 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
         send()
 
 
-def turn_wait_s(blade: Blade, settings: ActuatorSettings, now_ns: int, longest_s: float | None = None) -> float:
-    """How long the loop may wait for a decision before it must turn again.
+def turn_wait_s(blade: Blade, rule: BladeRule, kick: Kicker, settings: ActuatorSettings, now_ns: int) -> float:
+    """How long the loop may wait for an input (a decision, a liveliness change) before it must turn again.
 
-    ``tick_s`` while the relay is on (so deadman, stale frame and lost heartbeat switch it off
-    within a tick, as always) or while it is off for a reason in :data:`SELF_ENDING_OFF`.
-    Otherwise only a decision can turn the blade on, and a decision ends the wait: the loop then
-    turns when the next periodic BladeState is due (its watchdog kicks are idle ones then), or
-    after ``longest_s`` (systemd's ping interval) if that is sooner, and never more often than
-    ``tick_s``.
+    Until the first of: the rule's next time limit (:meth:`BladeRule.next_change_ns`: deadman,
+    stale frame, lost heartbeat, the end of a hold), so the relay switches at the limit plus a
+    wake-up; one ``tick_s`` before the stalest watched heartbeat expires, so heartbeats that
+    arrived meanwhile are taken in first, as at tick rate; the periodic BladeState; while the
+    relay is on, the watchdog's next kick (5 per timeout); systemd's ping interval. Every
+    ``tick_s`` while off for a reason in :data:`TICK_WHILE_OFF`. Never less than
+    :data:`MIN_WAIT_S`.
     """
-    if blade.relay.on or blade.reason in SELF_ENDING_OFF:
+    if not blade.relay.on and blade.reason in TICK_WHILE_OFF:
         return settings.tick_s
-    wait_s = (blade.next_due_ns() - now_ns) / 1e9
-    if longest_s is not None:
-        wait_s = min(wait_s, longest_s)
-    return max(settings.tick_s, wait_s)
+    limits = [blade.next_due_ns()]
+    change = rule.next_change_ns(now_ns)
+    if change is not None:
+        limits.append(change)
+    expiry = rule.heartbeat_expiry_ns()
+    tick_ns = round(settings.tick_s * 1e9)
+    if expiry is not None and expiry - tick_ns > now_ns:
+        limits.append(expiry - tick_ns)
+    kick_ns = kick.next_kick_ns()
+    if blade.relay.on and kick_ns is not None:
+        limits.append(kick_ns)
+    wait_s = (min(limits) - now_ns) / 1e9
+    if kick.longest_wait_s is not None:
+        wait_s = min(wait_s, kick.longest_wait_s)
+    return max(MIN_WAIT_S, wait_s)
 
 
 def _heartbeat_item(service: str):
@@ -233,8 +254,9 @@ def _heartbeat_item(service: str):
     return item
 
 
-def _liveliness(rule: BladeRule, service: str):
+def _liveliness(rule: BladeRule, service: str, wake: Callable[[], None]):
     def on_token(sample: zenoh.Sample) -> None:
         rule.liveliness(service, sample.kind == zenoh.SampleKind.PUT)
+        wake()  # the loop turns at once: a lost token switches the blade off now, not at a tick
 
     return on_token

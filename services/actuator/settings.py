@@ -17,7 +17,12 @@ class ActuatorSettings(ServiceSettings):
     safety: SafetySettings = Field(default_factory=SafetySettings)
     watchdog: WatchdogSettings = Field(default_factory=WatchdogSettings)
     camera_id: str = Field(default="front", pattern=IDENT, description="the camera ahead of these blades: decisions about other cameras' frames are refused")
-    tick_s: float = Field(default=0.02, gt=0, le=0.5, description="how often the rule is re-evaluated without input")
+    tick_s: float = Field(
+        default=0.02, gt=0, le=0.5,
+        description="how often the rule is re-evaluated without input while the blade is off for a missing heartbeat, "
+        "and how long before a heartbeat expires the loop takes in those that arrived; otherwise it turns at the "
+        "rule's own time limits",
+    )
     state_hz: float = Field(default=2.0, ge=1.0, le=50.0, description="BladeState rate when nothing changes (≥ 1 Hz)")
 
     @model_validator(mode="after")
@@ -25,6 +30,6 @@ class ActuatorSettings(ServiceSettings):
         if self.watchdog.timeout_s < 2 * self.tick_s:
             raise ValueError(
                 f"watchdog.timeout_s ({self.watchdog.timeout_s}) must be at least twice tick_s ({self.tick_s}): "
-                "an idle loop turns once per tick, so a shorter watchdog would kill a healthy loop"
+                "a loop waiting out a missing heartbeat turns once per tick, so a shorter watchdog would kill a healthy loop"
             )
         return self

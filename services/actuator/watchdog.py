@@ -77,6 +77,10 @@ class Kicker:
         if fd is not None:
             os.set_blocking(fd, False)
 
+    def next_kick_ns(self) -> int | None:
+        """When the next kick of the same kind is due (CLOCK_MONOTONIC ns); None without a parent."""
+        return None if self.fd is None else self._last_ns + self.every_ns
+
     @property
     def longest_wait_s(self) -> float | None:
         """How long an idle loop may go between turns for systemd's watchdog (half its interval); None: no limit."""
