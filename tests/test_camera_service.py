@@ -74,3 +74,30 @@ def test_corrupt_image_in_folder_is_counted_and_the_loop_goes_on(bus, client, tm
 def test_max_frames_ends_the_run(bus):
     camera = ServiceThread(camera_main, CameraSettings(bus=bus, fps=0, max_frames=5)).start()
     assert camera.join(timeout=20) == 5
+
+
+@pytest.fixture
+def opencv_threads():
+    """OpenCV's thread count is process-wide: put back what the other tests had."""
+    before = cv2.getNumThreads()
+    yield
+    cv2.setNumThreads(before)
+
+
+def test_the_camera_runs_opencv_on_the_threads_it_is_given(bus, opencv_threads):
+    cv2.setNumThreads(2)
+    camera = ServiceThread(camera_main, CameraSettings(bus=bus, fps=0, max_frames=1)).start()
+    assert camera.join(timeout=20) == 1
+    assert cv2.getNumThreads() == CameraSettings().threads == 1
+
+
+def test_synthetic_frames_are_the_same_bytes_on_any_number_of_threads(opencv_threads):
+    from services.camera.service import encode_jpeg
+    from services.camera.sources import SyntheticSettings, make_source
+
+    frames = {}
+    for threads in (1, 2):
+        cv2.setNumThreads(threads)
+        with make_source(SyntheticSettings()) as source:
+            frames[threads] = [encode_jpeg(source.read(), 90) for _ in range(10)]
+    assert frames[1] == frames[2]

@@ -50,6 +50,7 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
         The number of frames published.
     """
     stop = stop or threading.Event()
+    cv2.setNumThreads(settings.threads)  # process-wide; before the source renders or decodes anything
     seq = 0
     detail = lambda: CameraStats(seq=seq, source=settings.source.type, fps=settings.fps)  # noqa: E731
     with Runtime("camera", settings, stop, detail=detail) as rt, make_source(settings.source) as source:

@@ -16,3 +16,8 @@ class CameraSettings(ServiceSettings):
     jpeg_quality: int = Field(default=90, ge=1, le=100)
     max_frames: int | None = Field(default=None, ge=1, description="stop after this many frames (None: run on)")
     retry_s: float = Field(default=0.5, gt=0, le=60, description="pause after a source error before retrying")
+    threads: int = Field(
+        default=1, ge=1, le=64,
+        description="OpenCV's worker threads (the sim render, resizing): at 455x256 a second thread saves nothing "
+        "and wakes 6 times a frame; the frames are the same bytes either way",
+    )
