@@ -54,9 +54,10 @@ class RecorderSettings(ServiceSettings):
     )
     fsync: bool = Field(default=False, description="fsync after every written chunk (survives power loss; costs I/O)")
     write_batch_s: float = Field(
-        default=0.1, ge=0, le=10,
+        default=0.5, ge=0, le=10,
         description="after writing, let samples gather this long before the next write (never past the next "
-        "flush): one wake-up per batch instead of one per sample; 0 writes each sample as it comes",
+        "flush): one wake-up per batch instead of one per sample; 0 writes each sample as it comes. A chunk reaches "
+        "the disk only at a flush anyway; queue_size must hold this long of the bus's traffic (4096: 8000 samples/s)",
     )
     queue_size: int = Field(default=4096, ge=1, le=1_000_000, description="samples buffered between the bus and the disk")
     overflow: Overflow = Field(default="drop-newest", description="which sample to drop when the disk falls behind")
