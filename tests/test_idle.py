@@ -240,3 +240,17 @@ def test_the_relay_goes_on_only_after_an_armed_kick_and_idles_only_once_off(bus,
             assert before[-1] is True  # armed, then switched on
         else:
             assert before[-1] is True and after[0] is False  # switched off while armed, idle only after
+
+
+def test_a_full_pipe_is_retried_a_kick_interval_later_not_at_once(pipe):
+    read_fd, write_fd = pipe
+    os.set_blocking(write_fd, False)
+    while True:  # a parent that stopped reading long ago
+        try:
+            os.write(write_fd, IDLE * 65536)
+        except BlockingIOError:
+            break
+    kick = Kicker(write_fd, timeout_s=0.5, notifier=SystemdNotifier(None))
+    before = time.monotonic_ns()
+    assert kick(armed=True)
+    assert kick.next_kick_ns() >= before + kick.every_ns  # the loop does not turn in a spin to retry

@@ -104,7 +104,10 @@ class Kicker:
         try:
             os.write(self.fd, byte)
         except BlockingIOError:
-            return True  # the parent has unread kicks already (and this one is tried again next turn)
+            # 64 KiB of kicks unread: the parent has not read for hours and cannot fire either way.
+            # Try again a kick interval later (a change of promise at the next turn), never in a spin.
+            self._last_ns = now
+            return True
         except OSError:  # EPIPE: nobody watches any more
             return False
         self._last_ns, self._sent = now, byte
