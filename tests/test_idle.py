@@ -254,3 +254,20 @@ def test_a_full_pipe_is_retried_a_kick_interval_later_not_at_once(pipe):
     before = time.monotonic_ns()
     assert kick(armed=True)
     assert kick.next_kick_ns() >= before + kick.every_ns  # the loop does not turn in a spin to retry
+
+
+def test_a_liveliness_change_wakes_the_loop_after_the_rule_has_it():
+    """The loop sleeps until the rule's next limit: a lost token must wake it, with the rule already told."""
+    import zenoh
+
+    from services.actuator.service import _liveliness
+
+    rule = _rule()
+    seen: list[tuple[bool, str]] = []
+    on_token = _liveliness(rule, "density", lambda: seen.append((rule.verdict(T0).on, rule.verdict(T0).reason)))
+
+    class Sample:  # what the callback reads of a zenoh liveliness sample
+        kind = zenoh.SampleKind.DELETE
+
+    on_token(Sample())
+    assert seen == [(False, "liveliness")]
