@@ -43,6 +43,7 @@ class Inbox:
         self._items: deque = deque()
         self._cond = threading.Condition()
         self._stopped = False
+        self._woken = False
 
     def put(self, item: object) -> None:
         """Enqueue without blocking; drops per ``overflow`` when full."""
@@ -57,11 +58,25 @@ class Inbox:
             self._cond.notify()
 
     def get(self, timeout: float | None = None) -> object | None:
-        """The oldest item, or None after ``timeout`` seconds (at once after :meth:`stop_waiting`)."""
+        """The oldest item, or None after ``timeout`` seconds (at once after :meth:`stop_waiting`,
+        or after :meth:`wake` when nothing is queued)."""
         with self._cond:
-            if not self._items and not self._cond.wait_for(lambda: bool(self._items) or self._stopped, timeout):
+            if not self._items and not self._cond.wait_for(
+                lambda: bool(self._items) or self._stopped or self._woken, timeout
+            ):
                 return None
+            self._woken = False
             return self._items.popleft() if self._items else None
+
+    def wake(self) -> None:
+        """End the current (or next) wait without queuing anything or counting a message.
+
+        For a worker that must turn because something outside the inbox changed (the actuator,
+        when a watched service's liveliness does): its counters stay those of real messages.
+        """
+        with self._cond:
+            self._woken = True
+            self._cond.notify()
 
     def stop_waiting(self) -> None:
         """Wake every waiting ``get`` and let no later one wait: what is queued is still handed out."""

@@ -29,6 +29,21 @@ def test_get_times_out_empty_and_wakes_on_put():
     assert box.get(5) == "x"
 
 
+def test_wake_ends_a_wait_once_and_counts_nothing():
+    box = Inbox(2)
+    threading.Timer(0.05, box.wake).start()
+    waiter = threading.Thread(target=lambda: results.append(box.get_batch(4, timeout=30)))
+    results: list = []
+    waiter.start()
+    waiter.join(10)
+    assert not waiter.is_alive() and results == [[]]
+    assert box.counters.get("received") == 0 and len(box) == 0
+    assert box.get(0.01) is None  # the wake was used up: this wait runs to its timeout
+    box.wake()
+    box.put("x")
+    assert box.get(0) == "x" and box.get(0.01) is None  # a wake with an item queued hands out the item
+
+
 def test_put_never_blocks_when_full():
     box = Inbox(1)
     done = threading.Event()

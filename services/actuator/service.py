@@ -33,8 +33,6 @@ from shared.sdnotify import SystemdNotifier
 
 #: what the decision inbox holds in place of a payload too large to decode (already counted).
 OVERSIZED = object()
-#: what the decision inbox is handed when a watched service's liveliness changes: turn now.
-WAKE = object()
 #: OFF reasons whose end the loop is not woken for: a heartbeat coming back is taken in at the
 #: next turn (heartbeats wake nothing; they arrive 8 times a second), so while this holds the loop
 #: turns every ``tick_s``. Every other OFF ends at one of the rule's time limits or with an input.
@@ -120,7 +118,7 @@ def main(
             key = rt.keys.heartbeat(service)
             rt.own(rt.session.declare_subscriber(key, rt.sample_handler(key, heartbeats.put, _heartbeat_item(service))))
             rt.own(rt.session.liveliness().declare_subscriber(
-                rt.keys.alive(service), _liveliness(rule, service, lambda: decisions.put(WAKE)), history=True))
+                rt.keys.alive(service), _liveliness(rule, service, decisions.wake), history=True))
 
         def send() -> None:
             """Publish the relay's actual state, with the last decision's frame and latency."""
@@ -193,8 +191,6 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
             rule.heartbeat(service, rx_ns)
     for item in batch:
         guard()
-        if item is WAKE:
-            continue
         decision = None if item is OVERSIZED else rt.decode(item, Decision)
         if decision is None:
             rule.malformed()
