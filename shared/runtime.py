@@ -72,7 +72,11 @@ class ServiceSettings(BaseModel):
     model_config = ConfigDict(extra="forbid")
     robot_id: str = Field(default="mower", pattern=IDENT)
     bus: BusSettings = Field(default_factory=BusSettings)
-    heartbeat_hz: float = Field(default=4.0, ge=2.0, le=100.0, description="heartbeat rate (≥ 2 Hz)")
+    heartbeat_hz: float = Field(
+        default=2.0, ge=2.0, le=100.0,
+        description="heartbeat rate (≥ 2 Hz, the contract's floor: every beat is sent, routed and "
+        "recorded, so each extra one costs every process CPU; docs/bench-pipeline.md)",
+    )
     stall_s: float = Field(default=2.0, gt=0, le=60, description="heartbeat says 'stalled' if the worker loop made no turn for this long")
     log_level: str = Field(default="INFO", pattern=r"^(DEBUG|INFO|WARNING|ERROR)$")
     max_payload_bytes: PayloadLimits = Field(default_factory=PayloadLimits)
@@ -366,7 +370,11 @@ class Runtime(Lifecycle):
             pass  # the queries thread is busy and sees the stop event after this query
 
     def _beat_until_stopped(self, period: float) -> None:
-        while not self.stop.wait(period):
+        """Beats on a fixed schedule (start + k periods), so the rate is the setting's and a late
+        beat does not push back every later one; a beat more than a period late is skipped."""
+        due = time.monotonic() + period
+        while not self.stop.wait(max(0.0, due - time.monotonic())):
+            due = max(due + period, time.monotonic())
             if self._callback_rejects:
                 self.reject_logged(self._callback_rejects.pop())
                 self._callback_rejects.clear()

@@ -62,13 +62,14 @@ def test_heartbeat_counts_received_processed_and_rejected(bus, client):
 
 def test_heartbeat_rate_is_at_least_two_hz(bus, client):
     heartbeats = Collector(client, KEYS.heartbeat("probe"), Heartbeat)
-    with Runtime("probe", ServiceSettings(bus=bus)):
-        heartbeats.wait_for(1)
-        t0 = time.monotonic()
-        heartbeats.wait_for(5, timeout=5)
-        # 4 intervals at the default 4 Hz take ~1 s; anything under 2 s means ≥ 2 Hz.
-        assert time.monotonic() - t0 < 2.0
+    with Runtime("probe", ServiceSettings(bus=bus)) as rt:
+        assert rt.settings.heartbeat_hz == 2.0  # the default is the contract's floor
+        beats = heartbeats.wait_for(7, timeout=10)
     heartbeats.close()
+    sent_s = [b.uptime_s for b in beats]
+    # Beats keep a fixed schedule: 6 intervals take 3 s by the sender's clock, not 3 s plus
+    # the time each beat took to build and send (which would put the rate under 2 Hz).
+    assert (sent_s[-1] - sent_s[0]) / 6 <= 0.5 + 0.02
 
 
 def test_heartbeat_rate_below_two_hz_is_refused():
