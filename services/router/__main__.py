@@ -5,8 +5,8 @@ off) and zenoh's access control built from DIR's identity registry (docs/securit
 
 zenoh's shared-memory transport is off by default: once a client connects, it makes the router
 and every client wake 20 times a second (its buffer watchdog), about 0.15 % of a core per process
-with no traffic at all, while the board's messages (a 23 kB frame at most) cost less to copy
-through loopback TCP than to manage as shared buffers.
+with no traffic at all, and each process that exchanges large messages maps a 16 MiB pool. The
+board's messages (a 23 kB frame at most) cross loopback TCP for the same CPU per frame.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ class RouterSettings(ServiceSettings):
     shared_memory: bool = Field(
         default=False,
         description="zenoh's shared-memory transport between the processes on this board; off: no 20 Hz watchdog "
-        "in the router and every client (the loopback TCP copy of a frame costs less)",
+        "in the router and every client, no 16 MiB pool per process (loopback TCP carries a frame for the same CPU)",
     )
 
     @model_validator(mode="after")
