@@ -5,7 +5,6 @@ from __future__ import annotations
 import threading
 from collections import deque
 
-import numpy as np
 
 
 class Counters:
@@ -48,10 +47,18 @@ class LatencyWindow:
     def percentiles(self, qs: tuple[int, ...] = (50, 90, 99)) -> dict[str, float]:
         """``{"p50": ..., "p90": ..., "p99": ...}`` in ms; empty when nothing was observed."""
         with self._lock:
-            values = np.fromiter(self._values, dtype=np.float64)
-        if values.size == 0:
+            values = sorted(self._values)
+        if not values:
             return {}
-        return {f"p{q}": float(v) for q, v in zip(qs, np.percentile(values, qs))}
+        # np.percentile's linear interpolation, in plain Python: every heartbeat asks for this,
+        # and on a window of 1000 numpy cost ~300 µs with cold caches against ~60 here.
+        last = len(values) - 1
+        out = {}
+        for q in qs:
+            h = last * q / 100
+            lo = int(h)
+            out[f"p{q}"] = float(values[lo] + (h - lo) * (values[min(lo + 1, last)] - values[lo]))
+        return out
 
 
 class SeqGaps:

@@ -1,5 +1,6 @@
 import threading
 
+import numpy as np
 import pytest
 
 from shared.inbox import Inbox
@@ -78,6 +79,14 @@ def test_latency_percentiles_and_counters():
         window.observe(ms)
     p = window.percentiles()
     assert p["p50"] == pytest.approx(50.5) and p["p99"] == pytest.approx(99.01)
+    rng = np.random.default_rng(0)
+    for size in (1, 2, 7, 1000):  # the same numbers as numpy's linear interpolation
+        window = LatencyWindow(size=size)
+        values = rng.exponential(20.0, size)
+        for v in values:
+            window.observe(float(v))
+        expected = np.percentile(values, (50, 90, 99))
+        assert list(window.percentiles().values()) == pytest.approx(list(expected), rel=1e-12)
     c = Counters()
     c.inc("x", 3)
     assert c.snapshot()["x"] == 3 and set(Counters.BASE) <= set(c.snapshot())
