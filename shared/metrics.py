@@ -6,7 +6,6 @@ import threading
 from collections import deque
 
 
-
 class Counters:
     """Named monotonically increasing counts (received, processed, dropped, rejected, ...)."""
 
