@@ -8,6 +8,7 @@ blade stays OFF and the router delivers none of it. With the right identities th
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from pathlib import Path
@@ -403,6 +404,17 @@ def test_shipped_zenohd_configs_parse_and_deny_by_default(name):
     text = (REPO / "deploy" / name).read_text()
     zenoh.Config.from_json5(text)
     assert '"default_permission": "deny"' in text and '"enable_mtls": true' in text and "tcp/" not in text
+    # as `biomow router`: zenoh's shared memory would wake every process 20 times a second
+    assert '"shared_memory": {\n      "enabled": false' in text
+
+
+def test_generated_zenohd_config_turns_shared_memory_off_as_biomow_router_does(tmp_path):
+    from shared.security import ensure_credentials, zenohd_config
+
+    ensure_credentials(tmp_path, "mower")
+    config = zenohd_config(tmp_path, "mower.router")
+    assert config["transport"]["shared_memory"] == {"enabled": False}
+    zenoh.Config.from_json5(json.dumps(config))
 
 
 def test_secure_environment_creates_credentials_on_first_run(tmp_path):

@@ -171,7 +171,10 @@ def zenohd_config(root: str | Path, name: str, listen: list[str] | None = None, 
                     "enable_mtls": True,
                     "verify_name_on_connect": True,
                 },
-            }
+            },
+            # As `biomow router` (services/router): zenoh's shared memory woke the router and
+            # every client 20 times a second for nothing on loopback TCP (docs/bench-pipeline.md).
+            "shared_memory": {"enabled": False},
         },
         "access_control": bus.access_control,
     }
