@@ -285,6 +285,18 @@ def test_threads_setting_sets_torch_intra_op_threads():
         torch.set_num_threads(before)
 
 
+@pytest.mark.parametrize(("threads", "expected"), [(1, 1), (2, 2), (None, 0)])
+def test_threads_setting_sizes_the_onnxruntime_session(threads, expected):
+    """The services' `threads = 1` holds for ORT too; unset (offline tools) is ORT's default (0:
+    one per physical core), as torch's default is for the torch engines."""
+    from shared.backbones.efficientnet_lite0 import EfficientNetLite0
+    from shared.backbones.onnx_engine import OnnxRunner, export_onnx
+
+    settings = EfficientNetLite0Settings(threads=threads, warmup=False)
+    runner = OnnxRunner(export_onnx(EfficientNetLite0(), 224), settings)
+    assert runner.session.get_session_options().intra_op_num_threads == expected
+
+
 def test_embed_refuses_wrong_shape(lite0_ref):
     with pytest.raises(ValueError, match="expected N x 3 x 224 x 224"):
         lite0_ref.embed(np.zeros((1, 3, 256, 256), np.float32))

@@ -67,7 +67,8 @@ class OnnxRunner:
                 "engine 'onnxruntime' needs the onnxruntime package: pip install onnxruntime"
             ) from e
         options = ort.SessionOptions()
-        options.intra_op_num_threads = settings.threads or 1
+        # threads unset (offline tools): ORT's default, one per physical core, as torch's is.
+        options.intra_op_num_threads = settings.threads or 0
         options.inter_op_num_threads = 1
         options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
