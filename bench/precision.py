@@ -33,7 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from services.camera.sources.sim import SyntheticSettings, SyntheticSource  # noqa: E402
 from shared.backbones import efficientnet_lite0  # noqa: E402
 from shared.backbones.fuse import fold_all  # noqa: E402
-from shared.backbones.onnx_engine import export_onnx  # noqa: E402
+from shared.backbones import EfficientNetLite0Settings  # noqa: E402
+from shared.backbones.onnx_engine import OnnxRunner, export_onnx  # noqa: E402
 from shared.backbones.preprocess import TF_LITE, preprocess_bgr  # noqa: E402
 from shared.backbones.registry import efficientnet_lite0_weights_path  # noqa: E402
 from shared.backbones.weights import load_strict, read_weights_file  # noqa: E402
@@ -64,14 +65,9 @@ def folded_lite0() -> nn.Module:
 
 
 def ort_session(model: bytes | str):
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = options.inter_op_num_threads = 1
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    options.log_severity_level = 3
-    session = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
-    return lambda x: session.run(None, {"x": np.ascontiguousarray(x.transpose(1, 2, 0))[None]})[0][0]
+    """The shipped engine's session (one thread, no spinning) on ``model``, fed one C x H x W input."""
+    runner = OnnxRunner(model, EfficientNetLite0Settings(threads=1))
+    return lambda x: runner(torch.from_numpy(x[None]))[0].numpy()
 
 
 def int8_model(fp32: bytes, calibration: list[np.ndarray], method: str, folder: Path) -> str:

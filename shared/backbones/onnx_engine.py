@@ -59,7 +59,7 @@ def export_onnx(net: nn.Module, input_size: int) -> bytes:
 class OnnxRunner:
     """A feature function (torch in, torch out, as the other engines) over an ORT session."""
 
-    def __init__(self, model: bytes, settings: CommonSettings):
+    def __init__(self, model: bytes | str, settings: CommonSettings):
         try:
             import onnxruntime as ort
         except ImportError as e:  # pragma: no cover - a dependency of the project
