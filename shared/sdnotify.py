@@ -38,6 +38,14 @@ class SystemdNotifier:
     def ready(self) -> None:
         self._send(b"READY=1")
 
+    def next_ping_ns(self) -> int | None:
+        """When :meth:`watchdog` will next send a ping (CLOCK_MONOTONIC ns); None without systemd's watchdog.
+
+        A loop that waits no longer than this keeps pings half an interval apart: waiting half an
+        interval from *its own* turn can leave almost a whole interval between two pings.
+        """
+        return None if self.every_ns is None else self._last_ping_ns + self.every_ns
+
     def watchdog(self, now_ns: int | None = None) -> None:
         """Ping systemd's watchdog, at most every half interval."""
         if self.every_ns is None:

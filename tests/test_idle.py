@@ -146,8 +146,11 @@ def test_an_off_only_a_decision_can_end_waits_until_the_blade_state_is_due(blade
 
 def test_an_idle_wait_keeps_systemds_ping_interval(blade):
     blade.apply(BladeVerdict(False, "deadman"))
-    systemd = Kicker(None, SETTINGS.watchdog.timeout_s, SystemdNotifier("/nonexistent", watchdog_usec=400_000))
-    assert turn_wait_s(blade, _rule(decided=False, beats_ns=T0 + 5 * NS), systemd, SETTINGS, T0) == pytest.approx(0.2)
+    notifier = SystemdNotifier("/nonexistent", watchdog_usec=400_000)  # pings every 0.2 s
+    systemd = Kicker(None, SETTINGS.watchdog.timeout_s, notifier)
+    notifier.watchdog(T0 - NS // 10)  # the last ping went 0.1 s ago (an input woke the loop then)
+    # the loop waits until the next ping is due, not half an interval from now: pings stay 0.2 s apart
+    assert turn_wait_s(blade, _rule(decided=False, beats_ns=T0 + 5 * NS), systemd, SETTINGS, T0) == pytest.approx(0.1)
 
 
 # -- the watchdog's kicks ---------------------------------------------------------------------------
@@ -252,8 +255,23 @@ def test_a_full_pipe_is_retried_a_kick_interval_later_not_at_once(pipe):
             break
     kick = Kicker(write_fd, timeout_s=0.5, notifier=SystemdNotifier(None))
     before = time.monotonic_ns()
-    assert kick(armed=True)
+    # an arming kick that did not get through must not let the relay go on: "gone", blades off
+    assert kick(armed=True) is False
     assert kick.next_kick_ns() >= before + kick.every_ns  # the loop does not turn in a spin to retry
+    assert kick(armed=False)  # an idle word that waits costs nothing: the relay is off
+
+
+def test_an_off_relay_still_kicks_in_time_while_the_parent_holds_an_armed_deadline(blade, pipe, monkeypatch):
+    """After a fault forces the relay off, the parent still watches the armed deadline until told
+    "idle": the loop must turn in time for the next kick rather than sleep until BladeState."""
+    _, write_fd = pipe
+    kick = Kicker(write_fd, timeout_s=SETTINGS.watchdog.timeout_s, notifier=SystemdNotifier(None))
+    monkeypatch.setattr(time, "monotonic_ns", lambda: T0)  # the kick is sent at T0, on the test's clock
+    assert kick(armed=True) and kick.armed
+    monkeypatch.undo()
+    blade.apply(BladeVerdict(False, "fault"))
+    wait_s = turn_wait_s(blade, _rule(decided=False, beats_ns=T0 + 5 * NS), kick, SETTINGS, T0)
+    assert wait_s == pytest.approx(kick.every_ns / 1e9)  # not the 1 s until BladeState is due
 
 
 def test_a_liveliness_change_wakes_the_loop_after_the_rule_has_it():

@@ -34,7 +34,7 @@ from shared.sdnotify import SystemdNotifier
 #: what the decision inbox holds in place of a payload too large to decode (already counted).
 OVERSIZED = object()
 #: OFF reasons whose end the loop is not woken for: a heartbeat coming back is taken in at the
-#: next turn (heartbeats wake nothing; they arrive 8 times a second), so while this holds the loop
+#: next turn (heartbeats wake nothing; they arrive 4 times a second), so while this holds the loop
 #: turns every ``tick_s``. Every other OFF ends at one of the rule's time limits or with an input.
 TICK_WHILE_OFF = frozenset({"heartbeat"})
 #: the shortest wait between turns (a limit that has just passed never makes the loop spin).
@@ -158,6 +158,8 @@ def main(
                     rt.counters.inc("faults")
                     rt.log.exception("actuator loop failed; blades off")
                     blade.force_off("fault")
+                    if not kick(armed=False):  # the relay is off: the parent need not hold an armed deadline
+                        stop.set()
                     send()
                     stop.wait(settings.tick_s)
         finally:
@@ -235,11 +237,12 @@ def turn_wait_s(blade: Blade, rule: BladeRule, kick: Kicker, settings: ActuatorS
     if expiry is not None and expiry - tick_ns > now_ns:
         limits.append(expiry - tick_ns)
     kick_ns = kick.next_kick_ns()
-    if blade.relay.on and kick_ns is not None:
-        limits.append(kick_ns)
+    if (blade.relay.on or kick.armed) and kick_ns is not None:
+        limits.append(kick_ns)  # the parent holds an armed deadline until told "idle"
+    ping_ns = kick.next_ping_ns()
+    if ping_ns is not None:
+        limits.append(ping_ns)
     wait_s = (min(limits) - now_ns) / 1e9
-    if kick.longest_wait_s is not None:
-        wait_s = min(wait_s, kick.longest_wait_s)
     return max(MIN_WAIT_S, wait_s)
 
 

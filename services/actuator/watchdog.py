@@ -34,11 +34,15 @@ import subprocess
 import sys
 import threading
 import time
+from typing import TYPE_CHECKING
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from shared.entrypoint import ExitCode
 from shared.sdnotify import SystemdNotifier
+
+if TYPE_CHECKING:
+    from services.actuator.settings import ActuatorSettings
 
 log = logging.getLogger("biomow.actuator.watchdog")
 
@@ -60,7 +64,11 @@ class WatchdogSettings(BaseModel):
         description="run the decision loop under an external watchdog process; turning it off leaves a frozen "
         "actuator able to hold the relay on, and is logged as a warning at every start",
     )
-    timeout_s: float = Field(default=0.5, ge=0.05, le=10, description="kill the decision loop after this long without a turn")
+    timeout_s: float = Field(
+        default=0.5, ge=0.05, le=10,
+        description="kill the decision loop after this long without a turn while the relay may be on (armed); "
+        "while it is off and idle the parent waits 5 BladeState periods instead",
+    )
     restart_delay_s: float = Field(default=0.5, ge=0, le=60, description="wait before starting a fresh decision loop after a kill")
 
 
@@ -81,11 +89,14 @@ class Kicker:
         """When the next kick of the same kind is due (CLOCK_MONOTONIC ns); None without a parent."""
         return None if self.fd is None else self._last_ns + self.every_ns
 
+    def next_ping_ns(self) -> int | None:
+        """When systemd's watchdog wants its next ping (CLOCK_MONOTONIC ns); None: no limit."""
+        return self.notifier.next_ping_ns()
+
     @property
-    def longest_wait_s(self) -> float | None:
-        """How long an idle loop may go between turns for systemd's watchdog (half its interval); None: no limit."""
-        every = self.notifier.every_ns
-        return None if every is None else every / 1e9
+    def armed(self) -> bool:
+        """Whether the parent was last told the relay may be on (it then fires after ``timeout_s``)."""
+        return self._sent == ARMED
 
     def __call__(self, armed: bool = True) -> bool:
         """Say "the loop turned", armed (the relay may be on) or idle; False once the watchdog parent is gone.
@@ -106,15 +117,16 @@ class Kicker:
         except BlockingIOError:
             # 64 KiB of kicks unread: the parent has not read for hours and cannot fire either way.
             # Try again a kick interval later (a change of promise at the next turn), never in a spin.
+            # An arming kick that did not get through must not let the relay go on: say "gone".
             self._last_ns = now
-            return True
+            return not armed
         except OSError:  # EPIPE: nobody watches any more
             return False
         self._last_ns, self._sent = now, byte
         return True
 
 
-def idle_timeout_s(settings) -> float:
+def idle_timeout_s(settings: ActuatorSettings) -> float:
     """The parent's deadline after an idle kick: as many idle turns (one per BladeState) as kicks per ``timeout_s``."""
     return max(settings.watchdog.timeout_s, KICKS_PER_TIMEOUT / settings.state_hz)
 
