@@ -66,6 +66,17 @@ class PayloadLimits(BaseModel):
         return self.other
 
 
+def next_beat_due(due: float, now: float, period: float) -> float:
+    """When the beat after the one due at ``due`` is due, given it was sent at ``now``.
+
+    On schedule (start + k periods), so waiting ``period`` after each send does not slow the
+    rate by the send's own time; a beat that went out more than a period late starts the
+    schedule again from ``now`` instead of sending the missed ones back to back.
+    """
+    following = due + period
+    return following if following > now else now + period
+
+
 class ServiceSettings(BaseModel):
     """Settings every service shares; each service's settings extend this."""
 
@@ -370,11 +381,9 @@ class Runtime(Lifecycle):
             pass  # the queries thread is busy and sees the stop event after this query
 
     def _beat_until_stopped(self, period: float) -> None:
-        """Beats on a fixed schedule (start + k periods), so the rate is the setting's and a late
-        beat does not push back every later one; a beat more than a period late is skipped."""
+        """Beats on a fixed schedule (see :func:`next_beat_due`), so the rate is the setting's."""
         due = time.monotonic() + period
         while not self.stop.wait(max(0.0, due - time.monotonic())):
-            due = max(due + period, time.monotonic())
             if self._callback_rejects:
                 self.reject_logged(self._callback_rejects.pop())
                 self._callback_rejects.clear()
@@ -385,6 +394,7 @@ class Runtime(Lifecycle):
                     return
             except Exception:
                 self.log.exception("heartbeat failed")
+            due = next_beat_due(due, time.monotonic(), period)
 
 
 def _received(sample: zenoh.Sample) -> Received:
