@@ -1,9 +1,9 @@
 """An idle service waits on events, not on polling turns, and still stops at once (issue #16).
 
 Workers block for input for ``Runtime.idle_wait_s`` (stall_s / 4) instead of 0.1 s, the
-queries thread blocks until a query or stop, and the actuator turns at tick rate only while
-the blade is on or could turn on without a new decision; otherwise it turns when its BladeState
-is due and gives its watchdog idle kicks, which the watchdog parent may wait longer for. What that
+queries thread blocks until a query or stop, and the actuator turns at the rule's next time
+limit, the next watchdog kick while armed, systemd's next ping or its BladeState, whichever is
+first; while off and idle it gives its watchdog idle kicks, which the parent may wait longer for. What that
 saves is measured in docs/bench-pipeline.md; here: that the long waits end when they must, and
 that the relay is never on while the watchdog holds only an idle kick.
 """

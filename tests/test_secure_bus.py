@@ -9,7 +9,6 @@ blade stays OFF and the router delivers none of it. With the right identities th
 from __future__ import annotations
 
 import json
-import threading
 import time
 from pathlib import Path
 

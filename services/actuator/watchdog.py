@@ -3,8 +3,8 @@
 A process cannot time itself out while it is frozen (SIGSTOP, a deadlock, a C call holding the
 GIL, a swap storm), so ``biomow actuator`` runs the decision loop in a child process and stays
 behind as a small parent that opens no bus session and does one thing: wait for the child's
-kicks on a pipe. The child kicks on every turn of its decision loop. When no kick arrives for
-``timeout_s``, the parent SIGKILLs the child — the kernel closes its GPIO request — and then
+kicks on a pipe. The child kicks on its decision loop's turns. When no kick arrives in time
+(``timeout_s`` while the relay may be on, see below), the parent SIGKILLs the child — the kernel closes its GPIO request — and then
 drives the relay OFF itself (opening a relay drives it OFF), so the blade is off whether or not
 the released line falls back through the pull-down. Then it starts a fresh child, whose first
 BladeState says ``watchdog``.
@@ -14,7 +14,9 @@ within ``timeout_s``. ``i`` (idle): the relay is off and only my next turn can s
 which I announce with a ``k`` before I do. The loop arms before it switches the relay on and
 disarms only after it has switched it off, so the relay is never on under the idle deadline
 (:func:`idle_timeout_s`, seconds); an idle loop and its parent then wake twice a second, not ten
-times. A frozen idle loop holds nothing on and is still killed and restarted, only later.
+times. A frozen idle loop holds nothing on and is still killed and restarted, only later; under
+the shipped systemd unit (``WatchdogSec=2``, shorter than the idle deadline) the missing pings
+get systemd to restart the whole unit first, the relay off all along.
 
 A child that exits by itself ends the parent with the same exit code, so the process
 supervisor sees a crash as a crash. If the parent dies, the child's next kick fails and it
@@ -198,8 +200,9 @@ def guard(settings, stop: threading.Event, argv_extra: tuple[str, ...] = ()) -> 
             return ExitCode(code if code >= 0 else 128 - code)
         fired += 1
         log.error(
-            "decision loop made no turn for %.2f s: killed it, relay driven OFF (%d time%s); starting a fresh one",
-            w.timeout_s, fired, "" if fired == 1 else "s",
+            "decision loop missed its deadline (%.2f s armed, %.2f s idle): killed it, relay driven OFF (%d time%s); "
+            "starting a fresh one",
+            w.timeout_s, idle_timeout_s(settings), fired, "" if fired == 1 else "s",
         )
         notifier.watchdog()
         if stop.wait(w.restart_delay_s):

@@ -1,9 +1,9 @@
 """The ``onnxruntime`` engine: the same folded fp32 network, run by ONNX Runtime instead of torch.
 
 Why: on one thread at camera rate ONNX Runtime's CPU kernels (MLAS, with weights pre-packed for
-the blocked NCHWc layout) ran EfficientNet-Lite0 in about 15 % less CPU than torch's TorchScript
-+ oneDNN Graph path, with embeddings equal to float rounding (cosine 0.9999999;
-docs/bench-pipeline.md). It is also the runtime that ships on ARM boards.
+the blocked NCHWc layout) needed 10.7 ms of CPU per EfficientNet-Lite0 image where torch's
+TorchScript + oneDNN Graph path needed 14.7 (alternating in one process), with embeddings equal
+to float rounding (cosine 0.9999999; docs/bench-pipeline.md). It is also the runtime that ships on ARM boards.
 
 The graph is exported from the loaded torch network at start-up (about a second), kept in
 memory and never written to disk, so the weights' hash in every Embedding still names the file

@@ -19,7 +19,9 @@ class CommonSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     threads: int | None = Field(
-        default=None, ge=1, description="torch intra-op threads; None keeps torch's default."
+        default=None, ge=1,
+        description="threads of one forward pass (torch's intra-op pool, or ONNX Runtime's); None keeps "
+        "the library's default (one per core).",
     )
     precision: Literal["fp32", "bf16"] = Field(
         default="fp32",
