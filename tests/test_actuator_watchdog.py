@@ -14,6 +14,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from services.actuator.relays import SimRelaySettings
 from shared.blade_rule import SafetySettings
@@ -185,7 +186,9 @@ def test_a_slow_to_decode_heartbeat_cannot_hold_the_blade_on(actuator, client):
                       counters={f"c{i}": i for i in range(1_000_000)}, queue_depth=0)
     payload = encode(heavy)
     assert len(payload) > 10_000_000
-    pub = client.declare_publisher(Keys().heartbeat("density"))
+    # BLOCK: 15 MB samples travel as TCP fragments (zenoh's shared memory is off), and the
+    # default congestion control may drop them under load; the refusal must be counted.
+    pub = client.declare_publisher(Keys().heartbeat("density"), congestion_control=zenoh.CongestionControl.BLOCK)
     with service_process("actuator", config):
         rig.turn_on()
         for _ in range(3):
