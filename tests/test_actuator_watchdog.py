@@ -108,13 +108,19 @@ def the_child(parent: int) -> int:
 
 
 @contextmanager
-def blades_on(actuator, client):
-    """A real actuator process with the blades on: (process, its decision loop's pid, rig, log)."""
+def actuator_running(actuator, client):
+    """A real actuator process: (process, its decision loop's pid, rig, log)."""
     start, upstream = actuator
     log, config = start()
     rig = Rig(client, log, upstream)
     with service_process("actuator", config) as proc:
-        child = the_child(proc.proc.pid)
+        yield proc, the_child(proc.proc.pid), rig, log
+
+
+@contextmanager
+def blades_on(actuator, client):
+    """:func:`actuator_running` with the blades on."""
+    with actuator_running(actuator, client) as (proc, child, rig, log):
         rig.turn_on()
         yield proc, child, rig, log
 
@@ -141,11 +147,7 @@ def test_a_frozen_decision_loop_is_killed_and_the_relay_driven_off(actuator, cli
 
 def test_a_frozen_idle_loop_is_still_killed_and_replaced(actuator, client):
     """Blades off, only idle kicks: the parent waits longer for them, but a frozen loop is still replaced."""
-    start, upstream = actuator
-    log, config = start()
-    rig = Rig(client, log, upstream)
-    with service_process("actuator", config) as proc:
-        child = the_child(proc.proc.pid)
+    with actuator_running(actuator, client) as (proc, child, rig, log):
         rig.states.wait_where(lambda s: not s.on and s.reason == "startup", timeout=30)
         os.kill(child, signal.SIGSTOP)
         wait_until(lambda: not alive(child), timeout=30, what="the frozen idle loop to be gone")
@@ -179,9 +181,7 @@ def test_an_orphaned_decision_loop_turns_the_blade_off_and_stops(actuator, clien
 
 def test_a_slow_to_decode_heartbeat_cannot_hold_the_blade_on(actuator, client):
     """A 15 MB heartbeat is refused unread, so the deadman still falls due on time."""
-    start, upstream = actuator
-    log, config = start()
-    rig = Rig(client, log, upstream)
+    upstream = actuator[1]
     heavy = Heartbeat(service="density", robot_id="mower", time_ns=time.time_ns(), uptime_s=1.0, state="running",
                       counters={f"c{i}": i for i in range(1_000_000)}, queue_depth=0)
     payload = encode(heavy)
@@ -189,8 +189,7 @@ def test_a_slow_to_decode_heartbeat_cannot_hold_the_blade_on(actuator, client):
     # BLOCK: 15 MB samples travel as TCP fragments (zenoh's shared memory is off), and the
     # default congestion control may drop them under load; the refusal must be counted.
     pub = client.declare_publisher(Keys().heartbeat("density"), congestion_control=zenoh.CongestionControl.BLOCK)
-    with service_process("actuator", config):
-        rig.turn_on()
+    with blades_on(actuator, client) as (_, _, rig, _):
         for _ in range(3):
             pub.put(payload)
         upstream.decide("mow")
