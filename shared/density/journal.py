@@ -56,19 +56,40 @@ def count_records(path: Path, dim: int) -> int:
     """Whole records in a journal, read without a lock or a repair (for tools beside a running service).
 
     Raises:
-        SnapshotError: not a journal, or another version.
+        SnapshotError: not a journal, another version or dimension, or a corrupt header.
         OSError: unreadable.
     """
+    _, header_len, context = _read_header(path, dim)
+    return max(0, (path.stat().st_size - header_len) // _record_size(dim, context))
+
+
+def _read_header(path: Path, dim: int) -> tuple[dict[str, Any], int, int]:
+    """The header's metadata, the header's length in bytes and the context values per record.
+
+    Raises:
+        SnapshotError: not a journal, another version or dimension, or a corrupt header.
+    """
+    where = JOURNAL_FORMAT.where(path)
     with path.open("rb") as f:
         prefix = f.read(JOURNAL_FORMAT.prefix.size)
         version, length = JOURNAL_FORMAT.read_versioned_prefix(prefix, path)
-        try:
-            header = json.loads(f.read(length))
-        except ValueError as exc:
-            raise SnapshotError(f"{JOURNAL_FORMAT.where(path)} has a corrupt header") from exc
-    context = len(header.get("context", [])) if version >= 2 else 0
-    body = path.stat().st_size - (JOURNAL_FORMAT.prefix.size + length + _U32.size)
-    return max(0, body // _record_size(dim, context))
+        header = f.read(length)
+        crc = f.read(_U32.size)
+    if len(header) < length or len(crc) < _U32.size or _U32.unpack(crc)[0] != zlib.crc32(prefix + header):
+        msg = f"{where} has a corrupt header (CRC mismatch); quarantine it"
+        raise SnapshotError(msg)
+    meta = json.loads(header)
+    if meta.get("dim") != dim or meta.get("dtype") != "<f4":
+        msg = (
+            f"{where} holds {meta.get('dim')}-d {meta.get('dtype')} records, expected "
+            f"{dim}-d <f4: written with another backbone; quarantine it"
+        )
+        raise SnapshotError(msg)
+    context = meta.get("context", []) if version >= 2 else []
+    if context not in ([], list(CONTEXT)):
+        msg = f"{where} has record context {context}, this build knows {list(CONTEXT)}; quarantine it"
+        raise SnapshotError(msg)
+    return meta.get("metadata", {}), JOURNAL_FORMAT.prefix.size + length + _U32.size, len(context)
 
 
 class EmbeddingJournal:
@@ -97,7 +118,6 @@ class EmbeddingJournal:
         self._path = Path(path)
         self._where = JOURNAL_FORMAT.where(self._path)
         self._dim = dim
-        self._context = len(CONTEXT)  # what a new journal gets; an old one says its own in its header
         self._fd: int | None = None
         self.truncated_bytes = 0
         """Bytes of a torn last record cut off when the journal was opened (0 if none)."""
@@ -112,7 +132,7 @@ class EmbeddingJournal:
             raise SnapshotError(msg) from exc
         self._fd = fd
         try:
-            self._metadata, self._header_len = self._read_header()
+            self._metadata, self._header_len, self._context = _read_header(self._path, dim)
             self._record = _record_size(dim, self._context)
             check_metadata(self._where, self._metadata, metadata)
             self._count = self._scan()
@@ -231,33 +251,6 @@ class EmbeddingJournal:
         head = JOURNAL_FORMAT.pack_prefix(len(header)) + header
         with atomic_file(self._path) as f:
             f.write(head + _U32.pack(zlib.crc32(head)))
-
-    def _read_header(self) -> tuple[dict[str, Any], int]:
-        with self._path.open("rb") as f:
-            prefix = f.read(JOURNAL_FORMAT.prefix.size)
-            version, length = JOURNAL_FORMAT.read_versioned_prefix(prefix, self._path)
-            header = f.read(length)
-            crc = f.read(_U32.size)
-        if (
-            len(header) < length
-            or len(crc) < _U32.size
-            or _U32.unpack(crc)[0] != zlib.crc32(prefix + header)
-        ):
-            msg = f"{self._where} has a corrupt header (CRC mismatch); quarantine it"
-            raise SnapshotError(msg)
-        meta = json.loads(header)
-        if meta.get("dim") != self._dim or meta.get("dtype") != "<f4":
-            msg = (
-                f"{self._where} holds {meta.get('dim')}-d {meta.get('dtype')} records, expected "
-                f"{self._dim}-d <f4: written with another backbone; quarantine it"
-            )
-            raise SnapshotError(msg)
-        context = meta.get("context", []) if version >= 2 else []
-        if context not in ([], list(CONTEXT)):
-            msg = f"{self._where} has record context {context}, this build knows {list(CONTEXT)}; quarantine it"
-            raise SnapshotError(msg)
-        self._context = len(context)
-        return meta.get("metadata", {}), JOURNAL_FORMAT.prefix.size + length + _U32.size
 
     def _scan(self) -> int:
         """Check every record; cut a torn last record; return the record count."""
