@@ -215,21 +215,19 @@ class DensityCore:
         t_known = t if np.isfinite(t) else None
         record = self.places.at(self.places.cell(x, y), t_known) if np.isfinite(x) and np.isfinite(y) else None
         per_place = self.settings.density.update == "per-place" and record is not None
+        new_session = (
+            t_known is not None and self.last_t is not None and t_known - self.last_t > self.settings.session_gap_s
+        )
+        if t_known is not None:
+            self.last_t = t_known
         if self.stage == "patrol":
-            if t_known is not None:
-                self.last_t = t_known
             point = self.bank.put(vector, record.point if per_place else None)
             if record is not None:
                 self.places.visit(record, t_known, None, None, point if point >= 0 else None)
             self.counts["patrol"] += 1
             return DensityVerdict("patrol", "spare", None, None, "patrol")
-        if (
-            self.settings.recalibrate == "each-session" and t_known is not None and self.last_t is not None
-            and t_known - self.last_t > self.settings.session_gap_s
-        ):
+        if new_session and self.settings.recalibrate == "each-session":
             self._recalibrate()
-        if t_known is not None:
-            self.last_t = t_known
         density, tau, action = self.bank.decide(vector)
         reason = "dense: ρ > τ" if action == "mow" else "rare: ρ ≤ τ"
         decided = self.counts["mown"] + self.counts["spared"]
