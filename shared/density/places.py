@@ -106,7 +106,7 @@ class OvergrowthSettings(_Frozen):
     """Rules that keep spared places from becoming jungle (switch each off with ``false``/None).
 
     Defaults from the season simulation (docs/season.md): 28 days, so a patch spared every week is
-    cut once before it has been uncut for six (the jungle mark), for the rest of that session.
+    cut once before it has been uncut for six weeks (the jungle mark), for the rest of that session.
 
     Attributes:
         max_unmown_days: A place spared ever since this many days ago (its first spare since its
