@@ -364,11 +364,6 @@ def test_a_moderately_full_disk_keeps_the_recordings_it_could_not_free_enough_by
 
 def test_samples_lost_with_an_abandoned_file_are_not_counted_as_written_per_key(tmp_path, monkeypatch):
     """recorder/stats says per key what the files hold: a chunk the disk refused is not in them."""
-    import errno
-
-    from services.recorder.series import RecordingSeries
-    from shared.recording import RecordingWriter, Sample
-
     settings = RecorderSettings(directory=tmp_path / "rec", compression="none", chunk_bytes=1 << 20,
                                 retention=RetentionSettings(min_free_bytes=0, max_total_bytes=None))
     decisions = "biomow/mower/density/decision"
