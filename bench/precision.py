@@ -31,13 +31,11 @@ from torch import nn
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from services.camera.sources.sim import SyntheticSettings, SyntheticSource  # noqa: E402
-from shared.backbones import efficientnet_lite0  # noqa: E402
-from shared.backbones.fuse import fold_all  # noqa: E402
 from shared.backbones import EfficientNetLite0Settings  # noqa: E402
+from shared.backbones.fuse import fold_all  # noqa: E402
 from shared.backbones.onnx_engine import OnnxRunner, export_onnx  # noqa: E402
 from shared.backbones.preprocess import TF_LITE, preprocess_bgr  # noqa: E402
-from shared.backbones.registry import efficientnet_lite0_weights_path  # noqa: E402
-from shared.backbones.weights import load_strict, read_weights_file  # noqa: E402
+from shared.backbones.registry import efficientnet_lite0_weights_path, load_efficientnet_lite0  # noqa: E402
 
 PAUSE_S = 0.05  # between images, as between camera frames: caches go cold as they do in service
 
@@ -55,10 +53,7 @@ def photo_inputs() -> list[np.ndarray]:
 
 
 def folded_lite0() -> nn.Module:
-    net = efficientnet_lite0.EfficientNetLite0()
-    state, _ = read_weights_file(efficientnet_lite0_weights_path(), "EfficientNet-Lite0 weights")
-    load_strict(net, state, "lite0", classifier="_fc")
-    net._fc = nn.Identity()
+    net, _, _ = load_efficientnet_lite0(efficientnet_lite0_weights_path())
     net.eval().requires_grad_(False)
     fold_all(net, net.conv_bn_pairs())
     return net
