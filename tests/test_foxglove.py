@@ -526,6 +526,15 @@ def test_options_refused_before_anything_opens(argv, message):
         options_of(parse_args(argv))
 
 
+def test_cli_refuses_a_bad_flag_with_exit_2_and_the_fix(capsys):
+    """The refusal reaches the user as ``biomow foxglove: ...`` and exit code 2, before the server or signals."""
+    from services.tools.foxglove.__main__ import cli
+
+    assert cli(["--port", "70000"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("biomow foxglove: --port must be 0–65535, got 70000") and "Traceback" not in err
+
+
 def test_expose_allows_a_network_host_and_help_says_there_is_no_authentication():
     assert options_of(parse_args(["--host", "0.0.0.0", "--expose"])).host == "0.0.0.0"
     assert options_of(parse_args([])).host == "127.0.0.1"

@@ -190,6 +190,13 @@ def test_bad_files_give_clear_errors_not_tracebacks(tmp_path, capsys, content, m
     assert err.count(message) == 2 and str(path) in err and "Traceback" not in err
 
 
+def test_a_bad_setting_exits_2_naming_the_field(tmp_path, capsys):
+    """A value no replay can use is the user's to fix (exit 2), told before any file is read."""
+    assert replay_cli([str(tmp_path / "never-read.mcap"), "--speed", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("biomow replay: ") and "speed" in err and "never-read" not in err and "Traceback" not in err
+
+
 @pytest.mark.process
 def test_biomow_replay_command_republishes_a_killed_recorders_file(router, client, tmp_path):
     run = tmp_path / "run.mcap"

@@ -400,6 +400,15 @@ def test_options_refused_with_the_flag(argv, words):
         options_of(parse_args(argv))
 
 
+def test_cli_refuses_a_bad_flag_with_exit_2_and_the_fix(capsys):
+    """The refusal reaches the user as ``biomow web: ...`` and exit code 2, before logging or signals."""
+    from services.tools.web.__main__ import cli
+
+    assert cli(["--host", "0.0.0.0"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("biomow web: --host 0.0.0.0 reaches beyond this machine") and "--expose" in err and "Traceback" not in err
+
+
 def test_password_file_must_be_private_and_long_enough(tmp_path):
     pw = tmp_path / "pw"
     pw.write_text("correct horse\n")
