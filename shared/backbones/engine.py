@@ -83,7 +83,7 @@ def build_features(
         fn: FeatureFn = build_onnx_features(net, settings, input_size)
         fn = _InLayout(fn, torch.channels_last)
         if settings.warmup:
-            _warm(fn, settings.max_batch, input_size)
+            _warm(fn, settings.max_batch, input_size, runs=1)  # ORT optimised the graph at load
         return fn
     if settings.precision == "bf16":
         to_mixed_bf16(net)
@@ -180,10 +180,11 @@ def to_mixed_bf16(net: nn.Module) -> nn.Module:
     return net
 
 
-def _warm(fn: FeatureFn, max_batch: int, input_size: int) -> None:
-    """Runs each batch size twice: TorchScript profiles on the first run, fuses on the second."""
+def _warm(fn: FeatureFn, max_batch: int, input_size: int, runs: int = 2) -> None:
+    """Runs each batch size ``runs`` times: TorchScript profiles on the first run, fuses on the
+    second; ONNX Runtime needs one, to size its buffers."""
     with torch.inference_mode():
         for n in range(1, max_batch + 1):
             x = torch.zeros(n, 3, input_size, input_size)
-            for _ in range(2):
+            for _ in range(runs):
                 fn(x)
