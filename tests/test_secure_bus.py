@@ -401,10 +401,10 @@ def test_shipped_zenohd_configs_parse_and_deny_by_default(name):
     from tests.harness import REPO
 
     text = (REPO / "deploy" / name).read_text()
-    zenoh.Config.from_json5(text)
+    config = zenoh.Config.from_json5(text)
     assert '"default_permission": "deny"' in text and '"enable_mtls": true' in text and "tcp/" not in text
     # as `biomow router`: zenoh's shared memory would wake every process 20 times a second
-    assert '"shared_memory": {\n      "enabled": false' in text
+    assert config.get_json("transport/shared_memory/enabled") == "false"
 
 
 def test_generated_zenohd_config_turns_shared_memory_off_as_biomow_router_does(tmp_path):
