@@ -222,7 +222,8 @@ def turn_wait_s(blade: Blade, rule: BladeRule, kick: Kicker, settings: ActuatorS
     stale frame, lost heartbeat, the end of a hold), so the relay switches at the limit plus a
     wake-up; one ``tick_s`` before the stalest watched heartbeat expires, so heartbeats that
     arrived meanwhile are taken in first, as at tick rate; the periodic BladeState; while the
-    relay is on, the watchdog's next kick (5 per timeout); systemd's ping interval. Every
+    parent holds an armed kick (the relay on, or just switched off), the watchdog's next kick
+    (5 per timeout); systemd's next ping. Every
     ``tick_s`` while off for a reason in :data:`TICK_WHILE_OFF`. Never less than
     :data:`MIN_WAIT_S`.
     """
@@ -237,8 +238,8 @@ def turn_wait_s(blade: Blade, rule: BladeRule, kick: Kicker, settings: ActuatorS
     if expiry is not None and expiry - tick_ns > now_ns:
         limits.append(expiry - tick_ns)
     kick_ns = kick.next_kick_ns()
-    if (blade.relay.on or kick.armed) and kick_ns is not None:
-        limits.append(kick_ns)  # the parent holds an armed deadline until told "idle"
+    if kick.armed and kick_ns is not None:  # always so while the relay is on (guard arms first)
+        limits.append(kick_ns)
     ping_ns = kick.next_ping_ns()
     if ping_ns is not None:
         limits.append(ping_ns)
