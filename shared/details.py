@@ -56,6 +56,18 @@ class PlaceFigure(BaseModel):
     local_sigma_d: float | None = Field(default=None, description="σ_D of the latest views within one cell around it")
 
 
+class RarityStats(BaseModel):
+    """The rarity map's side of ``density/stats`` (with patches on): its τ, its memory and what it spared."""
+
+    model_config = ConfigDict(extra="forbid")
+    tau: float | None = Field(default=None, description="the map's τ; None until patrol ends")
+    tau_rule: str = Field(max_length=32, description="how it is set (grass-deviation, spare-share, fixed, patrol-mean)")
+    memory: int = Field(ge=0, description="grass patches in the memory")
+    judged: int = Field(ge=0, description="views judged by the map while mowing")
+    spotted: int = Field(ge=0, description="of them, views with at least min_cells spared cells")
+    spared_cell_share: float | None = Field(default=None, description="share of the judged ground (cells) spared")
+
+
 class DensityStats(Detail):
     """``density/stats`` detail: stage, bank size, τ, σ_D, the method's settings and the counts."""
 
@@ -82,6 +94,7 @@ class DensityStats(Detail):
     overruled: int = Field(default=0, ge=0, description="of the mow decisions, rare views mown by overgrowth or chance")
     cell_m: float = Field(default=0.5, gt=0, description="side of a place, metres")
     places: list[PlaceFigure] = Field(default_factory=list, description="the biodiversity map: every place seen")
+    rarity: RarityStats | None = Field(default=None, description="the rarity map's figures; None without patches")
 
 
 class ActuatorStats(Detail):

@@ -8,7 +8,9 @@ the margin covers what moves the disc while a decision is on its way and the bla
     margin = speed_max · (latency + relay + spin-down) + step + slack
 
 (``step``: how far the disc moves between two checks, so checking a position also clears the
-ground up to the next one). Without a pose a spot keeps its place relative to the robot at
+ground up to the next one). Given the heading as well, the disc's way is known: it moves forward,
+so only the ``lead`` (everything above but the slack) is laid ahead of it, along the heading, and
+the slack all round — the disc may run closer beside a spot than in front of it. Without a pose a spot keeps its place relative to the robot at
 capture (``forward``, ``right``), and the robot is taken to drive straight at a speed between
 ``speed_min`` and ``speed_max``: the disc is off from the earliest moment the spot can reach it
 until the latest it can have passed — a time hold per spot, much shorter than a hold per frame.
@@ -55,7 +57,12 @@ class PlannerSettings(BaseModel):
     @property
     def margin_m(self) -> float:
         """What the disc's radius is grown by around a spot (see the module docstring)."""
-        return self.speed_max_mps * (self.latency_s + self.relay_s + self.spin_down_s) + self.step_m + self.slack_m
+        return self.lead_m + self.slack_m
+
+    @property
+    def lead_m(self) -> float:
+        """How far the disc may move, forward, before a decision taken now has stopped it."""
+        return self.speed_max_mps * (self.latency_s + self.relay_s + self.spin_down_s) + self.step_m
 
 
 class SpotPlanner:
@@ -114,14 +121,27 @@ class SpotPlanner:
         if len(self._lawn):
             self._lawn = self._lawn[~self.cut_ground.holds(self._lawn[:, :2])]
 
-    def clear_at(self, x: float, y: float, now: float) -> bool:
-        """Whether the disc at lawn point (x, y) is clear of every lawn-frame spot (with the margin)."""
+    def clear_at(self, x: float, y: float, now: float, heading: float | None = None) -> bool:
+        """Whether the disc at lawn point (x, y) is clear of every lawn-frame spot (with the margin).
+
+        Args:
+            heading: the way the disc moves (radians, the pose's: forward is (cos, sin) in the
+                lawn frame). Given, the disc's way over the next ``lead_m`` is checked, with the
+                slack all round; None: the margin all round. Only for a disc that moves where the
+                robot heads (a centred blade: a pivot turns it on the spot).
+        """
         self.forget(now)
         if not len(self._lawn):
             return True
         s = self.settings
-        gap = np.hypot(self._lawn[:, 0] - x, self._lawn[:, 1] - y) - self._lawn[:, 2]
-        return bool(gap.min() > s.blade_radius_m + s.margin_m)
+        dx, dy = self._lawn[:, 0] - x, self._lawn[:, 1] - y
+        if heading is None:
+            gap = np.hypot(dx, dy) - self._lawn[:, 2]
+            return bool(gap.min() > s.blade_radius_m + s.margin_m)
+        fx, fy = np.cos(heading), np.sin(heading)
+        along = np.clip(dx * fx + dy * fy, 0.0, s.lead_m)
+        gap = np.hypot(dx - along * fx, dy - along * fy) - self._lawn[:, 2]
+        return bool(gap.min() > s.blade_radius_m + s.slack_m)
 
     def clear_ahead(self, now: float) -> bool:
         """Whether no robot-relative spot's time window holds ``now``."""

@@ -253,8 +253,8 @@ def test_spare_share_spares_that_share_of_patrol_points(rho, share):
 
 
 def test_grass_deviation_by_hand():
-    # log rho = 0, 1, 1, 1, 2 and a far outlier: median 1, MAD 0.5 (the outlier moves neither)
-    rho = np.exp([0.0, 1.0, 1.0, 1.0, 2.0, -30.0])  # median 1, |dev| = 1, 0, 0, 0, 1, 31 -> MAD 0.5
+    # log rho = -30 (a flower), 0, 1, 1, 2, 3: median 1; above it 0, 0, 1, 2 -> median deviation 0.5
+    rho = np.exp([-30.0, 0.0, 1.0, 1.0, 2.0, 3.0])
     assert tau_from_rule(GrassDeviationRule(z=2.0), rho) == pytest.approx(math.exp(1.0 - 2.0 * 1.4826 * 0.5))
 
 

@@ -39,9 +39,13 @@ def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 10_000), spots=st.integers(1, 40), lead=st.integers(1, 20))
-def test_the_disc_never_cuts_a_spot_known_in_time(seed, spots, lead):
-    """Spots near the path appear ``lead`` samples before the first sample that comes near them."""
+@given(seed=st.integers(0, 10_000), spots=st.integers(1, 40), lead=st.integers(1, 20), heading=st.booleans())
+def test_the_disc_never_cuts_a_spot_known_in_time(seed, spots, lead, heading):
+    """Spots near the path appear ``lead`` samples before the first sample that comes near them.
+
+    With ``heading`` the planner is told where the robot heads (it turns on the spot, then drives
+    on), and lays the lead ahead of the disc only.
+    """
     centres = path(seed)
     rng = np.random.default_rng(seed + 1)
     where = centres[rng.integers(0, len(centres), spots)] + rng.normal(0, 0.08, (spots, 2))
@@ -54,7 +58,8 @@ def test_the_disc_never_cuts_a_spot_known_in_time(seed, spots, lead):
         fresh = known_at == i
         if fresh.any():
             planner.add_lawn(np.column_stack([where[fresh], radius[fresh]]), t=float(i))
-        if planner.clear_at(*centres[i], now=float(i)):
+        way = centres[i + 1] - centres[i]
+        if planner.clear_at(*centres[i], now=float(i), heading=math.atan2(way[1], way[0]) if heading else None):
             known = known_at <= i
             gap = segment_distance(where[known], centres[i], centres[i + 1]) - radius[known]
             assert (gap > PLANNER.blade_radius_m).all(), f"the disc cut a known spot between samples {i} and {i + 1}"
@@ -69,6 +74,16 @@ def test_without_spots_nearby_the_blade_runs(seed):
     far = centres + np.array([[100.0, 100.0]])
     planner.add_lawn(np.column_stack([far[::10], np.full(len(far[::10]), 0.02)]), t=0.0)
     assert all(planner.clear_at(*c, now=1.0) for c in centres)
+
+
+def test_with_the_heading_the_disc_runs_closer_beside_a_spot_than_in_front_of_it():
+    planner = SpotPlanner(PlannerSettings(blade_radius_m=0.1, latency_s=0.0, relay_s=0.0, step_m=0.03, slack_m=0.01))
+    planner.add_lawn(np.array([[0.0, 0.0, 0.01]]), t=0.0)
+    beside, behind, before = (0.0, 0.125), (-0.125, 0.0), (0.125, 0.0)  # 12.5 cm from the spot's centre, heading +x
+    assert planner.clear_at(*beside, now=0.0, heading=0.0)  # 11.5 cm > 10 + 1 slack
+    assert planner.clear_at(*before, now=0.0, heading=0.0)  # moving away from it
+    assert not planner.clear_at(*behind, now=0.0, heading=0.0)  # within the lead of 3 cm ahead
+    assert not planner.clear_at(*beside, now=0.0)  # no heading: the 4 cm margin all round
 
 
 def test_a_spot_outside_the_swath_lifts_nothing_and_one_in_it_is_a_time_window():

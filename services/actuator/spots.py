@@ -42,6 +42,10 @@ class SpotSettings(BaseModel):
         default=(0.0, 0.0), description="the blade centre relative to the pose: forward, right (metres)",
     )
     lawn_axes: LawnAxes = Field(default="y-down", description="the pose's lawn frame: y down (the sim's) or y up")
+    heading_lead: bool = Field(
+        default=True, description="the disc moves where the robot heads: the planner's lead is laid ahead of it only, the slack "
+        "all round (false for a robot that mows in reverse; an offset blade always takes the margin all round)",
+    )
 
 
 class SpotGuard:
@@ -91,7 +95,8 @@ class SpotGuard:
             return False
         if self.pose is not None and self._fresh(now_ns):
             x, y = self._blade_at(self.pose)
-            return self.planner.clear_at(x, y, now)
+            ahead = self.settings.heading_lead and self.settings.blade_offset_m == (0.0, 0.0)
+            return self.planner.clear_at(x, y, now, self.pose.heading if ahead else None)
         # no pose to place the disc: lawn spots that came lately hold the blade off as a frame's spare would
         return self._lawn_spots_ns is None or now_ns - self._lawn_spots_ns >= self._hold_ns
 

@@ -420,6 +420,7 @@ class DensityCore:
                 quarantined=self.quarantined,
                 cell_m=self.places.cell_m,
                 places=self.place_figures(),
+                rarity=self.rarity.stats() if self.rarity is not None else None,
                 **self.counts,
             )
 

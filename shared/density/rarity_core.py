@@ -14,7 +14,10 @@ memory as it is now, an operator's spare share sets τ at once, a reset starts i
 from __future__ import annotations
 
 import logging
+
 import numpy as np
+
+from shared.details import RarityStats
 
 from .errors import BankTooSmall
 from .patch_store import PatchStore
@@ -110,6 +113,13 @@ class RarityCore:
 
     def close(self) -> None:
         self.store.close()
+
+    def stats(self) -> RarityStats:
+        """The map's figures for ``density/stats``."""
+        m, c = self.memory, self.counts
+        rule = self._rule() or self.settings.tau
+        return RarityStats(tau=m.tau if m is not None else None, tau_rule=rule.rule, memory=m.size if m is not None else 0,
+                           judged=c["judged"], spotted=c["spared"], spared_cell_share=self.spared_cell_share)
 
     @property
     def spared_cell_share(self) -> float | None:

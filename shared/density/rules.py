@@ -50,9 +50,10 @@ def tau_from_rule(rule: TauRule, patrol_densities: np.ndarray | None) -> float:
     * ``spare-share``: the smallest patrol density ρ* with #{ρ_i ≤ ρ*} ≥ share · N, i.e. the
       inverted-CDF quantile. Since ρ ≤ τ is spared, exactly ⌈share · N⌉ patrol points would be
       spared (more where densities tie).
-    * ``grass-deviation``: exp(median − z · 1.4826 · MAD) of log ρ, a robust z-score: the
-      median and MAD are the grass's while flowers cover well under half (tested to a third),
-      so the share spared follows the flowers (it may be none of the patrol).
+    * ``grass-deviation``: exp(median − z · σ) of log ρ, σ = 1.4826 · the median deviation of
+      the densities above the median: a robust z-score whose spread is read on the grass's side
+      only, since flowers lie below; while flowers cover well under half (tested to a third) the
+      median and σ are the grass's, so the share spared follows the flowers (it may be none).
 
     Args:
         rule: One of the τ rules.
@@ -77,8 +78,9 @@ def tau_from_rule(rule: TauRule, patrol_densities: np.ndarray | None) -> float:
     if isinstance(rule, GrassDeviationRule):
         log_rho = np.log(np.maximum(rho, np.finfo(np.float64).tiny))
         median = float(np.median(log_rho))
-        mad = float(np.median(np.abs(log_rho - median)))
-        return float(np.exp(median - rule.z * 1.4826 * mad))
+        above = log_rho[log_rho >= median] - median  # the grass's side: flowers only ever lie below
+        spread = 1.4826 * float(np.median(above))
+        return float(np.exp(median - rule.z * spread))
     msg = f"unknown τ rule {rule!r}"
     raise TypeError(msg)
 

@@ -82,7 +82,7 @@ class SpareShareRule(_Frozen):
 
 
 class GrassDeviationRule(_Frozen):
-    """τ = the patrol's typical density, ``z`` robust deviations down (in log ρ: median − z · 1.4826 · MAD).
+    """τ = the patrol's typical density, ``z`` robust deviations down (in log ρ; the spread read above the median).
 
     It asks "how unlike the lawn's grass", not "how much to spare": the median and MAD of the
     patrol's densities are the grass's (while flowers cover less than half of the patrol), so the
@@ -250,7 +250,9 @@ class PatchSettings(_Frozen):
             ``coreset`` (PatchCore's k-center greedy: covers every look once).
         leave_out: share of the patrol's own rarest patches kept out of the memory.
         smooth: σ, in cells, of the Gaussian over the log-density map (0: none).
-        tau: how τ is set at the end of patrol; ``spare-share`` is the share of the ground (cells).
+        tau: how τ is set at the end of patrol (and each session): by default ``grass-deviation``,
+            cells 5.5 robust deviations below the grass's typical log ρ (docs/spots.md);
+            ``spare-share`` is the share of the ground (cells).
         min_cells: the frame's decision is ``spare`` when at least this many cells are.
         patrol_views: patrol views kept for calibration (a seeded reservoir beyond).
         min_patrol_views: fewest patrol views to calibrate on.
@@ -267,7 +269,7 @@ class PatchSettings(_Frozen):
     sampling: Literal["random", "coreset"] = "random"
     leave_out: float = Field(0.1, ge=0, lt=0.5)
     smooth: float = Field(1.0, ge=0, le=5)
-    tau: TauRule = SpareShareRule(share=0.2)
+    tau: TauRule = GrassDeviationRule(z=5.5)
     min_cells: int = Field(2, ge=1)
     patrol_views: int = Field(300, ge=1, le=5000)
     min_patrol_views: int = Field(10, ge=2)

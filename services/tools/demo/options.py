@@ -43,7 +43,8 @@ class DemoOptions(BaseModel):
     tau_rule: TauRule = "spare-share"
     spare_share: float = Field(0.2, gt=0, lt=1)
     method: Method = "spots"
-    spot_share: float = Field(0.07, gt=0, lt=1)
+    spot_z: float = Field(5.5, gt=0, le=20)
+    spot_share: float | None = Field(None, gt=0, lt=1)
     seed: int = 0
     photos: Path | None = None
     progress: bool = True  # a progress bar on a terminal (--no-progress: none)
@@ -85,8 +86,11 @@ def parse_options(argv: list[str] | None = None) -> DemoOptions:
     parser.add_argument("--method", default="spots", choices=get_args(Method),
                         help="spots (default): the blade lifts only over the rarity map's spare spots; frame: a spared frame "
                         "holds the blade off until its ground has passed (the method before issue 21)")
-    parser.add_argument("--spot-share", type=float, default=0.07,
-                        help="with --method spots: share of the patrol's ground (cells) the rarity map's τ would spare (default 0.07)")
+    parser.add_argument("--spot-z", type=float, default=5.5,
+                        help="with --method spots: how unlike the lawn's grass a cell must be to be spared, in robust deviations "
+                        "of its log density (default 5.5; lower spares more)")
+    parser.add_argument("--spot-share", type=float, default=None,
+                        help="with --method spots: set τ to spare this share of the patrol's ground (cells) instead of --spot-z")
     parser.add_argument("--seed", type=int, default=0, help="lawn and robot seed (default 0)")
     parser.add_argument("--photos", type=Path, default=None,
                         help="compose the lawn from your own photos: files whose path contains 'grass' tile the ground, "

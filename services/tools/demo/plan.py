@@ -47,7 +47,9 @@ def service_overrides(options: DemoOptions) -> dict[str, list[str]]:
     hold_s = (source.spare_hold_frames() + 1) / options.fps
     tau = {"rule": "patrol-mean"} if options.tau_rule == "patrol-mean" else {"rule": "spare-share", "share": options.spare_share}
     spots = options.method == "spots"
-    patches = {"tau": {"rule": "spare-share", "share": options.spot_share}}
+    spot_tau = ({"rule": "spare-share", "share": options.spot_share} if options.spot_share is not None
+                else {"rule": "grass-deviation", "z": options.spot_z})
+    patches = {"tau": spot_tau}
     return {
         "router": [],
         "actuator": ["--set", f"safety.spare_hold_s={hold_s:.3f}", "--set", "safety.deadman_s=1.0",

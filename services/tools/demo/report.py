@@ -8,6 +8,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, TypeAdapter
 from pydantic.dataclasses import dataclass
 
+from shared.details import RarityStats
 from shared.lawn import LawnMetrics
 from shared.messages import DensityStats
 
@@ -48,6 +49,7 @@ class DemoMetrics(BaseModel):
     k: int | None = None
     metric: str | None = None
     spared_share: float | None = None  # of the mowing decisions, the share spared
+    rarity: RarityStats | None = None  # --method spots: the rarity map's τ, memory and the ground it spared
     decisions: DecisionCounts
     camera_to_blade_latency_ms: dict[str, float]  # p50/p90/p99 from the actuator's last heartbeat
     frames_dropped: dict[str, int]  # by service
@@ -87,7 +89,7 @@ def _method(density: DensityStats | None) -> dict[str, object]:
         return {}
     return {"sigma_d_patrol": density.sigma_d_patrol, "patrol_bank": density.patrol_bank, "sigma_d_end": density.sigma_d,
             "bank_end": density.n, "tau": density.tau, "tau_rule": density.tau_rule, "tau_share": density.tau_share,
-            "k": density.k, "metric": density.metric}
+            "k": density.k, "metric": density.metric, "rarity": density.rarity}
 
 
 def _pct(x: float | None) -> str:
@@ -105,12 +107,16 @@ def summary(m: DemoMetrics, out: Path) -> str:
     bank = f" (bank of {m.patrol_bank} when the patrol ended; {_r(m.sigma_d_end, 3)} at the end, {m.bank_end} points)" \
         if m.patrol_bank is not None else ""
     aim = f", aiming at {_pct(m.tau_share)}" if m.tau_rule == "spare-share" and m.tau_share is not None else ""
+    r = m.rarity
+    spots = (f"  rarity map: τ = {_r(r.tau, 5)} ({r.tau_rule}, {r.memory} grass patches); spots in {r.spotted} of {r.judged} "
+             f"views, {_pct(r.spared_cell_share)} of the ground they saw spared (the blade lifts only over those)\n") if r else ""
     return (
         f"\nbiomow demo: plants preserved {_pct(m.plant_area_preserved)} ({_pct(m.plant_area_preserved_visited)} of those "
         f"driven over), grass mown {_pct(m.grass_area_mown)} (coverage {_pct(m.coverage)}, {m.path_length_m:.0f} m driven)\n"
         f"  patrol σ_D = {_r(m.sigma_d_patrol, 3)}{bank}, "
         f"τ = {_r(m.tau, 5)} ({m.tau_rule}{aim}, k = {m.k}, {m.metric})\n"
-        f"  decisions: {d.patrol} patrol, {d.mow} mow, {d.spare} spare ({_pct(m.spared_share)} of the mowing frames spared); "
+        f"{spots}"
+        f"  decisions: {d.patrol} patrol, {d.mow} mow, {d.spare} spare ({_pct(m.spared_share)} of the mowing frames {'with spots' if r else 'spared'}); "
         f"camera→blade latency p50 {lat.get('p50', float('nan')):.1f} ms, p99 {lat.get('p99', float('nan')):.1f} ms\n"
         f"  frames dropped: {m.frames_dropped}; {m.wall_time_s} s wall time\n"
         f"  wrote {out / 'map.png'}, {out / 'metrics.json'}, recording and logs in {out}"
@@ -128,7 +134,8 @@ def warnings(m: DemoMetrics, options: DemoOptions) -> list[str]:
         ]
     out = []
     d = m.decisions
-    if m.tau_rule == "spare-share" and m.tau_share and m.spared_share is not None and d.mow + d.spare >= 20:
+    frame_level = m.rarity is None  # with the rarity map a frame's spare is its spots, not the frame bank's share
+    if frame_level and m.tau_rule == "spare-share" and m.tau_share and m.spared_share is not None and d.mow + d.spare >= 20:
         if not 0.5 <= m.spared_share / m.tau_share <= 2:
             out.append(
                 f"{_pct(m.spared_share)} of the mowing frames were spared, the rule aims at {_pct(m.tau_share)}: τ is set so that "

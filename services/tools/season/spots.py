@@ -163,7 +163,7 @@ class SpotBlades:
         on = verdict.on
         if on:
             t = now_ns / NS
-            on = self.planner.clear_ahead(t) and (not self.strategy.pose or self.planner.clear_at(at.x, at.y, t))
+            on = self.planner.clear_ahead(t) and (not self.strategy.pose or self.planner.clear_at(at.x, at.y, t, at.heading))
         reason = verdict.reason if verdict.on == on else "spot"
         self.counts.reasons[reason] = self.counts.reasons.get(reason, 0) + 1
         return on
