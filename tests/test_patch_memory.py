@@ -197,3 +197,29 @@ def test_the_cells_offsets_survive_a_snapshot(tmp_path):
     view = framed_grass(np.random.default_rng(4))
     np.testing.assert_array_equal(restored.judge(view).density, memory.judge(view).density)
     assert np.ptp(memory.state().offset) > 0.1  # the border's grass is more common than the middle's
+
+
+def test_a_plant_seen_in_consecutive_patrol_views_is_still_left_out_of_the_memory():
+    """Consecutive views overlap: a flower met in views 10 and 11 (and nowhere else) looks common to itself
+    unless the patrol judges each view without its neighbours too."""
+    rng = np.random.default_rng(3)
+    views = [grass(rng) for _ in range(40)]
+    flower_look = np.full((3, 3, C), 0.0, np.float32)
+    flower_look[..., 0] = 8.0  # one look over the plant's cells
+    for v, at in ((10, (5, 5)), (11, (9, 5))):  # the same plant, further down the next view
+        r, c = at
+        views[v][r : r + 3, c : c + 3] = flower_look + rng.normal(0.0, 0.1, (3, 3, C)).astype(np.float32)
+
+    def memory(neighbours: int) -> PatchMemory:
+        m = PatchMemory(GRID, C, PatchSettings(memory=8000, leave_out=0.02, neighbours=neighbours, smooth=0.0,
+                                               tau=SpareShareRule(share=0.05)))
+        for v in views:
+            m.add_patrol(v)
+        m.calibrate()
+        return m
+
+    probe = grass(np.random.default_rng(12))
+    probe[2:5, 2:5] = flower_look
+    alone, with_neighbours = memory(0).judge(probe), memory(1).judge(probe)
+    assert with_neighbours.spared[2:5, 2:5].all()
+    assert with_neighbours.density[2:5, 2:5].mean() < alone.density[2:5, 2:5].mean() / 2

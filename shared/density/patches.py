@@ -311,16 +311,21 @@ class PatchMemory:
         return np.exp(log - self._offset)
 
     def _densities(self, q: np.ndarray, mem: np.ndarray, q_view: np.ndarray, mem_view: np.ndarray) -> np.ndarray:
-        """(n,) kNN density of queries ``q`` (n, c) among ``mem`` (m, c), neighbours of the query's own view left out."""
-        k = self.settings.k
+        """(n,) kNN density of queries ``q`` (n, c) among ``mem`` (m, c), patches of the query's own view and its ``neighbours`` left out."""
+        k, nb = self.settings.k, self.settings.neighbours
         leaving_out = (q_view >= 0).any() and (mem_view >= 0).any()
-        same = int(np.bincount(mem_view[mem_view >= 0]).max()) if leaving_out else 0
+        if leaving_out:  # most memory patches of any run of 2·nb + 1 views, all of which may be left out
+            counts = np.bincount(mem_view[mem_view >= 0])
+            same = int(np.convolve(counts, np.ones(2 * nb + 1, np.int64)).max())
+        else:
+            same = 0
         want = min(len(mem), k + same)
         if want < k:
             raise BankTooSmall(f"the patch memory holds {len(mem)} patches, fewer than k = {k}")
         d2, idx = faiss.knn(q, mem, want)
         dist = np.sqrt(np.maximum(d2, 0.0))
-        other = mem_view[idx] != q_view[:, None]
+        mv, qv = mem_view[idx], q_view[:, None]
+        other = (mv < 0) | (qv < 0) | (np.abs(mv - qv) > nb)
         order = np.argsort(~other, axis=1, kind="stable")[:, :k]  # the first k neighbours of another view
         picked = np.take_along_axis(dist, order, 1)
         if not np.take_along_axis(other, order, 1).all():

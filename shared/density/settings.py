@@ -86,8 +86,9 @@ class GrassDeviationRule(_Frozen):
 
     It asks "how unlike the lawn's grass", not "how much to spare": the median and MAD of the
     patrol's densities are the grass's (while flowers cover less than half of the patrol), so the
-    share spared follows how many flowers there are instead of being fixed beforehand. A lawn
-    with 5 % or 30 % flowers gets the same τ for its grass.
+    share spared follows how many flowers there are instead of being fixed beforehand. The spread
+    is read above the median only: the patrol's own plants lie below it and would widen it (on
+    the simulator a full MAD put τ lower on a lawn with more clover and lost half its plants).
     """
 
     rule: Literal["grass-deviation"] = "grass-deviation"
@@ -251,7 +252,7 @@ class PatchSettings(_Frozen):
         leave_out: share of the patrol's own rarest patches kept out of the memory.
         smooth: σ, in cells, of the Gaussian over the log-density map (0: none).
         tau: how τ is set at the end of patrol (and each session): by default ``grass-deviation``,
-            cells 5.5 robust deviations below the grass's typical log ρ (docs/spots.md);
+            cells 6 robust deviations below the grass's typical log ρ (docs/spots.md);
             ``spare-share`` is the share of the ground (cells).
         min_cells: the frame's decision is ``spare`` when at least this many cells are.
         patrol_views: patrol views kept for calibration (a seeded reservoir beyond).
@@ -261,6 +262,11 @@ class PatchSettings(_Frozen):
             typical log ρ (the calibration views' median there) is taken off before τ. A CNN
             sees the view's border cells with padding in their field, so border grass and
             border flowers alike look more common than in the middle (docs/spots.md).
+        neighbours: patrol views either side of a view whose patches are left out with its own
+            when the patrol judges itself (leave-out and τ): consecutive views overlap, so a
+            plant's patches in the next view would make it look common to itself (0 by
+            default: on the simulator's demo it moved plants kept by −3 to +7 points, no better overall;
+            docs/spots.md).
     """
 
     k: int = Field(3, ge=1)
@@ -269,12 +275,13 @@ class PatchSettings(_Frozen):
     sampling: Literal["random", "coreset"] = "random"
     leave_out: float = Field(0.1, ge=0, lt=0.5)
     smooth: float = Field(1.0, ge=0, le=5)
-    tau: TauRule = GrassDeviationRule(z=5.5)
+    tau: TauRule = GrassDeviationRule(z=6.0)
     min_cells: int = Field(2, ge=1)
     patrol_views: int = Field(300, ge=1, le=5000)
     min_patrol_views: int = Field(10, ge=2)
     calibration_views: int = Field(60, ge=1)
     by_position: bool = True
+    neighbours: int = Field(0, ge=0, le=50)
     update: PatchUpdateSettings = PatchUpdateSettings()
 
     @field_validator("tau", mode="before")

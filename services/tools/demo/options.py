@@ -43,7 +43,7 @@ class DemoOptions(BaseModel):
     tau_rule: TauRule = "spare-share"
     spare_share: float = Field(0.2, gt=0, lt=1)
     method: Method = "spots"
-    spot_z: float = Field(5.5, gt=0, le=20)
+    spot_z: float = Field(6.0, gt=0, le=20)
     spot_share: float | None = Field(None, gt=0, lt=1)
     seed: int = 0
     photos: Path | None = None
@@ -86,9 +86,9 @@ def parse_options(argv: list[str] | None = None) -> DemoOptions:
     parser.add_argument("--method", default="spots", choices=get_args(Method),
                         help="spots (default): the blade lifts only over the rarity map's spare spots; frame: a spared frame "
                         "holds the blade off until its ground has passed (the method before issue 21)")
-    parser.add_argument("--spot-z", type=float, default=5.5,
+    parser.add_argument("--spot-z", type=float, default=6.0,
                         help="with --method spots: how unlike the lawn's grass a cell must be to be spared, in robust deviations "
-                        "of its log density (default 5.5; lower spares more)")
+                        "of its log density (default 6; lower spares more)")
     parser.add_argument("--spot-share", type=float, default=None,
                         help="with --method spots: set τ to spare this share of the patrol's ground (cells) instead of --spot-z")
     parser.add_argument("--seed", type=int, default=0, help="lawn and robot seed (default 0)")
