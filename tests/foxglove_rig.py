@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -19,7 +20,7 @@ from services.tools.record.export import export
 from shared.codec import encode
 from shared.keys import Keys
 from shared.messages import (
-    BladeState, Decision, DensityStats, Embedding, Frame, FrameRef, Heartbeat, Pose, Stats,
+    BladeState, Decision, DensityStats, Embedding, Frame, FrameRef, Heartbeat, Pose, RarityMap, Stats,
 )
 from shared.recording import RecordingWriter, Sample
 from tests.harness import REPO
@@ -57,6 +58,35 @@ def decision(i: int) -> Decision:
     return Decision(frame=ref(i), stage="mow", density=1.0 + i, tau=3.0, action="mow" if 1.0 + i > 3.0 else "spare", reason="rho vs tau")
 
 
+#: a rarity map's grid (rows far → near, columns left → right) and the cells spared in it: top-left, bottom-right.
+GRID = (4, 6)
+SPARED_CELLS = ((0, 0), (3, 5))
+#: the steps of write_recording with a rarity map (mow stage); step 3 spares no cell, even steps carry lawn spots.
+RARITY_STEPS = (2, 3, 4)
+ANNOTATIONS = f"{KEYS.rarity}/annotations"
+LAWN_SPOTS = f"{KEYS.rarity}/lawn_spots"
+
+
+def rarity_map(i: int) -> RarityMap:
+    """Frame i's rarity map: SPARED_CELLS spared (none at odd i > 2), lawn spots at even i."""
+    density = np.full(GRID, 5.0, np.float32)
+    cells = () if i % 2 and i > 2 else SPARED_CELLS
+    for row, col in cells:
+        density[row, col] = 1.0 + row / 2
+    spared = density <= 3.0
+    spots = np.array([[0.5 + row, -0.2 + col, 0.1] for row, col in cells], np.float32).reshape(-1, 3)
+    lawn = np.array([[10.0 + i + row, 2.0 - col, 0.12] for row, col in cells], np.float32).reshape(-1, 3)
+    return RarityMap(frame=ref(i), density=density, spared=spared, tau=3.0, action="spare" if cells else "mow",
+                     spots=spots, lawn_spots=lawn if i % 2 == 0 else None)
+
+
+def bad_rarity() -> bytes:
+    """A RarityMap envelope whose spared grid does not match its density: decodes as ``invalid``."""
+    envelope = msgpack.unpackb(encode(rarity_map(2)))
+    envelope["body"]["spared"] = {"dtype": "|b1", "shape": [1], "data": b"\x01"}
+    return msgpack.packb(envelope, use_bin_type=True)
+
+
 def heartbeat(service: str, i: int) -> Heartbeat:
     return Heartbeat(service=service, robot_id="mower", time_ns=T0 + i, uptime_s=float(i), state="running",
                      counters={"received": i, "dropped": 0}, queue_depth=i % 3, latency_ms={"p50": 1.0, "p99": 4.5})
@@ -73,8 +103,9 @@ JUNK = b"\xc1 not a biomow message"
 
 
 def write_recording(path: Path, n: int = len(HEADINGS), close: bool = True) -> list[Sample]:
-    """n steps of frame, pose, decision, blade state, heartbeat and embedding, one chunk each, plus
-    a drop record and an undecodable payload. Returns the samples in file order (drops excluded)."""
+    """n steps of frame, pose, (rarity map,) decision, blade state, heartbeat and embedding, one chunk each,
+    plus a drop record, an undecodable payload and an invalid rarity map. Returns the samples in
+    file order (drops excluded)."""
     samples: list[Sample] = []
     writer = RecordingWriter(path, metadata={"robot_id": "mower", "key": KEYS.everything}).open()
     for i in range(n):
@@ -83,6 +114,7 @@ def write_recording(path: Path, n: int = len(HEADINGS), close: bool = True) -> l
         messages = [
             (KEYS.frame, frame(i, width=48 + 16 * i, height=32 + 8 * i)),
             (KEYS.pose, pose(i, HEADINGS[i % len(HEADINGS)])),
+            *([(KEYS.rarity, rarity_map(i))] if i in RARITY_STEPS else []),
             (KEYS.decision, decision(i)),
             (KEYS.blade_state, BladeState(robot_id="mower", on=i % 2 == 1, reason="decision", time_ns=t, frame=ref(i), latency_ms=12.5)),
             (KEYS.heartbeat("density"), heartbeat("density", i)),
@@ -94,6 +126,7 @@ def write_recording(path: Path, n: int = len(HEADINGS), close: bool = True) -> l
             samples.append(sample)
         if i == 1:
             writer.write(Sample(KEYS.frame, JUNK, t + 50, t + 50))
+            writer.write(Sample(KEYS.rarity, bad_rarity(), t + 55, t + 55))
             writer.write_drops(3, 3, "drop-oldest", "mower", log_ns=t + 60)
         writer.flush()
     if close:
@@ -125,6 +158,12 @@ def read_all(path: Path) -> list[tuple]:
 def decoded(path: Path, topic: str) -> list:
     with open(path, "rb") as f:
         return [d for _, _, _, d in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=[topic], log_time_order=False)]
+
+
+def added(n: int = len(HEADINGS)) -> int:
+    """How many messages the export adds beside the recording's: rarity maps' annotations and lawn spots."""
+    steps = [i for i in RARITY_STEPS if i < n]
+    return len(steps) + sum(1 for i in steps if rarity_map(i).lawn_spots is not None)
 
 
 def biomow(*args: str) -> subprocess.CompletedProcess:

@@ -37,6 +37,7 @@ from shared.messages import (
 from tests.harness import REPO, Upstream, wait_until
 
 from tests.foxglove_rig import KEYS, biomow, SUBPROTOCOL, frame, pose, decision, density_stats, JUNK
+from tests.foxglove_rig import ANNOTATIONS, GRID, LAWN_SPOTS, rarity_map, ref
 
 
 # -- live: a Foxglove WebSocket client ------------------------------------------------------------
@@ -340,7 +341,8 @@ def test_a_taken_port_is_a_clear_error(router):
 
 def test_bridge_watches_a_secure_bus_as_the_observer(tmp_path):
     """With mutual TLS and the router's ACL, the default identity <robot>.observer may subscribe the
-    camera's frames and poses and the density's decisions, and they reach Foxglove."""
+    camera's frames and poses and the density's decisions and rarity maps, and they reach Foxglove:
+    the rarity map as JSON, its spared cells over the camera's image, its spots on the lawn."""
     from shared.security import Credentials
     from tests.test_secure_bus import SecureRouter
 
@@ -356,15 +358,24 @@ def test_bridge_watches_a_secure_bus_as_the_observer(tmp_path):
         with FoxgloveBridge(options) as bridge:
             assert bridge.wait_connected(10)
             fox = FoxgloveClient(f"ws://127.0.0.1:{bridge.port}")
-            topics = [KEYS.frame, KEYS.pose, KEYS.decision]
+            topics = [KEYS.frame, KEYS.pose, KEYS.decision, KEYS.rarity, ANNOTATIONS, LAWN_SPOTS]
             fox.wait_channels(topics)
+            assert [fox.channels[t]["schemaName"] for t in topics[3:]] == ["biomow.RarityMap", "foxglove.ImageAnnotations", "foxglove.SceneUpdate"]
             fox.subscribe(topics)
             publish_until(camera, {KEYS.frame: frame(1), KEYS.pose: pose(1, 0.5)}, fox, [KEYS.frame, KEYS.pose])
-            publish_until(density, {KEYS.decision: decision(1)}, fox, [KEYS.decision])
+            publish_until(density, {KEYS.decision: decision(1), KEYS.rarity: rarity_map(2)}, fox, [KEYS.decision, *topics[3:]])
             fox.close()
         assert fox.protobuf(KEYS.frame, fox.received(KEYS.frame)[0]).data == frame(1).data
         assert fox.protobuf(KEYS.pose, fox.received(KEYS.pose)[0]).translation.x == pose(1, 0.5).x
         assert json.loads(fox.received(KEYS.decision)[0])["reason"] == "patrol"
+        rarity = json.loads(fox.received(KEYS.rarity)[0])
+        jsonschema.validate(rarity, json.loads(fox.channels[KEYS.rarity]["schema"]))
+        overlay = fox.protobuf(ANNOTATIONS, fox.received(ANNOTATIONS)[0])
+        assert overlay.timestamp.seconds * 10**9 + overlay.timestamp.nanos == ref(2).capture_ns
+        (x0, y0), (x1, y1) = [(p.x, p.y) for p in overlay.points[0].points][::2]  # frame(1) is 48 x 32
+        assert (x0, y0, x1, y1) == pytest.approx((0, 0, 48 / GRID[1], 32 / GRID[0])), "row 0 col 0: the image's top-left"
+        (entity,) = fox.protobuf(LAWN_SPOTS, fox.received(LAWN_SPOTS)[0]).entities
+        assert entity.frame_id == "lawn" and len(entity.cylinders) == len(rarity_map(2).lawn_spots)
     finally:
         if fox is not None:
             fox.close()

@@ -3,7 +3,8 @@
 Schema names and encodings (the foxglove-sdk's own protobuf schemas for images and transforms),
 every frame a JPEG that OpenCV decodes, every pose a transform with the right translation and
 heading, every JSON message valid against its channel's JSON Schema, and the same topics and time
-stamps as the recording; and the export's refusals.
+stamps as the recording; a rarity map's spared cells over its frame and its spots on the lawn;
+and the export's refusals.
 """
 
 from __future__ import annotations
@@ -19,10 +20,10 @@ import jsonschema
 import msgpack
 import numpy as np
 import pytest
-from foxglove.messages import CompressedImage, FrameTransform
+from foxglove.messages import CompressedImage, FrameTransform, ImageAnnotations, PointsAnnotationType, SceneUpdate
 from mcap.reader import make_reader
 
-from services.tools.foxglove.convert import heading_quaternion
+from services.tools.foxglove.convert import Converter, cell_boxes, heading_quaternion
 from services.tools.record.export import EXPORT_METADATA, export
 from shared.messages import (
     Frame,
@@ -30,13 +31,26 @@ from shared.messages import (
 from shared.recording import DROPS_SCHEMA
 
 from tests.foxglove_rig import KEYS, biomow, HEADINGS, ref, frame, pose, decision, heartbeat, write_recording, recording, exported, read_all, decoded  # noqa: F401, F811 (fixtures: recording, exported)
+from tests.foxglove_rig import ANNOTATIONS, GRID, LAWN_SPOTS, RARITY_STEPS, added, rarity_map
+
+#: the topics the export adds for rarity maps (not in the recording)
+ADDED = (ANNOTATIONS, LAWN_SPOTS)
 
 
 # -- export: read back with the official mcap reader -------------------------------------------------
 def test_export_keeps_topics_and_time_stamps(recording, exported):
     _, samples = recording
-    got = [(c.topic, m.log_time, m.publish_time) for s, c, m in read_all(exported) if s.name != DROPS_SCHEMA]
+    got = [(c.topic, m.log_time, m.publish_time) for s, c, m in read_all(exported) if s.name != DROPS_SCHEMA and c.topic not in ADDED]
     assert got == [(s.key, s.log_ns, s.publish_ns) for s in samples]
+
+
+def test_what_a_rarity_map_adds_keeps_its_time_stamps(recording, exported):
+    """The annotations and lawn spots are logged at the rarity map's own log and publish time, right after it."""
+    messages = read_all(exported)
+    rarity = [(m.log_time, m.publish_time, m.sequence) for s, c, m in messages if c.topic == KEYS.rarity]
+    for topic in ADDED:
+        for _, _, m in (x for x in messages if x[1].topic == topic):
+            assert (m.log_time, m.publish_time, m.sequence) in rarity
 
 
 @pytest.mark.parametrize(
@@ -48,6 +62,9 @@ def test_export_keeps_topics_and_time_stamps(recording, exported):
         pytest.param(KEYS.blade_state, "biomow.BladeState", "jsonschema", "json", id="blade"),
         pytest.param(KEYS.heartbeat("density"), "biomow.Heartbeat", "jsonschema", "json", id="heartbeat"),
         pytest.param(KEYS.embedding, "biomow.Embedding", "jsonschema", "json", id="embedding"),
+        pytest.param(KEYS.rarity, "biomow.RarityMap", "jsonschema", "json", id="rarity"),
+        pytest.param(ANNOTATIONS, "foxglove.ImageAnnotations", "protobuf", "protobuf", id="rarity-annotations"),
+        pytest.param(LAWN_SPOTS, "foxglove.SceneUpdate", "protobuf", "protobuf", id="rarity-lawn-spots"),
         pytest.param("biomow/mower/recorder/drops", DROPS_SCHEMA, "jsonschema", "json", id="drops"),
     ],
 )
@@ -58,7 +75,8 @@ def test_export_channel_schemas(exported, key, schema, schema_encoding, message_
     assert len(channels) == 1, f"one channel for {key}"
     found = summary.schemas[channels[0].schema_id]
     assert (found.name, found.encoding, channels[0].message_encoding) == (schema, schema_encoding, message_encoding)
-    official = {"foxglove.CompressedImage": CompressedImage, "foxglove.FrameTransform": FrameTransform}.get(schema)
+    official = {"foxglove.CompressedImage": CompressedImage, "foxglove.FrameTransform": FrameTransform,
+                "foxglove.ImageAnnotations": ImageAnnotations, "foxglove.SceneUpdate": SceneUpdate}.get(schema)
     if official is not None:
         assert found.data == official.get_schema().data, "the foxglove-sdk's schema, byte for byte"
 
@@ -112,7 +130,8 @@ def test_every_exported_json_message_validates_against_its_schema(recording, exp
         jsonschema.validate(json.loads(message.data), spec)
         by_schema[schema.name] = by_schema.get(schema.name, 0) + 1
     n = len(HEADINGS)
-    assert by_schema == {"biomow.Decision": n, "biomow.BladeState": n, "biomow.Heartbeat": n, "biomow.Embedding": n, DROPS_SCHEMA: 1}
+    assert by_schema == {"biomow.Decision": n, "biomow.BladeState": n, "biomow.Heartbeat": n, "biomow.Embedding": n,
+                         "biomow.RarityMap": len(RARITY_STEPS), DROPS_SCHEMA: 1}
 
 
 def test_exported_json_carries_the_values(exported):
@@ -141,7 +160,9 @@ def test_export_copies_metadata_and_counts_what_it_left_out(exported):
         header = reader.get_header()
     assert metadata["biomow.recording"]["robot_id"] == "mower"
     assert "biomow.recording.end" in metadata
-    assert metadata[EXPORT_METADATA]["left_out"] == "1" and metadata[EXPORT_METADATA]["left_out_malformed"] == "1"
+    left_out = {k: v for k, v in metadata[EXPORT_METADATA].items() if k.startswith("left_out")}
+    assert left_out == {"left_out": "2", "left_out_malformed": "1", "left_out_invalid": "1"}, "the junk frame, the bad rarity map"
+    assert metadata[EXPORT_METADATA]["rarity_not_drawn"] == "0"
     assert metadata[EXPORT_METADATA]["source_complete"] == "true"
     assert header.profile == "", "not the biomow profile: the payloads are no longer msgpack"
 
@@ -155,14 +176,73 @@ def test_a_killed_recorders_file_exports_up_to_its_last_chunk(tmp_path):
     report = export(source, out, progress=False)
     assert not report.source_complete and report.trailing_bytes > 0
     assert "incomplete" in "\n".join(report.lines())
-    assert [(c.topic, m.log_time) for s, c, m in read_all(out) if s.name != DROPS_SCHEMA] == [(s.key, s.log_ns) for s in samples]
+    assert [(c.topic, m.log_time) for s, c, m in read_all(out) if s.name != DROPS_SCHEMA and c.topic not in ADDED] == [
+        (s.key, s.log_ns) for s in samples]
 
 
 def test_progress_bar_counts_messages(recording, tmp_path, capsys):
     export(recording[0], tmp_path / "out.mcap", progress=True)
     err = capsys.readouterr().err
-    total = len(recording[1]) + 2  # the junk payload and the drop record are messages too
+    total = len(recording[1]) + 3  # the junk payload, the bad rarity map and the drop record are messages too
     assert f"{total}/{total}" in err and "msg" in err
+
+
+# -- export: the rarity map over its frame and on the lawn ------------------------------------------
+def test_exported_rarity_annotations_lie_over_their_frame(exported):
+    """The spared cells are squares in the frame's pixels (the grid spans the whole image), at its capture time."""
+    overlays = decoded(exported, ANNOTATIONS)
+    assert len(overlays) == len(RARITY_STEPS)
+    gh, gw = GRID
+    for i, overlay in zip(RARITY_STEPS, overlays):
+        sent, width, height = rarity_map(i), 48 + 16 * i, 32 + 8 * i  # frame i's size in write_recording
+        assert overlay.timestamp.seconds * 10**9 + overlay.timestamp.nanos == ref(i).capture_ns, "the frame's capture time"
+        squares = [[(p.x, p.y) for p in a.points] for a in overlay.points]
+        assert len(squares) == int(sent.spared.sum())
+        assert all(a.type == PointsAnnotationType.LineLoop.value and a.fill_color.a > 0 for a in overlay.points), "filled polygons"
+        assert f"#{i} {sent.action}" in overlay.texts[0].text
+        if not squares:
+            continue
+        top_left, bottom_right = np.array(squares)
+        cell_w, cell_h = width / gw, height / gh
+        assert np.allclose(top_left, [(0, 0), (cell_w, 0), (cell_w, cell_h), (0, cell_h)]), "row 0 col 0: the image's top-left"
+        assert np.allclose(bottom_right[[0, 2]], [(width - cell_w, height - cell_h), (width, height)]), "the last cell: its bottom-right"
+
+
+def test_exported_lawn_spots_are_discs_in_the_lawn_frame(exported):
+    scenes = decoded(exported, LAWN_SPOTS)
+    steps = [i for i in RARITY_STEPS if rarity_map(i).lawn_spots is not None]
+    assert len(scenes) == len(steps) == 2
+    for i, scene in zip(steps, scenes):
+        (entity,) = scene.entities
+        assert (entity.frame_id, entity.id) == ("lawn", f"front/{i}")
+        assert entity.timestamp.seconds * 10**9 + entity.timestamp.nanos == ref(i).capture_ns
+        got = [(c.pose.position.x, c.pose.position.y, c.size.x / 2, c.size.y / 2, c.top_scale, c.bottom_scale) for c in entity.cylinders]
+        assert np.allclose(got, [(x, y, r, r, 1.0, 1.0) for x, y, r in rarity_map(i).lawn_spots.tolist()]), "x, y, radius in metres"
+
+
+def test_exported_rarity_json_carries_the_grids_and_spots(exported):
+    maps = [json.loads(m.data) for s, c, m in read_all(exported) if c.topic == KEYS.rarity]
+    assert [m["frame"]["seq"] for m in maps] == list(RARITY_STEPS)
+    first = maps[0]
+    assert first["spared"]["shape"] == list(GRID) and first["spared"]["values"] == rarity_map(2).spared.ravel().tolist()
+    assert first["lawn_spots"]["values"] == pytest.approx(rarity_map(2).lawn_spots.ravel().tolist()), "numbers, not base64"
+    assert maps[1]["lawn_spots"] is None
+
+
+def test_cell_boxes_tile_the_whole_image():
+    boxes = cell_boxes((2, 3), 60, 40)
+    assert boxes[0, 0].tolist() == [0, 0, 20, 20] and boxes[1, 2].tolist() == [40, 20, 60, 40]
+    assert boxes[..., 2].max() == 60 and boxes[..., 3].max() == 40
+
+
+def test_a_rarity_map_before_any_frame_of_its_camera_is_not_drawn():
+    converter = Converter()
+    assert [t for t, _ in converter(KEYS.rarity, rarity_map(2))] == [KEYS.rarity, LAWN_SPOTS]
+    assert converter.unplaced == 1
+    converter(KEYS.frame, frame(2, width=60, height=40))
+    assert [t for t, _ in converter(KEYS.rarity, rarity_map(3))] == [KEYS.rarity, ANNOTATIONS]
+    (topic, converted), = converter(KEYS.rarity, rarity_map(4))[1:2]
+    assert topic == ANNOTATIONS and converted.schema.name == "foxglove.ImageAnnotations"
 
 
 # -- export: refusals ------------------------------------------------------------------------
@@ -176,9 +256,9 @@ def test_cli_export_writes_and_reports(recording, tmp_path):
     out = tmp_path / "cli.mcap"
     done = biomow("record", "export", str(recording[0]), str(out))
     assert done.returncode == 0, done.stderr
-    assert f"{out}: {len(recording[1]) + 1} messages" in done.stdout
-    assert "left out 1 payloads" in done.stdout
-    assert len(read_all(out)) == len(recording[1]) + 1
+    assert f"{out}: {len(recording[1]) + 1 + added()} messages" in done.stdout
+    assert "left out 2 payloads" in done.stdout and "invalid 1, malformed 1" in done.stdout
+    assert len(read_all(out)) == len(recording[1]) + 1 + added()
 
 
 def test_cli_export_refuses_to_overwrite_the_input(recording, tmp_path):
@@ -201,7 +281,7 @@ def test_export_refuses_an_existing_output_without_force(recording, tmp_path):
     assert done.returncode == 2 and "--force" in done.stderr
     assert out.read_bytes() == b"keep me"
     export(recording[0], out, force=True, progress=False)
-    assert len(read_all(out)) == len(recording[1]) + 1
+    assert len(read_all(out)) == len(recording[1]) + 1 + added()
 
 
 def corrupt(recording: Path, tmp_path: Path) -> Path:

@@ -3,7 +3,8 @@
 Subscriber callbacks only copy the payload and its receive time into bounded inboxes
 (ARCHITECTURE §2): frames into a two-slot drop-oldest one (a viewer wants the newest frame, and
 a slow Foxglove must never hold up the bus), everything else into a larger drop-oldest one. One
-worker thread decodes, converts (:mod:`services.tools.foxglove.convert`) and logs to the
+worker thread decodes, converts (:class:`~services.tools.foxglove.convert.Converter`: a rarity
+map also becomes annotations over the camera image and spots on the lawn) and logs to the
 Foxglove channels; a second thread asks ``<service>/stats`` at ``stats_hz``, so a service that
 is slow to answer never delays frames. The server offers no capability: Foxglove can watch, but
 cannot publish, call services or set parameters through it — nothing here can turn a blade on.
@@ -22,7 +23,7 @@ from typing import Any
 import foxglove
 import zenoh
 
-from services.tools.foxglove.convert import SchemaSpec, convert, spec_for
+from services.tools.foxglove.convert import Converter, SchemaSpec
 from services.tools.foxglove.gate import OriginGate, OriginPolicy, loopback_certificate
 from services.tools.foxglove.options import FoxgloveOptions
 from services.tools.observer import LOOPBACK, serve_url
@@ -31,7 +32,7 @@ from shared.codec import DecodeError, decode
 from shared.inbox import Inbox
 from shared.keys import SERVICES, Keys
 from shared.lifecycle import Lifecycle
-from shared.messages import BladeState, Decision, Frame, Heartbeat, Message, Pose, Stats
+from shared.messages import BladeState, Decision, Frame, Heartbeat, Message, Pose, RarityMap, Stats
 from shared.metrics import Counters
 from shared.runtime import PayloadLimits
 
@@ -59,6 +60,7 @@ class FoxgloveBridge(Lifecycle):
         self._frames = Inbox(2, "drop-oldest", self.counters)
         self._inbox = Inbox(512, "drop-oldest", self.counters)
         self._context = foxglove.Context()
+        self._convert = Converter()  # used by the worker thread only
         self._channels: dict[str, tuple[foxglove.Channel, str]] = {}
         self._server: Any = None
         self._gate: OriginGate | None = None
@@ -119,13 +121,15 @@ class FoxgloveBridge(Lifecycle):
     def _declare_known_channels(self) -> None:
         """The robot's topics, advertised before their first message so layouts find them."""
         known: list[tuple[str, type[Message]]] = [
-            (self.keys.frame, Frame), (self.keys.pose, Pose), (self.keys.decision, Decision), (self.keys.blade_state, BladeState),
+            (self.keys.frame, Frame), (self.keys.pose, Pose), (self.keys.decision, Decision), (self.keys.rarity, RarityMap),
+            (self.keys.blade_state, BladeState),
         ]
         known += [(self.keys.heartbeat(s), Heartbeat) for s in SERVICES]
         if self.options.stats_hz > 0:
             known += [(self.keys.stats(s), Stats) for s in SERVICES]
-        for topic, cls in known:
-            self._channel(topic, spec_for(cls))
+        for key, cls in known:
+            for topic, spec in Converter.topics(key, cls):
+                self._channel(topic, spec)
 
     def _channel(self, topic: str, spec: SchemaSpec) -> foxglove.Channel | None:
         """The channel of ``topic``; None when it already carries another schema (one schema per topic)."""
@@ -189,6 +193,7 @@ class FoxgloveBridge(Lifecycle):
             subscribe(self.keys.frame, self._frames, Frame),
             subscribe(self.keys.pose, self._inbox, Pose),
             subscribe(self.keys.decision, self._inbox, Decision),
+            subscribe(self.keys.rarity, self._inbox, RarityMap),
             subscribe(self.keys.blade_state, self._inbox, BladeState),
             subscribe(f"{self.keys.root}/*/heartbeat", self._inbox, Heartbeat),
         ]
@@ -217,11 +222,13 @@ class FoxgloveBridge(Lifecycle):
             self.counters.inc("rejected")
             log.debug("%s: a %s of another robot or service is not shown", key, message.SCHEMA)
             return
-        converted = convert(message)
-        channel = self._channel(key, converted.schema)
-        if channel is not None:
+        for n, (topic, converted) in enumerate(self._convert(key, message)):
+            channel = self._channel(topic, converted.schema)
+            if channel is None:
+                continue
             channel.log(converted.data, log_time=log_ns)
-            self.counters.inc("processed")
+            if n == 0:  # the message itself; what else it became is not counted again
+                self.counters.inc("processed")
 
     def _belongs(self, key: str, message: Message) -> bool:
         if isinstance(message, Heartbeat):

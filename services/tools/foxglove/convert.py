@@ -6,11 +6,18 @@
   translation (x, y, 0) m, rotation the heading about +z as a unit quaternion;
 - every other message → JSON, its schema the model's JSON Schema (``model_json_schema``) with
   ``$ref`` inlined, since Foxglove reads a schema's fields to offer them in plots and tables.
-  Arrays (an Embedding's vector) become ``{dtype, shape, values}``; a non-finite float becomes
-  null, since JSON has no such number.
+  Arrays (an Embedding's vector, a rarity map's grids and spots) become ``{dtype, shape,
+  values}``; a non-finite float becomes null, since JSON has no such number. An Embedding's
+  patches alone stay ``{dtype, shape, data}`` (base64): as values they would be ~450 kB of
+  JSON per frame;
+- a :class:`~shared.messages.RarityMap` becomes, beside its JSON, ``foxglove.ImageAnnotations``
+  on ``<key>/annotations`` (its spared cells drawn over the camera image, stamped with the
+  frame's capture time, so the Image panel lays them on that frame) and, when it carries lawn
+  spots, ``foxglove.SceneUpdate`` on ``<key>/lawn_spots`` (a flat disc per spot in the
+  ``lawn`` frame).
 
-The live bridge and ``biomow record export`` both call :func:`convert`, so a live view and an
-exported recording show the same channels the same way.
+The live bridge and ``biomow record export`` both call a :class:`Converter`, so a live view and
+an exported recording show the same channels the same way.
 """
 
 from __future__ import annotations
@@ -20,16 +27,42 @@ import json
 import math
 from dataclasses import dataclass
 from functools import cache
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
-from foxglove.messages import CompressedImage, FrameTransform, Quaternion, Timestamp, Vector3
+from foxglove.messages import (
+    Color,
+    CompressedImage,
+    CylinderPrimitive,
+    FrameTransform,
+    ImageAnnotations,
+    KeyValuePair,
+    Point2,
+    PointsAnnotation,
+    PointsAnnotationType,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    TextAnnotation,
+    Timestamp,
+    Vector3,
+)
+from foxglove.messages import Pose as ScenePose
 
-from shared.messages import Frame, Message, Pose
+from shared.messages import Frame, Message, Pose, RarityMap
+from shared.palette import SPARE
 
 #: the frames a pose joins in Foxglove's 3D panel (set "lawn" as its display frame).
 LAWN_FRAME = "lawn"
 ROBOT_FRAME = "robot"
+#: the topics a rarity map adds under its own key: its cells over the image, its spots on the lawn.
+ANNOTATIONS_TOPIC = "annotations"
+LAWN_SPOTS_TOPIC = "lawn_spots"
+#: a lawn spot's disc: how thick it is drawn (m), and the alpha of the spared green over an image and on the lawn.
+DISC_M = 0.02
+CELL_FILL_ALPHA, CELL_EDGE_ALPHA, DISC_ALPHA = 0.35, 0.9, 0.6
+#: fields kept as {dtype, shape, data} (base64) in JSON: too large to be useful as numbers.
+BULK_ARRAYS: dict[str, tuple[str, ...]] = {"biomow.Embedding": ("patches",)}
 
 #: the recorder's drop records (shared.recording.DROPS_SCHEMA), a msgpack map it writes itself.
 DROPS_JSON_SCHEMA: dict[str, Any] = {
@@ -104,8 +137,96 @@ def transform_schema() -> SchemaSpec:
     return _protobuf_spec(FrameTransform)
 
 
+def annotations_schema() -> SchemaSpec:
+    return _protobuf_spec(ImageAnnotations)
+
+
+def scene_schema() -> SchemaSpec:
+    return _protobuf_spec(SceneUpdate)
+
+
+def _color(hex_colour: str, alpha: float) -> Color:
+    r, g, b = (int(hex_colour[i : i + 2], 16) / 255 for i in (1, 3, 5))
+    return Color(r=r, g=g, b=b, a=alpha)
+
+
+def cell_boxes(grid: tuple[int, int], width: int, height: int) -> np.ndarray:
+    """Where each cell of a rarity grid lies in the camera image it spans whole (the embedder's ``whole`` view).
+
+    Args:
+        grid: (gh, gw) cells; row 0 is the image's top (the view's far edge), columns run left to right.
+        width, height: the image's size in pixels.
+
+    Returns:
+        (gh, gw, 4) float64: left, top, right, bottom in pixels, origin the top-left corner of the
+        top-left pixel (Foxglove's image coordinates).
+    """
+    gh, gw = grid
+    xs, ys = np.linspace(0.0, width, gw + 1), np.linspace(0.0, height, gh + 1)
+    boxes = np.empty((gh, gw, 4))
+    boxes[..., 0], boxes[..., 2] = xs[None, :-1], xs[None, 1:]
+    boxes[..., 1], boxes[..., 3] = ys[:-1, None], ys[1:, None]
+    return boxes
+
+
+def rarity_annotations(rarity: RarityMap, width: int, height: int) -> ImageAnnotations:
+    """The spared cells as filled boxes over the ``width`` x ``height`` frame, and a line saying what was judged.
+
+    Stamped with the frame's capture time, the Image panel's image time, so it overlays that frame.
+    A map with no spared cell still gives the line (and clears the previous boxes).
+    """
+    stamp = timestamp(rarity.frame.capture_ns)
+    fill, edge = _color(SPARE, CELL_FILL_ALPHA), _color(SPARE, CELL_EDGE_ALPHA)
+    boxes = [
+        PointsAnnotation(
+            timestamp=stamp, type=PointsAnnotationType.LineLoop, outline_color=edge, fill_color=fill, thickness=1.0,
+            points=[Point2(x=left, y=top), Point2(x=right, y=top), Point2(x=right, y=bottom), Point2(x=left, y=bottom)],
+        )
+        for left, top, right, bottom in cell_boxes(rarity.spared.shape, width, height)[rarity.spared].tolist()
+    ]
+    n, cells = int(rarity.spared.sum()), rarity.spared.size
+    label = TextAnnotation(
+        timestamp=stamp, position=Point2(x=4.0, y=16.0), font_size=12.0,
+        text=f"#{rarity.frame.seq} {rarity.action}: {n}/{cells} cells spared, tau {rarity.tau:.4g}",
+        text_color=Color(r=1.0, g=1.0, b=1.0, a=1.0), background_color=Color(r=0.0, g=0.0, b=0.0, a=0.5),
+    )
+    return ImageAnnotations(timestamp=stamp, points=boxes, texts=[label])
+
+
+def lawn_spot_scene(rarity: RarityMap) -> SceneUpdate:
+    """The lawn spots (x, y, radius m) as flat discs in the ``lawn`` frame: one entity per view (id camera/seq), kept.
+
+    Each view adds its own entity, so the 3D panel builds up the map of what was spared.
+    """
+    spots = np.empty((0, 3), np.float32) if rarity.lawn_spots is None else rarity.lawn_spots
+    colour, upright = _color(SPARE, DISC_ALPHA), Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+    discs = [
+        CylinderPrimitive(
+            pose=ScenePose(position=Vector3(x=x, y=y, z=DISC_M / 2), orientation=upright),
+            size=Vector3(x=2 * r, y=2 * r, z=DISC_M), bottom_scale=1.0, top_scale=1.0, color=colour,
+        )
+        for x, y, r in spots.tolist()
+    ]
+    ref = rarity.frame
+    entity = SceneEntity(
+        timestamp=timestamp(ref.capture_ns), frame_id=LAWN_FRAME, id=f"{ref.camera_id}/{ref.seq}", cylinders=discs,
+        metadata=[KeyValuePair(key="seq", value=str(ref.seq)), KeyValuePair(key="action", value=rarity.action),
+                  KeyValuePair(key="tau", value=f"{rarity.tau:.6g}")],
+    )
+    return SceneUpdate(entities=[entity])
+
+
+def _is_array(annotation: Any) -> bool:
+    """``np.ndarray`` or ``np.ndarray | None`` (pydantic keeps the latter's Annotated NdArray inside)."""
+    if annotation is np.ndarray:
+        return True
+    args = [getattr(a, "__origin__", a) for a in get_args(annotation) if a is not type(None)]
+    return len(args) == 1 and args[0] is np.ndarray and type(None) in get_args(annotation)
+
+
 def _array_fields(cls: type[Message]) -> tuple[str, ...]:
-    return tuple(name for name, field in cls.model_fields.items() if field.annotation is np.ndarray)
+    bulk = BULK_ARRAYS.get(cls.SCHEMA, ())
+    return tuple(name for name, field in cls.model_fields.items() if _is_array(field.annotation) and name not in bulk)
 
 
 _ARRAY_SCHEMA: dict[str, Any] = {
@@ -141,7 +262,9 @@ def json_schema(cls: type[Message]) -> dict[str, Any]:
     schema = _inline(schema, schema.get("$defs", {}))
     for name in _array_fields(cls):
         described = schema["properties"][name].get("description")
-        schema["properties"][name] = {**_ARRAY_SCHEMA, **({"description": described} if described else {})}
+        optional = cls.model_fields[name].annotation is not np.ndarray  # the array or null
+        array = {"anyOf": [_ARRAY_SCHEMA, {"type": "null"}]} if optional else dict(_ARRAY_SCHEMA)
+        schema["properties"][name] = {**array, **({"description": described} if described else {})}
     return {**schema, "title": cls.SCHEMA, "description": f"{cls.SCHEMA} v{cls.VERSION}: {schema.get('description', '')}".strip()}
 
 
@@ -198,7 +321,45 @@ def spec_for(cls: type[Message]) -> SchemaSpec:
     return json_spec(cls)
 
 
+class Converter:
+    """Each bus message → every Foxglove message it becomes, by topic: what both paths log.
+
+    A message becomes :func:`convert` on its own key; a rarity map on ``K`` also becomes
+    :func:`rarity_annotations` on ``K/annotations`` and, with lawn spots, :func:`lawn_spot_scene`
+    on ``K/lawn_spots``. Its cells are drawn in pixels, and a rarity map does not say how large
+    its image is: the converter keeps each camera's latest frame size, and a rarity map whose
+    camera showed no frame yet gets no annotations (counted in :attr:`unplaced`).
+    """
+
+    def __init__(self) -> None:
+        self._sizes: dict[tuple[str, str], tuple[int, int]] = {}
+        self.unplaced = 0
+
+    def __call__(self, key: str, message: Message) -> list[tuple[str, Converted]]:
+        out = [(key, convert(message))]
+        if isinstance(message, Frame):
+            self._sizes[(message.robot_id, message.camera_id)] = (message.width, message.height)
+        elif isinstance(message, RarityMap):
+            size = self._sizes.get((message.frame.robot_id, message.frame.camera_id))
+            if size is None:
+                self.unplaced += 1
+            else:
+                out.append((f"{key}/{ANNOTATIONS_TOPIC}", Converted(annotations_schema(), rarity_annotations(message, *size).encode())))
+            if message.lawn_spots is not None and len(message.lawn_spots):
+                out.append((f"{key}/{LAWN_SPOTS_TOPIC}", Converted(scene_schema(), lawn_spot_scene(message).encode())))
+        return out
+
+    @staticmethod
+    def topics(key: str, cls: type[Message]) -> list[tuple[str, SchemaSpec]]:
+        """The topics and schemas messages of ``cls`` on ``key`` become (to declare channels before the first)."""
+        out = [(key, spec_for(cls))]
+        if cls is RarityMap:
+            out += [(f"{key}/{ANNOTATIONS_TOPIC}", annotations_schema()), (f"{key}/{LAWN_SPOTS_TOPIC}", scene_schema())]
+        return out
+
+
 __all__ = [
-    "Converted", "DROPS_JSON_SCHEMA", "LAWN_FRAME", "ROBOT_FRAME", "SchemaSpec", "convert", "drops_body",
-    "drops_spec", "frame_image", "heading_quaternion", "json_body", "json_schema", "pose_transform", "spec_for",
+    "ANNOTATIONS_TOPIC", "Converted", "Converter", "DROPS_JSON_SCHEMA", "LAWN_FRAME", "LAWN_SPOTS_TOPIC", "ROBOT_FRAME",
+    "SchemaSpec", "cell_boxes", "convert", "drops_body", "drops_spec", "frame_image", "heading_quaternion", "json_body",
+    "json_schema", "lawn_spot_scene", "pose_transform", "rarity_annotations", "spec_for",
 ]

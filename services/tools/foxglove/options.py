@@ -16,8 +16,8 @@ FoxgloveArgumentError = observer.ObserverArgumentError  # the name foxglove's ca
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = tool_parser("foxglove", "Serve the robot's bus live to Foxglove (Open connection → Foxglove WebSocket → ws://HOST:PORT): "
-        "camera frames as images, the pose as the transform lawn → robot, decisions, blade state, heartbeats and "
-        "stats as JSON with schemas. It only watches: Foxglove cannot publish, call or set anything through it. "
+        "camera frames as images, the pose as the transform lawn → robot, the rarity map's spared cells over the image "
+        "and its spots on the lawn, decisions, rarity maps, blade state, heartbeats and stats as JSON with schemas. It only watches: Foxglove cannot publish, call or set anything through it. "
         "The Foxglove WebSocket has NO login and NO authentication: whoever reaches the port sees the camera and "
         "every message. Loopback only unless --expose; from a laptop, prefer an SSH tunnel (docs/foxglove.md).")
     observer.add_serve_arguments(

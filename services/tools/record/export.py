@@ -5,7 +5,9 @@ Foxglove lists but cannot decode. The export keeps every topic, log time, publis
 sequence number and converts each payload as the live bridge does
 (:mod:`services.tools.foxglove.convert`): frames → ``foxglove.CompressedImage`` and poses →
 ``foxglove.FrameTransform`` with the foxglove-sdk's own protobuf schemas, everything else → JSON
-with its JSON Schema, the recorder's drop records included. The file is written with the ``mcap``
+with its JSON Schema, the recorder's drop records included; a rarity map also adds its spared
+cells as ``foxglove.ImageAnnotations`` on ``<key>/annotations`` and its lawn spots as
+``foxglove.SceneUpdate`` on ``<key>/lawn_spots``. The file is written with the ``mcap``
 package's writer rather than the SDK's, since the SDK's sets each message's publish time to its
 log time and numbers sequences itself; the schemas are the SDK's, byte for byte.
 
@@ -30,7 +32,7 @@ from mcap.reader import SeekingReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 from tqdm import tqdm
 
-from services.tools.foxglove.convert import Converted, convert, drops_body, drops_spec
+from services.tools.foxglove.convert import Converted, Converter, drops_body, drops_spec
 from shared.codec import DecodeError, decode
 from shared.recording import META_EXPORT as EXPORT_METADATA
 from shared.recording import RecordedMessage, RecordingError, RecordingReader
@@ -52,6 +54,7 @@ class ExportReport:
     skipped: Counter = field(default_factory=Counter)
     source_complete: bool = True
     trailing_bytes: int = 0
+    unplaced: int = 0  # rarity maps before any frame of their camera: not drawn over an image
 
     def lines(self) -> list[str]:
         out = [f"{self.output}: {self.messages} messages on {self.channels} channels"]
@@ -59,6 +62,8 @@ class ExportReport:
         if self.skipped:
             reasons = ", ".join(f"{reason} {n}" for reason, n in sorted(self.skipped.items()))
             out.append(f"  left out {sum(self.skipped.values())} payloads that are no readable biomow message ({reasons})")
+        if self.unplaced:
+            out.append(f"  {self.unplaced} rarity maps came before any frame of their camera: kept as JSON, not drawn over an image")
         if not self.source_complete:
             tail = f"; {self.trailing_bytes} bytes of an unfinished chunk ignored" if self.trailing_bytes else ""
             out.append(f"  {self.source} is incomplete (no summary: recorder killed or still writing): "
@@ -95,8 +100,8 @@ def _message_count(reader: RecordingReader) -> int | None:
     return None if summary is None or summary.statistics is None else summary.statistics.message_count
 
 
-def _converted(msg: RecordedMessage) -> Converted | str:
-    """The message converted, or the reason it cannot be."""
+def _converted(msg: RecordedMessage, converter: Converter) -> list[tuple[str, Converted]] | str:
+    """What the message becomes, by topic (its own key first), or the reason it cannot be converted."""
     if msg.is_drop_record:
         try:
             record = msgpack.unpackb(msg.payload)
@@ -104,9 +109,9 @@ def _converted(msg: RecordedMessage) -> Converted | str:
             return "malformed"
         if not isinstance(record, dict):
             return "malformed"
-        return Converted(drops_spec(), drops_body(record))
+        return [(msg.key, Converted(drops_spec(), drops_body(record)))]
     try:
-        return convert(decode(msg.payload))
+        return converter(msg.key, decode(msg.payload))
     except DecodeError as exc:
         return exc.reason
 
@@ -158,22 +163,23 @@ def export(source: str | Path, output: str | Path, force: bool = False, progress
             with open(partial, "xb") as file:
                 writer = Writer(file, compression=CompressionType.ZSTD)
                 writer.start(profile="", library=f"biomow record export ({LIBRARY_IDENTIFIER})")
-                channels = _Channels(writer)
+                channels, converter = _Channels(writer), Converter()
                 show = sys.stderr.isatty() if progress is None else progress
                 with tqdm(total=total, unit="msg", desc=f"export {source.name}", disable=not show, file=sys.stderr) as bar:
                     for msg in reader.messages():
                         bar.update()
-                        converted = _converted(msg)
-                        if isinstance(converted, str):
-                            report.skipped[converted] += 1
+                        outputs = _converted(msg, converter)
+                        if isinstance(outputs, str):
+                            report.skipped[outputs] += 1
                             continue
-                        writer.add_message(
-                            channels.id_for(msg.key, converted), log_time=msg.log_ns, data=converted.data,
-                            publish_time=msg.publish_ns, sequence=msg.sequence,
-                        )
-                        report.messages += 1
-                        report.per_schema[converted.schema.name] += 1
-                report.channels = len(channels)
+                        for topic, converted in outputs:  # what a rarity map adds: the same times and sequence
+                            writer.add_message(
+                                channels.id_for(topic, converted), log_time=msg.log_ns, data=converted.data,
+                                publish_time=msg.publish_ns, sequence=msg.sequence,
+                            )
+                            report.messages += 1
+                            report.per_schema[converted.schema.name] += 1
+                report.channels, report.unplaced = len(channels), converter.unplaced
                 report.source_complete, report.trailing_bytes = reader.complete, reader.trailing_bytes
                 for name, values in reader.metadata.items():
                     writer.add_metadata(name, values)
@@ -181,6 +187,7 @@ def export(source: str | Path, output: str | Path, force: bool = False, progress
                     "source": str(source), "source_complete": str(reader.complete).lower(), "messages": str(report.messages),
                     "left_out": str(sum(report.skipped.values())),
                     **{f"left_out_{reason}": str(n) for reason, n in report.skipped.items()},
+                    "rarity_not_drawn": str(report.unplaced),
                 })
                 writer.finish()
             os.replace(partial, output)
@@ -192,10 +199,11 @@ def export(source: str | Path, output: str | Path, force: bool = False, progress
 def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser(
         "export",
-        help="write a copy Foxglove decodes: frames as images, pose as a transform, the rest as JSON",
+        help="write a copy Foxglove decodes: frames as images, pose as a transform, rarity maps over the image, the rest as JSON",
         description="Write a copy of a recording that Foxglove decodes: the same topics and time stamps, frames as "
         "foxglove.CompressedImage, poses as foxglove.FrameTransform (lawn → robot), every other message as JSON "
-        "with its JSON Schema. The input is never changed. See docs/foxglove.md.",
+        "with its JSON Schema; a rarity map adds its spared cells as foxglove.ImageAnnotations over the camera image "
+        "and its lawn spots as a foxglove.SceneUpdate. The input is never changed. See docs/foxglove.md.",
     )
     parser.add_argument("source", type=Path, metavar="IN", help="a recording of biomow recorder (.mcap)")
     parser.add_argument("output", type=Path, metavar="OUT", help="the copy to write (.mcap; its folder is created); never the input")
