@@ -16,10 +16,12 @@ from services.tools.web.server import WebServer
 from services.tools.web.state import BusState
 from shared.keys import SERVICES
 from shared.messages import Command
+from shared.palette import SPARE
+from shared.runtime import PayloadLimits
 from tests.harness import Upstream, wait_matched, wait_until
 from tests.jpegs import encode as jpeg
 
-from tests.web_rig import KEYS, state, page_client, operator_client, frame, blade, snap_where, density, feed, pose, sse_events, own  # noqa: F401, F811 (fixtures: state, density; served needs density)
+from tests.web_rig import KEYS, state, page_client, operator_client, frame, blade, snap_where, density, feed, pose, sse_events, own, rarity_map  # noqa: F401, F811 (fixtures: state, density; served needs density)
 
 
 # -- the collector on a real bus -------------------------------------------------------------
@@ -295,6 +297,72 @@ def test_api_state_carries_the_place_map_and_the_pose(bus, client, density):
         assert (later["stage"]["places_version"], later["stage"]["place_count"]) == (first["stage"]["places_version"], 12)
 
 
+# -- the rarity map over the frame -----------------------------------------------------------------
+#: ρ per cell, 2 rows (far edge, near edge) × 4 columns, against τ = 1: four cells spared (ρ ≤ τ), ρ/τ from 1/20 to 20
+GRID = np.array([[0.05, 0.5, 1.0, 2.0], [4.0, 20.0, 1.5, 0.9]], np.float32)
+
+
+def test_a_rarity_map_on_the_bus_reaches_the_page_with_the_frame_it_is_of(state, client):
+    """The map comes a pipeline's latency after its frame: the page gets the grid and can still load that frame."""
+    api = page_client(state)
+    assert api.get("/api/rarity").status_code == 404 and api.get("/api/state").json()["rarity"] is None
+    frames, maps = client.declare_publisher(KEYS.frame), client.declare_publisher(KEYS.rarity)
+    wait_until(lambda: frames.matching_status.matching and maps.matching_status.matching, what="the web's subscribers")
+    for seq in (5, 6):  # the camera is a frame ahead when frame 5's map comes
+        frames.put(frame(seq, b"\xff\xd8" + bytes([seq])))
+        wait_until(lambda: (state.frame() or (None,))[0] == seq, what=f"frame {seq}")
+    maps.put(rarity_map(5, GRID))
+    s = snap_where(state, lambda s: s["rarity"] is not None, "the rarity map in /api/state")
+    assert s["rarity"] == s["rarity"] | {"seq": 5, "rows": 2, "cols": 4, "tau": 1.0, "action": "spare", "spared_cells": 4,
+                                         "frame_held": True, "live": True}
+    got = api.get("/api/rarity")
+    assert got.status_code == 200 and got.headers["cache-control"] == "no-store"
+    body = got.json()
+    assert body["seq"] == 5 and body["clip"] == 2.0
+    expected = np.clip(np.log(GRID.astype(np.float64)), -2.0, 2.0)
+    np.testing.assert_allclose(body["log_ratio"], expected, atol=1e-3)  # rows far → near, columns left → right
+    assert body["log_ratio"][0][0] == -2.0 and body["log_ratio"][1][1] == 2.0, "clipped both ways"
+    assert body["spared"] == [[1, 1, 1, 0], [0, 0, 0, 1]]
+    assert f'SPARED = "{SPARE}"' in api.get("/").text, "the page outlines spared cells in the palette's spare colour"
+    mapped = api.get("/api/frame", params={"seq": 5})
+    assert mapped.status_code == 200 and mapped.content == b"\xff\xd8\x05" and mapped.headers["x-frame-seq"] == "5"
+    assert api.get("/api/frame").headers["x-frame-seq"] == "6", "without a seq: the newest, as before"
+    gone = api.get("/api/frame", params={"seq": 4})
+    assert gone.status_code == 404 and "not held" in gone.json()["message"]
+    for bad in ("x", "-1", "5.0", "1" * 30):
+        assert api.get("/api/frame", params={"seq": bad}).status_code == 400, bad
+    maps.put(rarity_map(99, GRID))  # a frame the page never got: the page says which frame the map is of
+    s = snap_where(state, lambda s: s["rarity"]["seq"] == 99, "a map of an unseen frame")
+    assert s["rarity"]["frame_held"] is False
+
+
+def _invalid_tau() -> bytes:
+    import msgpack
+
+    envelope = msgpack.unpackb(rarity_map(1, GRID), raw=False)
+    envelope["body"]["tau"] = -1.0
+    return msgpack.packb(envelope, use_bin_type=True)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [b"\x93not msgpack", blade(False, "spare"), _invalid_tau(), b"\x00" * (PayloadLimits().embedding + 1)],
+    ids=["not-a-message", "another-schema", "invalid-tau", "oversized"],
+)
+def test_a_malformed_rarity_map_is_counted_and_the_page_keeps_running(state, client, bad):
+    api = page_client(state)
+    maps = wait_matched(client.declare_publisher(KEYS.rarity))
+    maps.put(rarity_map(1, GRID))
+    snap_where(state, lambda s: s["rarity"] and s["rarity"]["seq"] == 1, "the first map")
+    before = state.snapshot()["bus"]["rejected"]
+    maps.put(bad)
+    s = snap_where(state, lambda s: s["bus"]["rejected"] == before + 1, "the bad map counted")
+    assert s["rarity"]["seq"] == 1 and api.get("/api/rarity").json()["seq"] == 1, "the last good map stays"
+    maps.put(rarity_map(2, GRID))
+    snap_where(state, lambda s: s["rarity"]["seq"] == 2, "the next good map")
+    assert api.get("/api/state").json()["bus"]["rejected"] == before + 1
+
+
 # -- on the secure bus ----------------------------------------------------------------------------
 def test_secure_bus_operator_controls_and_the_router_stops_an_observer(tmp_path):
     """With mutual TLS and the router's ACL: the operator's page reaches density/control; an
@@ -317,3 +385,30 @@ def test_secure_bus_operator_controls_and_the_router_stops_an_observer(tmp_path)
                        "density stats and heartbeat as the observer")
             got = operator_client(observer).post("/api/control/mow", json={})
             assert got.status_code == 503 and "no answer" in got.json()["message"]
+
+
+@pytest.mark.parametrize("identity", ["mower.operator", "mower.observer"])
+def test_secure_bus_the_pages_identities_get_the_densitys_rarity_maps(tmp_path, identity):
+    """The router's ACL lets both of the page's roles subscribe ``density/rarity``, as the density puts it."""
+    from shared.security import Credentials
+    from tests.secure_bus import SecureRouter
+
+    creds = Credentials(tmp_path / "creds")
+    creds.init_ca()
+    creds.init_robot("mower")
+    board = SecureRouter(creds, "mower.router")
+    density_side = board.session("mower.density")
+    try:
+        maps = density_side.declare_publisher(KEYS.rarity)
+        with BusState(board.bus(identity), role=identity.split(".")[1], identity=identity) as page:
+            assert page.wait_connected(10)
+
+            def arrived() -> bool:
+                maps.put(rarity_map(3, GRID))
+                return page.snapshot()["rarity"] is not None
+
+            wait_until(arrived, timeout=10, interval=0.1, what=f"the rarity map at {identity}'s page")
+            assert page.rarity()["spared"] == [[1, 1, 1, 0], [0, 0, 0, 1]]
+    finally:
+        density_side.close()
+        board.stop()

@@ -21,7 +21,7 @@ from tests.web_rig import KEYS, state, page_client, frame, snap_where, density, 
 def test_basic_auth_guards_every_route_and_opens_the_controls(state):
     access = Access.serving(password=("biomow", "correct horse"))
     api = page_client(state, access)
-    for path in ("/", "/api/state", "/api/frame"):
+    for path in ("/", "/api/state", "/api/frame", "/api/rarity"):
         got = api.get(path)
         assert got.status_code == 401 and got.headers["www-authenticate"].startswith("Basic")
     wrong = "Basic " + base64.b64encode(b"biomow:wrong").decode()
@@ -47,10 +47,10 @@ def test_a_rebinding_page_reaches_nothing(served, client):
     evil = {"host": f"evil.example:{web.port}", "origin": f"http://evil.example:{web.port}", "cookie": f"biomow_session={session}"}
     got = httpx.post(web.url + "api/control/tau-share", json={"share": 0.3}, headers=evil)
     assert got.status_code == 400 and "Host" in got.text
-    for path in ("", "api/state", "api/frame", "api/events"):
+    for path in ("", "api/state", "api/frame", "api/frame?seq=1", "api/rarity", "api/events"):
         assert httpx.get(web.url + path, headers=evil).status_code == 400
     assert share_in_density(client) == before != 0.3
-    assert web.access.refusals()["refused_host"] == 5
+    assert web.access.refusals()["refused_host"] == 7
     # the served address's names, and --allow-host's, are answered (the port is not compared: an SSH tunnel changes it)
     for host in ("127.0.0.1", "localhost", "mower.example", "MOWER.example"):
         assert httpx.get(web.url + "api/state", headers={"host": f"{host}:9999"}).status_code == 200, host

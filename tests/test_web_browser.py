@@ -190,3 +190,57 @@ def test_page_in_chromium_against_real_services(router, bus, client, density, br
             camera.shutdown()
         actuator.shutdown()
         upstream.close()
+
+
+def test_the_rarity_map_over_the_frame_it_is_of_in_chromium(router, bus, client, browser):
+    """A RarityMap on the bus is drawn over its own frame, spared cells outlined in the spare colour; the toggle
+    hides it (the newest frame again), a bad map is counted, and a map of a frame the page lacks is said to lag."""
+    import numpy as np
+
+    from shared.palette import SPARE
+    from tests.harness import wait_until
+    from tests.jpegs import encode as jpeg
+    from tests.test_web import GRID
+    from tests.web_rig import rarity_map
+
+    frames, maps = client.declare_publisher(KEYS.frame), client.declare_publisher(KEYS.rarity)
+    options = options_of(parse_args(["--port", "0", "--connect", bus.connect[0], "--stale-s", "60", "--update-hz", "10"]))
+    attr = "document.getElementById('{}').dataset.seq === '{}'".format
+    with WebServer(options) as web:
+        page = browser.new_page()
+        page.goto(web.url)
+        wait_until(lambda: frames.matching_status.matching and maps.matching_status.matching, what="the web's subscribers")
+        for seq, grey in ((1, 90), (2, 160)):  # 16:9 views, as the framebox: the image fills it
+            frames.put(frame(seq, jpeg(np.full((90, 160, 3), grey, np.uint8))))
+            wait_until(lambda: (web.state.frame() or (None,))[0] == seq, what=f"frame {seq}")
+        page.wait_for_function(attr("frame", 2), timeout=10_000)
+        assert "no rarity map yet" in page.text_content("#rarity-status") and page.is_checked("#rarity-on")
+
+        maps.put(rarity_map(1, GRID))  # frame 1's map, a frame behind the camera
+        page.wait_for_function(attr("rarity", 1), timeout=10_000)
+        assert page.get_attribute("#frame", "data-seq") == "1", "the frame the map is of is shown under it"
+        assert "4 of 8 cells spared" in page.text_content("#rarity-status")
+        page.wait_for_function("document.getElementById('frame-status').textContent === 'live · newest #2'", timeout=5_000)
+        pixels = page.evaluate("""(hex) => {
+            const c = document.getElementById('rarity'), d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+            const [r, g, b] = [1, 3, 5].map(i => parseInt(hex.slice(i, i + 2), 16));
+            let spare = 0;
+            for (let i = 0; i < d.length; i += 4) if (d[i] === r && d[i + 1] === g && d[i + 2] === b && d[i + 3] === 255) spare++;
+            const at = (x, y) => d[(Math.floor(y * c.height) * c.width + Math.floor(x * c.width)) * 4 + 3];
+            return { spare, rare: at(1 / 8, 1 / 4), common: at(3 / 8, 3 / 4) };
+        }""", SPARE)
+        assert pixels["spare"] > 50, "the spared cells' outline, in the palette's spare green"
+        assert pixels["rare"] > 2 * pixels["common"] > 0, "the rarest cell (ρ = τ/20) is drawn stronger than the commonest (20 τ)"
+
+        page.uncheck("#rarity-on")
+        page.wait_for_function(attr("frame", 2), timeout=10_000)
+        assert page.is_hidden("#rarity") and page.text_content("#rarity-status") == ""
+        page.check("#rarity-on")
+        page.wait_for_function(attr("rarity", 1), timeout=10_000)
+
+        maps.put(b"\x93not a rarity map")
+        wait_until(lambda: web.state.snapshot()["bus"]["rejected"] == 1, what="the bad map counted")
+        maps.put(rarity_map(99, GRID))  # its frame never reached the page
+        page.wait_for_function("document.getElementById('rarity-status').textContent.includes('map of frame #99')", timeout=10_000)
+        page.wait_for_function(attr("frame", 2), timeout=10_000)
+        assert page.get_attribute("#rarity", "data-seq") == "", "not drawn over another frame"

@@ -9,6 +9,7 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import warnings
 
@@ -23,7 +24,7 @@ from services.tools.web.server import WebServer
 from services.tools.web.state import BusState
 from shared.codec import encode
 from shared.keys import Keys
-from shared.messages import BladeState, Frame, Pose
+from shared.messages import BladeState, Frame, FrameRef, Pose, RarityMap
 from tests.harness import wait_until
 
 KEYS = Keys()
@@ -53,6 +54,15 @@ def operator_client(state: BusState) -> TestClient:
 def frame(seq: int, data: bytes) -> bytes:
     return encode(Frame(robot_id="mower", camera_id="front", seq=seq, capture_ns=time.time_ns(),
                         capture_mono_ns=time.monotonic_ns(), width=8, height=8, data=data))
+
+
+def rarity_map(seq: int, density: np.ndarray, tau: float = 1.0) -> bytes:
+    """The density's ``density/rarity`` message for frame ``seq``: ρ per cell, spared where ρ ≤ τ (as the density spares)."""
+    density = np.asarray(density, np.float32)
+    spared = density <= tau
+    ref = FrameRef(robot_id="mower", camera_id="front", seq=seq, capture_ns=time.time_ns(), capture_mono_ns=time.monotonic_ns())
+    return encode(RarityMap(frame=ref, density=density, spared=spared, tau=tau, action="spare" if spared.any() else "mow",
+                            spots=np.zeros((int(spared.sum()), 3), np.float32)))
 
 
 def blade(on: bool, reason: str) -> bytes:

@@ -3,7 +3,9 @@
 Routes:
     ``/``                     the page (static/index.html, no build step, nothing from a CDN)
     ``GET /api/state``        the snapshot as JSON (:meth:`BusState.snapshot`)
-    ``GET /api/frame``        the latest JPEG exactly as the camera sent it; ``X-Frame-Seq`` names it
+    ``GET /api/frame``        the latest JPEG exactly as the camera sent it; ``X-Frame-Seq`` names it;
+                              ``?seq=N``: frame N while it is one of the newest held (the one a map is of)
+    ``GET /api/rarity``       the latest rarity map as JSON: log(ρ/τ) and the spared cells per cell
     ``GET /api/events``       server-sent events: the snapshot at ``update_hz``, latest only; the
                               place map only in the first event and when it changed
     ``POST /api/control/mow``        end the patrol
@@ -62,12 +64,23 @@ def create_app(state: BusState, update_hz: float = 5.0, access: Access | None = 
     async def api_state(request: Request) -> Response:
         return JSONResponse(state.snapshot() | {"login": login_of(request)}, headers={"Cache-Control": "no-store"})
 
-    async def api_frame(_request: Request) -> Response:
-        latest = state.frame()
+    async def api_frame(request: Request) -> Response:
+        asked = request.query_params.get("seq")
+        if asked is not None and not (asked.isascii() and asked.isdigit() and len(asked) <= 20):
+            return JSONResponse({"ok": False, "message": f"seq must be a frame's number, got {asked!r}"}, status_code=400)
+        latest = state.frame(None if asked is None else int(asked))
         if latest is None:
-            return JSONResponse({"ok": False, "message": "no frame yet"}, status_code=404, headers={"Cache-Control": "no-store"})
+            message = "no frame yet" if asked is None else f"frame {asked} is not held (the page keeps the newest few only)"
+            return JSONResponse({"ok": False, "message": message}, status_code=404, headers={"Cache-Control": "no-store"})
         seq, data = latest
         return Response(data, media_type="image/jpeg", headers={"X-Frame-Seq": str(seq), "Cache-Control": "no-store"})
+
+    async def api_rarity(_request: Request) -> Response:
+        rarity = state.rarity()
+        if rarity is None:
+            return JSONResponse({"ok": False, "message": "no rarity map yet: the density sends one per mow-stage view, with patches on"},
+                                status_code=404, headers={"Cache-Control": "no-store"})
+        return JSONResponse(rarity, headers={"Cache-Control": "no-store"})
 
     async def api_events(request: Request) -> Response:
         who = login_of(request)  # a login opens a new page, and so a new stream
@@ -124,6 +137,7 @@ def create_app(state: BusState, update_hz: float = 5.0, access: Access | None = 
         Route("/", page),
         Route("/api/state", api_state),
         Route("/api/frame", api_frame),
+        Route("/api/rarity", api_rarity),
         Route("/api/events", api_events),
         Route("/api/control/{op}", api_control, methods=["POST"]),
         Route("/login", login_link),

@@ -5,7 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from shared.messages import BladeState, Decision, Frame, Heartbeat, Pose
+import numpy as np
+
+from shared.messages import BladeState, Decision, Frame, Heartbeat, Pose, RarityMap
+
+#: how far either side of τ the overlay's heat map reaches, in natural log units of ρ/τ: a cell
+#: e² ≈ 7 times denser than τ is as common as the page draws, one 7 times sparser as rare.
+RARITY_CLIP = 2.0
 
 
 @dataclass(frozen=True)
@@ -37,6 +43,27 @@ def blade_row(b: BladeState, age: float, stale: float) -> dict[str, Any]:
 
 def pose_row(p: Pose, age: float, stale: float) -> dict[str, Any]:
     return {"x": p.x, "y": p.y, "heading": p.heading, "source": p.source, "seq": p.seq, "age_s": age, "live": age <= stale}
+
+
+def rarity_row(m: RarityMap, age: float, stale: float, held: list[int]) -> dict[str, Any]:
+    """The latest rarity map's metadata; ``held``: the frames the page can still load, so whether it can show this one's."""
+    rows_, cols = m.density.shape
+    return {"seq": m.frame.seq, "camera_id": m.frame.camera_id, "rows": rows_, "cols": cols, "tau": m.tau, "action": m.action,
+            "spared_cells": int(m.spared.sum()), "frame_held": m.frame.seq in held, "age_s": age, "live": age <= stale}
+
+
+def rarity_grid(m: RarityMap, clip: float = RARITY_CLIP) -> dict[str, Any]:
+    """The map as the page's overlay draws it: how rare each cell is, and which cells are spared.
+
+    Returns:
+        ``log_ratio``: (rows, cols) nested lists of log(ρ/τ) per cell, clipped to ±``clip`` and
+        rounded to 3 decimals (negative: rarer than τ; the density spares ρ ≤ τ), and ``spared``:
+        the same shape, 0/1. Rows run from the far edge of the view to the near one (the image's
+        top to its bottom), columns left to right, as in :class:`RarityMap`.
+    """
+    ratio = np.log(np.maximum(m.density.astype(np.float64), np.finfo(np.float64).tiny) / m.tau)
+    return {"capture_ns": m.frame.capture_ns, "clip": clip, "log_ratio": np.round(np.clip(ratio, -clip, clip), 3).tolist(),
+            "spared": m.spared.astype(np.uint8).tolist()}
 
 
 def health_row(hb: Heartbeat | None, age: float | None, alive: bool | None, stale: float) -> dict[str, Any]:

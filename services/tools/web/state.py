@@ -1,13 +1,15 @@
 """What the page shows, kept up to date from the bus by an observer session.
 
-:class:`BusState` subscribes frames, poses, decisions, blade state, every heartbeat and
-liveliness, asks ``density/stats`` once a period (stage, τ and its share, σ_D, the place map),
-and answers :meth:`BusState.snapshot` (the JSON of ``GET /api/state``) and :meth:`BusState.frame`
-(the latest JPEG, bytes as the camera sent them). Subscriber callbacks only copy bytes into
-bounded queues (ARCHITECTURE §2); one worker thread decodes, keeps the latest of each, and
-queries. Frames and poses keep a single slot each: the page is always shown the newest and never
-falls behind, nor can a fast localiser crowd decisions out of the shared queue. Every value
-carries its arrival time, so a value older than its timeout is reported as stale, never as live.
+:class:`BusState` subscribes frames, poses, decisions, rarity maps, blade state, every heartbeat
+and liveliness, asks ``density/stats`` once a period (stage, τ and its share, σ_D, the place map),
+and answers :meth:`BusState.snapshot` (the JSON of ``GET /api/state``), :meth:`BusState.frame`
+(a JPEG, bytes as the camera sent them) and :meth:`BusState.rarity` (the latest rarity map, for
+the overlay). Subscriber callbacks only copy bytes into bounded queues (ARCHITECTURE §2); one
+worker thread decodes, keeps the latest of each, and queries. Frames, poses and rarity maps keep a
+single slot each: the page is always shown the newest and never falls behind, nor can a fast
+localiser crowd decisions out of the shared queue. The last few frames are held, so the page can
+show the frame the latest rarity map is of (it comes a pipeline's latency after its frame). Every
+value carries its arrival time, so a value older than its timeout is reported as stale, never as live.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from shared.codec import DecodeError, decode, encode
 from shared.inbox import Inbox
 from shared.keys import SERVICES, Keys
 from shared.lifecycle import Lifecycle
-from shared.messages import BladeState, Command, Decision, DensityStats, Frame, Heartbeat, Pose, Reply, Stats
+from shared.messages import BladeState, Command, Decision, DensityStats, Frame, Heartbeat, Pose, RarityMap, Reply, Stats
 from shared.metrics import Counters
 from shared.runtime import PayloadLimits
 
@@ -75,6 +77,7 @@ class BusState(Lifecycle):
         history: decisions kept for the ρ/τ chart.
         stats_period_s: how often ``density/stats`` is asked.
         control_timeout_s: how long a control request waits for the density's answer.
+        held_frames: the newest frames kept, so that the frame a lagging rarity map is of can be shown.
     """
 
     what = "the bus state"
@@ -90,6 +93,7 @@ class BusState(Lifecycle):
         history: int = 240,
         stats_period_s: float = 0.5,
         control_timeout_s: float = 3.0,
+        held_frames: int = 16,
     ) -> None:
         self.bus = bus
         self.keys = Keys(robot_id)
@@ -110,8 +114,11 @@ class BusState(Lifecycle):
         self._declared: list[Any] = []
         self._frames = Inbox(1, "drop-oldest", Counters())
         self._poses = Inbox(1, "drop-oldest", Counters())
+        self._maps = Inbox(1, "drop-oldest", Counters())
         self._inbox = Inbox(256, "drop-oldest", self.counters)
         self._frame: Timed | None = None
+        self._held: deque[Frame] = deque(maxlen=held_frames)
+        self._rarity: Timed | None = None
         self._decision: Timed | None = None
         self._blade: Timed | None = None
         self._density: Timed | None = None
@@ -171,6 +178,9 @@ class BusState(Lifecycle):
                 pose = self._poses.get(timeout=0.0)
                 if pose is not None:
                     self._on_pose(*pose)
+                rarity = self._maps.get(timeout=0.0)
+                if rarity is not None:
+                    self._on_rarity(*rarity)
                 for item in self._inbox.get_batch(64, timeout=0.02):
                     self._on_item(*item)
                 if time.monotonic() >= next_stats:
@@ -187,19 +197,15 @@ class BusState(Lifecycle):
 
     def _declare(self, session: zenoh.Session) -> None:
         root = self.keys.root
-        frame_limit = self.limits.frame
 
-        def on_frame(sample: zenoh.Sample) -> None:
-            if len(sample.payload) > frame_limit:
-                self.counters.inc("rejected")
-                return
-            self._frames.put((sample.payload.to_bytes(), time.monotonic()))
+        def on_latest(slot: Inbox, limit: int):
+            def handler(sample: zenoh.Sample) -> None:
+                if len(sample.payload) > limit:
+                    self.counters.inc("rejected")
+                    return
+                slot.put((sample.payload.to_bytes(), time.monotonic()))
 
-        def on_pose(sample: zenoh.Sample) -> None:
-            if len(sample.payload) > self.limits.pose:
-                self.counters.inc("rejected")
-                return
-            self._poses.put((sample.payload.to_bytes(), time.monotonic()))
+            return handler
 
         def on_sample(kind: str, limit: int):
             def handler(sample: zenoh.Sample) -> None:
@@ -214,8 +220,10 @@ class BusState(Lifecycle):
             self._inbox.put(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, time.monotonic()))
 
         self._declared += [
-            session.declare_subscriber(self.keys.frame, on_frame),
-            session.declare_subscriber(self.keys.pose, on_pose),
+            session.declare_subscriber(self.keys.frame, on_latest(self._frames, self.limits.frame)),
+            session.declare_subscriber(self.keys.pose, on_latest(self._poses, self.limits.pose)),
+            # a map is smaller than the embedding it is made from (its patches)
+            session.declare_subscriber(self.keys.rarity, on_latest(self._maps, self.limits.embedding)),
             session.declare_subscriber(self.keys.decision, on_sample("decision", self.limits.decision)),
             session.declare_subscriber(self.keys.blade_state, on_sample("blade", self.limits.other)),
             session.declare_subscriber(f"{root}/*/heartbeat", on_sample("heartbeat", self.limits.heartbeat)),
@@ -235,12 +243,19 @@ class BusState(Lifecycle):
         if frame is not None and frame.robot_id == self.robot_id:
             with self._lock:
                 self._frame = Timed(frame, t)
+                self._held.append(frame)
 
     def _on_pose(self, payload: bytes, t: float) -> None:
         pose = self._decoded(payload, Pose)
         if pose is not None and pose.robot_id == self.robot_id:
             with self._lock:
                 self._pose = Timed(pose, t)
+
+    def _on_rarity(self, payload: bytes, t: float) -> None:
+        rarity = self._decoded(payload, RarityMap)
+        if rarity is not None and rarity.frame.robot_id == self.robot_id:
+            with self._lock:
+                self._rarity = Timed(rarity, t)
 
     def _set_density(self, stats: DensityStats, t: float) -> None:
         """Keep the latest density stats; a changed place map gets a new version (the page redraws).
@@ -343,12 +358,27 @@ class BusState(Lifecycle):
         )
 
     # -- what the page reads -----------------------------------------------------------------
-    def frame(self) -> tuple[int, bytes] | None:
-        """The latest frame's seq and its JPEG bytes, unchanged, or None before the first one."""
+    def frame(self, seq: int | None = None) -> tuple[int, bytes] | None:
+        """The latest frame's seq and its JPEG bytes, unchanged, or None before the first one.
+
+        Args:
+            seq: that frame instead, while it is one of the ``held_frames`` newest (else None).
+        """
         with self._lock:
             if self._frame is None:
                 return None
-            return self._frame.value.seq, self._frame.value.data
+            if seq is None:
+                return self._frame.value.seq, self._frame.value.data
+            held = next((f for f in reversed(self._held) if f.seq == seq), None)
+        return None if held is None else (held.seq, held.data)
+
+    def rarity(self) -> dict[str, Any] | None:
+        """The latest rarity map for the page's overlay (:func:`rows.rarity_grid`), or None before the first."""
+        with self._lock:
+            timed, held = self._rarity, [f.seq for f in self._held]
+        if timed is None:
+            return None
+        return rows.rarity_grid(timed.value) | rows.rarity_row(timed.value, timed.age(time.monotonic()), self.stale_s, held)
 
     @property
     def places_version(self) -> int:
@@ -366,6 +396,7 @@ class BusState(Lifecycle):
         stale = self.stale_s
         with self._lock:
             frame, decision, blade, density, pose = self._frame, self._decision, self._blade, self._density, self._pose
+            rarity, held = self._rarity, [f.seq for f in self._held]
             places_version = self._places_version
             beats, alive, chart = dict(self._beats), dict(self._alive), list(self._chart)
         out: dict[str, Any] = {
@@ -386,6 +417,7 @@ class BusState(Lifecycle):
             "decision": None,
             "blade": None,
             "pose": None,
+            "rarity": None,
             "stage": None,
             "services": {},
             "chart": [],
@@ -394,6 +426,8 @@ class BusState(Lifecycle):
                                   ("blade", blade, rows.blade_row), ("pose", pose, rows.pose_row)):
             if timed is not None:
                 out[name] = row(timed.value, timed.age(now), stale)
+        if rarity is not None:
+            out["rarity"] = rows.rarity_row(rarity.value, rarity.age(now), stale, held)
         if density is not None:
             s: DensityStats = density.value
             out["stage"] = {"stage": s.stage, "patrol": s.patrol, "patrol_n": self.patrol_n, "bank": s.n, "sigma_d": s.sigma_d,
