@@ -24,6 +24,7 @@ COMMANDS = {
     "web": ("services.tools.web.__main__", "live page: camera, decision, blades, health, end patrol (loopback :8080)"),
     "foxglove": ("services.tools.foxglove.__main__", "the bus live in Foxglove: images, pose, decisions, health (loopback ws :8765)"),
     "map": ("services.tools.map.__main__", "the biodiversity map: per place spared, visits, days since mown, local σ_D"),
+    "calibrate": ("services.tools.calibrate.__main__", "camera → ground: the density's [camera] block from four marks in a photo, drawn over it"),
     "season": ("services.tools.season.__main__", "weekly sessions on a growing lawn: strategies compared over a season"),
     "certs": ("services.tools.certs.__main__", "TLS credentials for the secure bus: certs init DIR, certs issue NAME --role ROLE"),
 }
