@@ -1,4 +1,5 @@
-"""The evaluate contact sheet: mow red and spare green as everywhere, sorted by ρ, the cases nearest τ, counts."""
+"""The evaluate contact sheet: mow red and spare green as everywhere, sorted by ρ, the cases nearest τ, counts,
+and each photo's rarity map drawn over its thumbnail."""
 
 from __future__ import annotations
 
@@ -8,7 +9,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from services.tools.evaluate.contact_sheet import BORDER, HEADER, LINE, Tile, choose, contact_sheet, render_tile
+from services.tools.evaluate.contact_sheet import (
+    BORDER,
+    HEADER,
+    LINE,
+    THUMB,
+    Tile,
+    choose,
+    contact_sheet,
+    render_tile,
+    typical_ratio,
+)
+from shared.density.patches import RarityVerdict
 from shared.palette import MOW, SPARE, bgr
 
 INDEX = Path(__file__).resolve().parents[1] / "services" / "tools" / "web" / "static" / "index.html"
@@ -60,3 +72,73 @@ def test_the_sheet_has_the_panels_in_their_colours(tmp_path):
     header = sheet[2 * LINE + 22 + HEADER // 2]  # the row through the MOW and SPARE header bars
     colours = {tuple(int(c) for c in px) for px in header}
     assert bgr(MOW) in colours and bgr(SPARE) in colours
+
+
+# ------------------------------------------------------------------ the rarity map over a thumbnail
+
+GRID = (14, 14)
+
+
+def verdict(spared_cells: list[tuple[int, int]], tau: float = 1.0) -> RarityVerdict:
+    """A map of common cells (ρ = 2τ) but for ``spared_cells`` (ρ = τ/2)."""
+    density = np.full(GRID, 2.0 * tau)
+    for r, c in spared_cells:
+        density[r, c] = 0.5 * tau
+    return RarityVerdict(density, density <= tau, tau, "spare" if spared_cells else "mow")
+
+
+def thumb_of(cell: np.ndarray) -> np.ndarray:
+    tw, th = THUMB
+    return cell[BORDER : BORDER + th, BORDER : BORDER + tw].astype(int)
+
+
+def cell_box(r: int, c: int) -> tuple[slice, slice]:
+    """Pixels of grid cell (r, c) on the thumbnail: row 0 at the top, columns left to right."""
+    (tw, th), (gh, gw) = THUMB, GRID
+    return slice(-(-r * th // gh), -(-(r + 1) * th // gh)), slice(-(-c * tw // gw), -(-(c + 1) * tw // gw))
+
+
+def test_a_spared_cell_is_outlined_in_the_spare_colour_where_it_lies():
+    image = np.full((90, 160, 3), 128, np.uint8)
+    plain = Tile(Path("s.jpg"), 0.5, 1.0, "spare")
+    r, c = 3, 10  # upper right
+    without = thumb_of(render_tile(plain, image))
+    with_map = thumb_of(render_tile(Tile(plain.path, 0.5, 1.0, "spare", verdict([(r, c)])), image))
+    ys, xs = cell_box(r, c)
+    spare = np.asarray(bgr(SPARE))
+    outline = [with_map[ys.start, xs.start], with_map[ys.stop - 1, xs.stop - 1], with_map[ys.start, xs.stop - 1], with_map[ys.stop - 1, xs.start]]
+    assert all((px == spare).all() for px in outline)  # the cell's four corners lie on its outline
+    assert not (without[ys, xs] == spare).all(axis=-1).any()
+    is_spare = (with_map == spare).all(axis=-1)
+    assert is_spare[ys, xs].any() and is_spare.sum() == is_spare[ys, xs].sum()  # nowhere else
+    assert (with_map[ys.start + 1 : ys.stop - 1, xs.start + 1 : xs.stop - 1] != 128).any()  # the cell inside: tinted
+
+
+def test_rare_cells_are_tinted_warm_and_typical_ones_not():
+    image = np.full((90, 160, 3), 128, np.uint8)
+    density = np.full(GRID, 1.5)
+    density[10, 2] = 1.0  # at τ: the full tint
+    density[10, 6] = 1.2  # between τ and the typical cell: a lighter tint
+    tile = Tile(Path("s.jpg"), 0.5, 1.0, "spare", RarityVerdict(density, density < 1.0, 1.0, "mow"))
+    drawn = thumb_of(render_tile(tile, image, typical=1.5))
+    full, light, none = (drawn[cell_box(10, c)] for c in (2, 6, 12))
+    assert (none == 128).all()  # a typical cell: the photo as it is
+    assert (full[..., 2] > full[..., 0]).all() and (full[..., 2] - full[..., 0]).min() > (light[..., 2] - light[..., 0]).max() > 0
+    assert not (drawn == np.asarray(bgr(SPARE))).all(axis=-1).any()  # no cell at or below τ spared: no outline
+
+
+def test_the_heat_starts_at_the_sheets_typical_cell():
+    tau = 0.05
+    tiles = [Tile(Path(f"{i}.jpg"), 1.0, 1.0, "mow", verdict([], tau)) for i in range(3)]
+    assert typical_ratio(tiles) == 2.0
+    assert typical_ratio(tiles[:0]) == typical_ratio([Tile(Path("x.jpg"), 1.0, 1.0, "mow")]) > 1  # no maps: the floor
+
+
+def test_a_sheet_with_maps_says_each_maps_decision(tmp_path):
+    for i in range(2):
+        cv2.imwrite(str(tmp_path / f"s{i}.jpg"), np.full((90, 160, 3), 128, np.uint8))
+    given = [Tile(tmp_path / "s0.jpg", 0.5, 1.0, "spare", verdict([(1, 1), (1, 2)])), Tile(tmp_path / "s1.jpg", 0.6, 1.0, "spare", verdict([]))]
+    sheet = cv2.imread(str(contact_sheet(given, tmp_path / "sheet.png", title="test")))
+    assert (sheet == np.asarray(bgr(SPARE))).all(axis=-1).sum() > 0
+    plain = cv2.imread(str(contact_sheet([Tile(t.path, t.density, t.tau, t.action) for t in given], tmp_path / "plain.png")))
+    assert sheet.shape[0] > plain.shape[0]  # a line more in the legend and under each tile

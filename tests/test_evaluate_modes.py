@@ -4,6 +4,10 @@ The dandelion effect of issue #13: a rare patch seen again and again is spared e
 the frozen patrol bank, but under the service's ``replace-oldest`` update its own earlier views
 fill the bank, it comes to look common and is mown. Arrays for the rule, real embeddings of
 simulated lawn views for the command.
+
+The rarity map beside it (issue 21): the patrol's patch features (real EfficientNet-Lite0 weights)
+become a patch memory, each frame's patches are judged against it in the same mode, and the map's
+verdict goes into the CSV and the summary.
 """
 
 from __future__ import annotations
@@ -16,14 +20,18 @@ import cv2
 import numpy as np
 import pytest
 
-from services.tools.evaluate.__main__ import parse_args
-from services.tools.evaluate.modes import decide_frames
+from services.tools.evaluate.__main__ import COLUMNS, MAP_COLUMNS, parse_args
+from services.tools.evaluate.modes import decide_frames, judge_maps, patch_memory
+from services.tools.evaluate.patch_cache import cache_file, patches_of
+from shared.backbones import EfficientNetLite0Settings, load_backbone
 from shared.density import DensitySettings, MemoryBank, NotCalibrated
+from shared.density.patches import PatchMemory
 from shared.lawn import Lawn, LawnSettings, PlantSettings, Robot, RobotSettings, ViewSettings, render_view, view_truth
 from tests.harness import REPO
 
 DIM = 16
 COPIES = 15
+SPOT = ((2, 6), (8, 12))  # rows, columns of the 14 x 14 patch grid the pasted flowers cover (upper right)
 
 
 def patrol_bank(update: str = "replace-oldest", seed: int = 0) -> MemoryBank:
@@ -111,19 +119,30 @@ def test_uncalibrated_bank_and_unknown_mode_are_refused():
 @pytest.fixture(scope="module")
 def views(tmp_path_factory):
     """patrol/ (a grass-only lawn), rare/ (15 copies of one flowery view), drive/ and the same
-    drive frames under reversed names in drive-reversed/ (the name after '_' identifies a frame).
+    drive frames under reversed names in drive-reversed/ (the name after '_' identifies a frame),
+    spot/ (6 more views of the patrol's grass, and the first of them again as 6_spot.jpg with a
+    piece of the flowery view pasted over ``SPOT``).
     """
     root = tmp_path_factory.mktemp("views")
-    for name in ("patrol", "rare", "drive", "drive-reversed"):
+    for name in ("patrol", "rare", "drive", "drive-reversed", "spot"):
         (root / name).mkdir()
     grass = Lawn.generate(LawnSettings(seed=2, resolution=200, plants=PlantSettings(cover=0.0)))
     robot = Robot(RobotSettings(seed=2), grass.width_m, grass.height_m)
     for i in range(60):
         cv2.imwrite(str(root / "patrol" / f"{i:03d}.jpg"), render_view(grass, robot.step(0.5)))
+    more = [render_view(grass, robot.step(0.5)) for _ in range(6)]
     meadow = Lawn.generate(LawnSettings(seed=3, resolution=200, plants=PlantSettings(cover=0.5)))
     robot = Robot(RobotSettings(seed=3), meadow.width_m, meadow.height_m)
     flowery = max((robot.step(0.5) for _ in range(40)), key=lambda p: view_truth(meadow, p, ViewSettings()))
     rare = render_view(meadow, flowery)
+    for i, image in enumerate(more):
+        cv2.imwrite(str(root / "spot" / f"{i}_grass.jpg"), image)
+    (r0, r1), (c0, c1) = SPOT
+    h, w = rare.shape[:2]
+    ys, xs = slice(r0 * h // 14, r1 * h // 14), slice(c0 * w // 14, c1 * w // 14)
+    spot = more[0].copy()
+    spot[ys, xs] = rare[ys, xs]
+    cv2.imwrite(str(root / "spot" / "6_spot.jpg"), spot)
     for i in range(COPIES):
         cv2.imwrite(str(root / "rare" / f"{i:03d}.jpg"), rare)
     mixed = Lawn.generate(LawnSettings(seed=4, resolution=200))
@@ -191,3 +210,92 @@ def test_evaluate_help_documents_both_modes(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "--sequential" in text and "frozen" in text and "density.update" in text
     assert "frame order does not matter" in text and "only behaviour before" in text
+
+
+# ------------------------------------------------------------------ the rarity map
+
+
+@pytest.fixture(scope="module")
+def lite0():
+    return load_backbone(EfficientNetLite0Settings(warmup=False))
+
+
+def names(folder) -> list[str]:
+    return sorted(p.name for p in folder.iterdir())
+
+
+def test_a_photo_with_a_distinct_patch_gets_that_patch_spared(views, lite0, tmp_path):
+    patrol = patches_of(views / "patrol", names(views / "patrol"), lite0, tmp_path)
+    memory = patch_memory(patrol)
+    assert patrol.shape == (60, 14, 14, lite0.patch_dim) and memory.tau is not None
+    photos = names(views / "spot")
+    maps = dict(zip(photos, judge_maps(memory, patches_of(views / "spot", photos, lite0, tmp_path), "frozen")))
+    (r0, r1), (c0, c1) = SPOT
+    spot = maps.pop("6_spot.jpg")
+    assert spot.action == "spare" and spot.spared[r0:r1, c0:c1].all()
+    assert not spot.spared[9:].any() and not spot.spared[:, :4].any()  # the grass well away from it: mown
+    assert {v.action for v in maps.values()} == {"mow"}  # the same view without the flowers, and the other grass
+
+
+def test_sequential_maps_learn_the_grass_and_frozen_ones_do_not():
+    rng = np.random.default_rng(0)
+    patrol = rng.normal(size=(12, 4, 4, 8)).astype(np.float32)
+    views = rng.normal(size=(5, 4, 4, 8)).astype(np.float32)
+    frozen, sequential = patch_memory(patrol), patch_memory(patrol)
+    before = frozen.state().memory
+    a, b = judge_maps(frozen, views, "frozen"), judge_maps(sequential, views, "sequential")
+    np.testing.assert_array_equal(frozen.state().memory, before)
+    assert frozen.learned == 0 and sequential.learned > 0
+    np.testing.assert_array_equal(a[0].density, b[0].density)  # the first view meets the same memory
+    with pytest.raises(ValueError, match="frozen, sequential"):
+        judge_maps(PatchMemory((4, 4), 8), views, "evolving")  # type: ignore[arg-type]
+
+
+def test_patches_are_cached_and_a_cache_of_another_kind_is_computed_again(views, lite0, tmp_path, caplog, monkeypatch):
+    photos = names(views / "spot")
+    first = patches_of(views / "spot", photos, lite0, tmp_path)
+    assert first.dtype == np.float16 and first.shape == (7, 14, 14, lite0.patch_dim)
+    with monkeypatch.context() as m:
+        m.setattr(lite0, "embed_images_with_patches", lambda *a, **k: pytest.fail("a forward pass despite the cache"))
+        np.testing.assert_array_equal(patches_of(views / "spot", photos[::-1], lite0, tmp_path), first[::-1])
+    path = cache_file(tmp_path, lite0, views / "spot")
+    path.write_bytes(b"an older format")
+    again = patches_of(views / "spot", photos, lite0, tmp_path)
+    assert f"patch cache {path} is not usable" in caplog.text and "computing the patches again" in caplog.text
+    np.testing.assert_array_equal(again, first)
+
+
+def test_evaluate_writes_the_rarity_maps_verdict_beside_the_frames(views, tmp_path):
+    out = tmp_path / "spot.csv"
+    run, rows = evaluate(views, "spot", out)
+    assert list(rows[0]) == COLUMNS + MAP_COLUMNS and len(rows) == 7
+    by_name = {r["path"].rsplit("/", 1)[1]: r for r in rows}
+    spot = by_name.pop("6_spot.jpg")
+    assert spot["map_action"] == "spare" and int(spot["map_spared_cells"]) >= 16 and float(spot["map_spared_share"]) >= 16 / 196
+    assert float(spot["map_min_rho"]) <= float(spot["map_tau"])
+    assert {r["map_action"] for r in by_name.values()} == {"mow"}
+    map_spares, frame_spares = sum(r["map_action"] == "spare" for r in rows), sum(r["action"] == "spare" for r in rows)
+    line = next(s for s in run.stdout.splitlines() if "rarity map" in s)
+    assert "rarity map (14x14 cells" in line and "grass-deviation z=6" in line and "memory frozen after patrol" in line
+    assert f"{map_spares} of 7 frames spare" in line and f"the frame decision spares {frame_spares}:" in line
+    assert cv2.imread(str(out.with_suffix(".png"))) is not None
+
+
+def test_evaluate_no_heatmap_leaves_the_map_out(views, tmp_path):
+    run, rows = evaluate(views, "spot", tmp_path / "plain.csv", "--no-heatmap", "--cache", str(tmp_path / "cache"))
+    assert list(rows[0]) == COLUMNS + MAP_COLUMNS and {r[c] for r in rows for c in MAP_COLUMNS} == {""}
+    assert "rarity map" not in run.stdout and "patches" not in run.stderr
+    assert not list((tmp_path / "cache").rglob("patches/*.npz"))
+
+
+def test_evaluate_takes_the_maps_settings_from_the_files_patches_table(views, tmp_path):
+    """Too few patrol views for the map: the frame decisions stand, the map is left out with why."""
+    config = tmp_path / "density.toml"
+    config.write_text("[patches]\nmin_patrol_views = 100\n")
+    run, rows = evaluate(views, "spot", tmp_path / "few.csv", "--config", str(config))
+    assert "no rarity map: the patch memory needs at least 100 patrol views, it has 60" in run.stderr
+    assert {r["map_action"] for r in rows} == {""} and {r["action"] for r in rows} <= {"mow", "spare"}
+    bad = subprocess.run([sys.executable, "-m", "services.cli", "evaluate", "--patrol", str(views / "patrol"), "--frames",
+                          str(views / "spot"), "--out", str(tmp_path / "bad.csv"), "--set", "patches.kk=5"],
+                         cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "patches.kk: unknown key; did you mean patches.k?" in bad.stderr

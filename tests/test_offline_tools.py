@@ -124,7 +124,8 @@ def test_evaluate_spares_the_flowery_frames(lawn_folders, tmp_path):
     assert "(spare-share, aiming at 25 %, k=10, l2;" in run.stdout  # a partial --set keeps the default rule
     assert f"wrote {out}, {out.with_suffix('.png')}" in run.stdout
     rows = list(csv.DictReader(out.open()))
-    assert len(rows) == 60 and set(rows[0]) == {"path", "density", "tau", "action", "mode"}
+    assert len(rows) == 60 and set(rows[0]) == {"path", "density", "tau", "action", "mode", "map_action", "map_spared_cells",
+                                                "map_spared_share", "map_tau", "map_min_rho"}
     assert {r["mode"] for r in rows} == {"frozen"} and "mode=frozen" in run.stdout
     share = lambda r: int(r["path"].rsplit("_", 1)[1][:3])  # noqa: E731
     spared = [share(r) for r in rows if r["action"] == "spare"]

@@ -4,19 +4,24 @@ Built from :class:`Tile` s, one per frame: :func:`render_tile` draws a thumbnail
 decision's colour (:mod:`shared.palette`: mow red, spare green) with ρ and ρ/τ under it. Panels
 are rows of tiles; the sheet is a title, the MOW and SPARE panels side by side (each sorted by ρ,
 from the most common frame to the rarest, evenly sampled when there are more than fit) and a
-strip of the frames nearest τ on either side. Something drawn over a frame (a rarity heat map)
-belongs in :func:`render_tile`.
+strip of the frames nearest τ on either side. Something drawn over a frame belongs in
+:func:`render_tile`: where a tile carries its rarity map (issue 21), the map is drawn over the
+thumbnail (:func:`draw_heat`): each cell tinted warmer the rarer it is, from none at the sheet's
+typical cell to the full tint at τ, and the spared cells (ρ ≤ τ) outlined in the spare colour. The
+map's grid covers the whole photo as the network saw it, so thumbnails show the pixels as read for
+it (EXIF orientation ignored, as :mod:`shared.offline` reads photos).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from shared.density.patches import RarityVerdict
 from shared.palette import BORDERLINE, MOW, SPARE, bgr
 
 THUMB = (176, 99)  # width, height of a thumbnail
@@ -26,6 +31,9 @@ HEADER = 34
 GAP = 6
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 WHITE, BLACK, GREY = (255, 255, 255), (20, 20, 20), (90, 90, 90)
+HEAT_COOL, HEAT_WARM = (0, 200, 255), (0, 60, 255)  # BGR: yellow for a cell a little rarer than typical, red-orange at τ
+HEAT_ALPHA = 0.5  # the tint's opacity at τ; a typical cell is not tinted
+HEAT_FLOOR = 1.1  # the typical ρ/τ used at least, so a sheet of rare photos still has a scale
 
 
 @dataclass(frozen=True)
@@ -36,6 +44,7 @@ class Tile:
     density: float  # ρ
     tau: float  # τ it was compared with
     action: str  # "mow" or "spare"
+    rarity: RarityVerdict | None = field(default=None, compare=False)  # the photo's rarity map, drawn over the thumbnail
 
     @property
     def ratio(self) -> float:
@@ -65,30 +74,91 @@ def _digits(x: float, significant: int = 4) -> str:
     return f"{x:.{max(0, significant - 1 - math.floor(math.log10(abs(x))))}f}"
 
 
-def render_tile(tile: Tile, image: np.ndarray | None) -> np.ndarray:
-    """(H, W, 3) BGR: the thumbnail framed in its decision's colour, ρ and ρ/τ and the file name under it."""
+def typical_ratio(tiles: list[Tile]) -> float:
+    """The median cell's ρ/τ over the tiles' rarity maps (at least ``HEAT_FLOOR``): where the heat starts."""
+    ratios = [t.rarity.density / t.rarity.tau for t in tiles if t.rarity is not None and t.rarity.tau > 0]
+    return max(HEAT_FLOOR, float(np.median(np.concatenate([r.ravel() for r in ratios])))) if ratios else HEAT_FLOOR
+
+
+def _edges(n: int, size: int) -> np.ndarray:
+    """(n + 1,) first pixel of each of ``n`` cells over ``size`` pixels (and ``size``): pixel y is in cell y·n // size."""
+    return -(-np.arange(n + 1) * size // n)
+
+
+def draw_heat(thumb: np.ndarray, verdict: RarityVerdict, typical: float = HEAT_FLOOR) -> np.ndarray:
+    """The rarity map over a thumbnail, in place: rare cells tinted warm, spared cells outlined.
+
+    Args:
+        thumb: (h, w, 3) uint8 BGR, the whole photo (the grid's rows top → bottom, columns left → right).
+        verdict: the photo's map; (gh, gw) cells.
+        typical: ρ/τ of a typical cell: no tint there, more as ρ falls to τ (in log ρ), the full
+            tint at and below τ.
+
+    Returns:
+        ``thumb``, drawn on.
+    """
+    h, w = thumb.shape[:2]
+    gh, gw = verdict.density.shape
+    ratio = np.maximum(verdict.density / verdict.tau, 1e-12) if verdict.tau > 0 else np.full((gh, gw), np.inf)
+    heat = np.clip(np.log(typical / ratio) / np.log(typical), 0.0, 1.0)  # (gh, gw): 0 typical or commoner, 1 at τ
+    ys, xs = _edges(gh, h), _edges(gw, w)
+    cell_of_y, cell_of_x = np.arange(h) * gh // h, np.arange(w) * gw // w
+    pixel_heat = heat[cell_of_y][:, cell_of_x][..., None]  # (h, w, 1), cells as blocks
+    colour = np.asarray(HEAT_COOL, np.float64) * (1 - pixel_heat) + np.asarray(HEAT_WARM, np.float64) * pixel_heat
+    alpha = HEAT_ALPHA * pixel_heat
+    thumb[:] = np.round(thumb * (1 - alpha) + colour * alpha).astype(np.uint8)
+    spared = np.pad(verdict.spared.astype(bool), 1)
+    spare = bgr(SPARE)
+    for r, c in np.argwhere(verdict.spared):
+        y0, y1, x0, x1 = ys[r], ys[r + 1] - 1, xs[c], xs[c + 1] - 1
+        if not spared[r, c + 1]:  # the cell above is not spared: its top side is the spot's edge
+            thumb[y0, x0 : x1 + 1] = spare
+        if not spared[r + 2, c + 1]:
+            thumb[y1, x0 : x1 + 1] = spare
+        if not spared[r + 1, c]:
+            thumb[y0 : y1 + 1, x0] = spare
+        if not spared[r + 1, c + 2]:
+            thumb[y0 : y1 + 1, x1] = spare
+    return thumb
+
+
+def render_tile(tile: Tile, image: np.ndarray | None, typical: float = HEAT_FLOOR) -> np.ndarray:
+    """(H, W, 3) BGR: the thumbnail framed in its decision's colour, ρ and ρ/τ and the file name under it.
+
+    With ``tile.rarity``, the map is drawn over the thumbnail (:func:`draw_heat`, ``typical``:
+    the ρ/τ where its tint starts) and a third line says the map's own decision.
+    """
     tw, th = THUMB
-    cell = np.full((th + 2 * BORDER + 2 * LINE + 4, tw + 2 * BORDER, 3), 255, np.uint8)
+    rarity = tile.rarity
+    lines = 3 if rarity is not None else 2
+    cell = np.full((th + 2 * BORDER + lines * LINE + 4, tw + 2 * BORDER, 3), 255, np.uint8)
     cell[: th + 2 * BORDER] = bgr(MOW if tile.action == "mow" else SPARE)
     if image is not None:
-        cell[BORDER : BORDER + th, BORDER : BORDER + tw] = cv2.resize(image, THUMB, interpolation=cv2.INTER_AREA)
+        thumb = cv2.resize(image, THUMB, interpolation=cv2.INTER_AREA)
+        cell[BORDER : BORDER + th, BORDER : BORDER + tw] = draw_heat(thumb, rarity, typical) if rarity is not None else thumb
     else:
         cell[BORDER : BORDER + th, BORDER : BORDER + tw] = 200
         _text(cell, "unreadable", (BORDER + 8, BORDER + th // 2))
     y = th + 2 * BORDER + LINE - 3
     _text(cell, f"rho {_digits(tile.density)}   rho/tau {tile.ratio:.2f}", (2, y))
+    if rarity is not None:
+        n = int(rarity.spared.sum())
+        _text(cell, f"map {rarity.action}: {n} of {rarity.spared.size} cells", (2, y + LINE), 0.4,
+              bgr(MOW if rarity.action == "mow" else SPARE))
+        y += LINE
     _text(cell, _fit(tile.path.name, cell.shape[1] - 4, 0.4, keep_end=True), (2, y + LINE), 0.4, GREY)
     return cell
 
 
 def _load(tile: Tile) -> np.ndarray | None:
-    return cv2.imread(str(tile.path), cv2.IMREAD_COLOR)
+    """The photo's pixels as the network read them (EXIF orientation ignored), so a rarity map's cells line up."""
+    return cv2.imread(str(tile.path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
 
 
-def _panel(title: str, tiles: list[Tile], columns: int, colour: str) -> np.ndarray:
+def _panel(title: str, tiles: list[Tile], columns: int, colour: str, typical: float = HEAT_FLOOR) -> np.ndarray:
     """A header bar in ``colour`` over the tiles in rows of ``columns``."""
-    cells = [render_tile(t, _load(t)) for t in tiles]
-    ch, cw = render_tile(Tile(Path("x"), 1.0, 1.0, "mow"), None).shape[:2]
+    cells = [render_tile(t, _load(t), typical) for t in tiles]
+    ch, cw = np.max([c.shape[:2] for c in [render_tile(Tile(Path("x"), 1.0, 1.0, "mow"), None), *cells]], axis=0)
     rows = max(1, -(-len(cells) // columns))
     panel = np.full((HEADER + GAP + rows * (ch + GAP), columns * (cw + GAP) + GAP, 3), 255, np.uint8)
     panel[: HEADER] = bgr(colour)
@@ -98,7 +168,7 @@ def _panel(title: str, tiles: list[Tile], columns: int, colour: str) -> np.ndarr
     for i, cell in enumerate(cells):
         r, c = divmod(i, columns)
         y, x = HEADER + GAP + r * (ch + GAP), GAP + c * (cw + GAP)
-        panel[y : y + ch, x : x + cw] = cell
+        panel[y : y + cell.shape[0], x : x + cell.shape[1]] = cell
     return panel
 
 
@@ -151,17 +221,23 @@ def contact_sheet(
     """
     picked = choose(tiles, per_panel, near)
     (mown, shown_m), (spared, shown_s) = picked.mown, picked.spared
-    left = _panel(f"MOW: {len(shown_m)} of {mown} shown, most common first", shown_m, columns, MOW)
-    right = _panel(f"SPARE: {len(shown_s)} of {spared} shown, rarest last", shown_s, columns, SPARE)
+    typical = typical_ratio(tiles)
+    left = _panel(f"MOW: {len(shown_m)} of {mown} shown, most common first", shown_m, columns, MOW, typical)
+    right = _panel(f"SPARE: {len(shown_s)} of {spared} shown, rarest last", shown_s, columns, SPARE, typical)
     edge = picked.nearest
     n_m = sum(t.action == "mow" for t in edge)
     strip = _panel(f"NEAREST TAU: the {n_m} mown and {len(edge) - n_m} spared frames closest to the threshold",
-                   edge, max(1, len(edge)), BORDERLINE)
+                   edge, max(1, len(edge)), BORDERLINE, typical)
     body = _stack([_stack([left, right], axis=1), strip], axis=0)
-    head = np.full((2 * LINE + 22, body.shape[1], 3), 255, np.uint8)
+    maps = any(t.rarity is not None for t in tiles)
+    head = np.full(((3 if maps else 2) * LINE + 22, body.shape[1], 3), 255, np.uint8)
     _text(head, _fit(title, body.shape[1] - 16, 0.6), (8, LINE + 4), 0.6, BLACK, bold=True)
     _text(head, _fit("rho: the frame's kNN density against the patrol bank; rho/tau > 1: common, mown (red); "
                      "<= 1: rare, spared (green). Sorted by rho, high to low.", body.shape[1] - 16), (8, 2 * LINE + 10), 0.45, GREY)
+    if maps:
+        _text(head, _fit(f"Over each photo its rarity map: a cell is tinted warmer the rarer its patch (none at the typical "
+                         f"cell, rho/tau {typical:.2f}; full at tau); spared cells (rho <= tau) outlined green. 'map': the "
+                         "map's own decision.", body.shape[1] - 16), (8, 3 * LINE + 10), 0.45, GREY)
     sheet = np.concatenate([head, body], axis=0)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), sheet):
