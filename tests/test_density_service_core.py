@@ -25,7 +25,7 @@ def lawn(n: int, seed: int = 0, rare_share: float = 0.1) -> np.ndarray:
 
 def settings(tmp_path, n=40, **density) -> DensityServiceSettings:
     return DensityServiceSettings(
-        state_dir=tmp_path / "state", patrol=PatrolSettings(switch_after_n=n), density=DensitySettings(**({"k": 5, "update": "replace-oldest", "tau": PatrolMeanRule()} | density)),
+        state_dir=tmp_path / "state", patrol=PatrolSettings(switch_after_n=n), density=DensitySettings(**({"k": 5, "update": "replace-oldest", "tau": PatrolMeanRule(), "learn_margin": None} | density)),
         recalibrate="never"
     )
 
@@ -269,3 +269,25 @@ def test_stats_keep_the_bank_as_the_patrol_left_it_across_a_restart(tmp_path):
     assert (again.stats().sigma_d_patrol, again.stats().patrol_bank) == (pytest.approx(at_patrol_end[0]), at_patrol_end[1])
     again.reset()
     assert again.stats().sigma_d_patrol is None
+
+
+@pytest.mark.parametrize("update", ["novelty", "replace-oldest", "per-place"])
+def test_a_run_of_different_flowers_never_teaches_a_bank_with_a_learn_margin_to_mow_the_next(tmp_path, update):
+    """Issue 23: without a pose each new-looking flower was stored, and after a few the next one looked common."""
+    rng = np.random.default_rng(5)
+    patrol = rng.normal(0, 1, (40, DIM)).astype(np.float32)
+    centre = np.full(DIM, 6.0, np.float32)
+    flowers = centre + rng.normal(0, 0.8, (50, DIM)).astype(np.float32)  # fifty different plants of one kind
+    grass = rng.normal(0, 1, (30, DIM)).astype(np.float32)
+
+    def run(margin):
+        core = new_core(settings(tmp_path / f"{update}-{margin}", update=update, learn_margin=margin,
+                                 tau={"rule": "spare-share", "share": 0.1}))
+        out = feed(core, np.concatenate([patrol, flowers, grass]))
+        return [v.action for v in out[40:90]], [v.action for v in out[90:]]
+
+    learnt_flowers, _ = run(None)
+    kept_flowers, kept_grass = run(1.5)
+    assert learnt_flowers.count("spare") < 25  # the old behaviour: the bank learnt the flowers
+    assert kept_flowers.count("spare") == 50
+    assert kept_grass.count("mow") >= 24

@@ -261,9 +261,13 @@ class DensityCore:
             self.counts["overruled"] += 1
             if record is not None and t_known is not None and overruled.starts_pass:
                 record.forced_until = t_known + self.settings.overgrowth.pass_s  # the rest of this pass
-        point = self.bank.update(
-            vector, action, place=per_place, replaces=record.point if record is not None else None
-        )
+        margin = self.settings.density.learn_margin
+        if margin is not None and self.settings.density.update != "mow-removes-nearest" and not density > margin * tau:
+            point = None  # not grass with a margin: the bank does not learn it (issue 23)
+        else:
+            point = self.bank.update(
+                vector, action, place=per_place, replaces=record.point if record is not None else None
+            )
         self._tally(before, point is not None, own_place)
         if record is not None:
             self.places.visit(record, t_known, action, float(density), point)

@@ -149,6 +149,13 @@ class DensitySettings(_Frozen):
         same_quantile: ``novelty`` (and ``per-place`` without a pose): a view whose nearest bank
             point is closer than this quantile of the patrol points' nearest-neighbour distances
             counts as the same look and overwrites that point instead of adding a vote.
+        learn_margin: a mow-stage view may enter the bank (as ``update`` says) only when its ρ
+            is above this multiple of τ — grass with a margin, whatever a rule above the density
+            decided — so a run of flowers never teaches the bank to mow the next (issue 23;
+            ``mow-removes-nearest`` is the paper's and ignores it). None (the default): every view,
+            as before. Off by default because alone it also keeps the bank from following grass
+            that changed (grown, other light): all of it looks rare, none of it enters, and each
+            session's τ is set again on the same bank (tests/test_places.py; docs/analysis.md).
     """
 
     k: int = Field(10, ge=1)
@@ -160,6 +167,7 @@ class DensitySettings(_Frozen):
     capacity: int = Field(20_000, ge=2)
     index: IndexSettings = FlatIndexSettings()
     same_quantile: float = Field(0.5, gt=0, lt=1)
+    learn_margin: float | None = Field(None, ge=1.0, le=100.0, allow_inf_nan=False)
 
     @field_validator("index", mode="before")
     @classmethod

@@ -143,10 +143,10 @@ Strategy = Annotated[
 ]
 
 #: The density service's defaults before place-aware memory (issue 13): every decided embedding
-#: enters the bank replacing the oldest, τ = patrol mean set once, no overgrowth rule.
+#: enters the bank replacing the oldest (no learn margin), τ = patrol mean set once, no overgrowth rule.
 BIOMOW_V1 = DensityStrategy(
     core=DensityCoreSettings(
-        density=DensitySettings(k=10, metric="l2", tau=PatrolMeanRule(), update="replace-oldest"),
+        density=DensitySettings(k=10, metric="l2", tau=PatrolMeanRule(), update="replace-oldest", learn_margin=None),
         recalibrate="never", overgrowth={"max_unmown_days": None},
     )
 )
