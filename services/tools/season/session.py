@@ -77,6 +77,20 @@ def look(lawn: Lawn, pose: Pose, season: SeasonSettings) -> np.ndarray:
     return decode_jpeg(data.tobytes())
 
 
+def drive_chunk(robot: Robot, season: SeasonSettings, seqs: range) -> tuple[list[list[Pose]], list[Pose]]:
+    """Drive frames ``seqs`` ahead of their decisions: each one's waypoints (none for the session's first) and pose."""
+    steps: list[list[Pose]] = []
+    poses: list[Pose] = []
+    for seq in seqs:
+        if seq:
+            robot.step(season.dt_s)
+            steps.append(robot.last_waypoints)
+        else:
+            steps.append([])
+        poses.append(robot.pose)
+    return steps, poses
+
+
 def drive_camera(
     lawn: Lawn, robot: Robot, season: SeasonSettings, backbone: Backbone, blades: CameraBlades,
     progress: Progress | None = None, start_s: float = 0.0,
@@ -94,18 +108,8 @@ def drive_camera(
     for start in range(0, season.frames, season.chunk):
         t1 = time.perf_counter()
         seqs = range(start, min(start + season.chunk, season.frames))
-        steps: list[list[Pose]] = []
-        poses: list[Pose] = []
-        batch = []
-        for seq in seqs:
-            if seq:
-                robot.step(season.dt_s)
-                steps.append(robot.last_waypoints)
-            else:
-                steps.append([])
-            poses.append(robot.pose)
-            batch.append(backbone.preprocess(look(lawn, robot.pose, season)))
-        vectors = backbone.embed(np.stack(batch))
+        steps, poses = drive_chunk(robot, season, seqs)
+        vectors = backbone.embed(np.stack([backbone.preprocess(look(lawn, p, season)) for p in poses]))
         embed_s += time.perf_counter() - t1
         for seq, waypoints, pose, vector in zip(seqs, steps, poses, vectors):
             if waypoints:

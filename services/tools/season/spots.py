@@ -33,9 +33,9 @@ from shared.lawn.lawn import CellState
 from shared.messages import Decision, FrameRef
 from shared.spots import SpotPlanner
 
-from services.tools.season.session import Progress, SessionReport, look
+from services.tools.season.session import Progress, SessionReport, drive_chunk, look
 from services.tools.season.settings import OracleStrategy, SeasonSettings, SpotsStrategy
-from services.tools.season.strategies import CameraCounts
+from services.tools.season.strategies import CameraCounts, SessionCore
 
 log = logging.getLogger("biomow.season")
 
@@ -65,7 +65,7 @@ def drive_oracle(lawn: Lawn, robot: Robot, season: SeasonSettings, strategy: Ora
     return SessionReport(frames=season.frames, blade_on_share=on_len / total if total else 0.0, wall_s=time.perf_counter() - t0)
 
 
-class SpotBlades:
+class SpotBlades(SessionCore):
     """The density core with its rarity map, the blade rule and the spot planner for one session (a context manager)."""
 
     def __init__(self, strategy: SpotsStrategy, season: SeasonSettings, state_dir: Path, backbone: str, weights_hash: str) -> None:
@@ -95,15 +95,6 @@ class SpotBlades:
             self.rule.liveliness(service, True)
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        if self._store is None:
-            return
-        try:
-            assert self.core is not None
-            self.core.snapshot_if_due(force=True)
-        finally:
-            self._store.__exit__(None, None, None)
-            self._store = None
 
     def decide(self, seq: int, vector: np.ndarray, patches: np.ndarray, pose: Pose, t_s: float) -> None:
         """Frame ``seq`` (its embedding and patches, seen from ``pose`` at season time ``t_s``): the rule and the planner learn it."""
@@ -187,18 +178,8 @@ def drive_spots(
     for start in range(0, season.frames, season.chunk):
         t1 = time.perf_counter()
         seqs = range(start, min(start + season.chunk, season.frames))
-        steps: list[list[Pose]] = []
-        poses: list[Pose] = []
-        batch = []
-        for seq in seqs:
-            if seq:
-                robot.step(season.dt_s)
-                steps.append(robot.last_waypoints)
-            else:
-                steps.append([])
-            poses.append(robot.pose)
-            batch.append(backbone.preprocess(look(lawn, robot.pose, season), view="whole"))
-        vectors, patches = backbone.embed_with_patches(np.stack(batch))
+        steps, poses = drive_chunk(robot, season, seqs)
+        vectors, patches = backbone.embed_with_patches(np.stack([backbone.preprocess(look(lawn, p, season), view="whole") for p in poses]))
         embed_s += time.perf_counter() - t1
         for seq, waypoints, pose, vector, grid in zip(seqs, steps, poses, vectors, patches):
             parts = stretches(waypoints, switch) if waypoints else []

@@ -121,7 +121,24 @@ class CameraCounts:
         return self.spare / n if n else None
 
 
-class CameraBlades:
+class SessionCore:
+    """A session's density core over its state folder: snapshotted and closed on leaving, as the service does at a stop."""
+
+    _store: BankStore | None = None
+    core: DensityCore | None = None
+
+    def __exit__(self, *exc: object) -> None:
+        if self._store is None:
+            return
+        try:
+            assert self.core is not None
+            self.core.snapshot_if_due(force=True)
+        finally:
+            self._store.__exit__(None, None, None)
+            self._store = None
+
+
+class CameraBlades(SessionCore):
     """The density core and the blade rule for one session; a context manager that holds the state directory.
 
     The core is restored from ``state_dir`` on entry and snapshotted on exit, as the density
@@ -154,15 +171,6 @@ class CameraBlades:
             self.rule.liveliness(service, True)
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        if self._store is None:
-            return
-        try:
-            assert self.core is not None
-            self.core.snapshot_if_due(force=True)
-        finally:
-            self._store.__exit__(None, None, None)
-            self._store = None
 
     def decide(self, seq: int, vector: np.ndarray, pose: Pose | None = None, t_s: float | None = None) -> bool:
         """Frame ``seq`` of the session (its embedding ``vector``, seen from ``pose`` at ``t_s``) → the blade for the next step.
