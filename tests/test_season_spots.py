@@ -1,0 +1,57 @@
+"""``biomow season``'s strategies that switch within a step: the ground-truth oracle and the camera with spare spots."""
+
+from __future__ import annotations
+
+import csv
+
+from services.tools.season.__main__ import cli
+from services.tools.season.session import week_robot
+from services.tools.season.settings import OracleStrategy, SeasonSettings
+from services.tools.season.spots import drive_oracle
+from shared.lawn import CellState, Lawn, LawnSettings
+
+# A 1.5 × 1 m lawn, 80 frames a week, patrols of 20 frames (patch memory from 10 views): seconds per strategy.
+TINY = """\
+frames = 80
+thumb_px = 64
+[lawn]
+width_m = 1.5
+height_m = 1.0
+resolution = 200
+[strategies.biomow-spots.core.patrol]
+switch_after_n = 20
+[strategies.biomow-spots-nopose.core.patrol]
+switch_after_n = 20
+"""
+
+
+def _settings(**update) -> SeasonSettings:
+    return SeasonSettings(frames=400, lawn=LawnSettings(width_m=1.5, height_m=1.0, resolution=200, seed=4), **update)
+
+
+def test_the_oracle_never_cuts_a_flowering_plant_and_mows_the_rest_it_drives_over():
+    season = _settings()
+    for width in (None, 0.1):
+        lawn = Lawn.generate(season.lawn)
+        plant = lawn.kind > 0
+        assert plant.any()
+        drive_oracle(lawn, week_robot(season, 1, lawn), season, OracleStrategy(blade_width_m=width))
+        assert not (lawn.state[plant] == CellState.LOST).any()
+        assert (lawn.state[~plant] == CellState.MOWN).mean() > 0.2
+
+
+def test_a_tiny_season_with_spots_and_the_oracle_writes_their_rows(tmp_path):
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY)
+    out = tmp_path / "out"
+    names = ["oracle", "biomow-spots", "biomow-spots-nopose"]
+    assert cli(["--weeks", "2", "--out", str(out), "--config", str(config), "--seed", "3", "--no-progress",
+                "--strategies", ",".join(names)]) == 0
+    with (out / "season.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["strategy"], r["week"]) for r in rows] == [(n, str(w)) for n in names for w in (1, 2)]
+    for r in rows:
+        assert 0 <= float(r["tall_grass_share"]) <= float(r["jungle_share"]) + 1e-9
+        assert (r["sigma_d"] != "") == (r["strategy"] != "oracle")
+    for name in names[1:]:  # the rarity map's memory is kept between weeks beside the bank
+        assert any((out / "state" / name / "patches").iterdir()), name
