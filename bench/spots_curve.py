@@ -1,0 +1,169 @@
+"""Plants kept against grass mown as τ moves: a demo's recording replayed through the rarity map (issue 21).
+
+``biomow demo`` records every embedding (vector and patches) and every pose. This replays one
+recording, for each τ rule asked for, through a fresh density core (the density service's code),
+the real spot planner and the lawn's truth (the demo's lawn, drawn again from its seed): the
+patrol's views build the patch memory, each mowing view's spared cells become spots in the lawn
+frame at its pose, and at each pose the planner says whether the disc runs over the stretch to
+the next one. It reproduces the live demo (seed 0: 99.5 / 50.5 replayed against 99.5 / 50.2 live).
+Beside it the **oracle** on the same path: off exactly while the disc's sweep over a stretch
+would touch an intact plant, the best one disc can do there.
+
+Writes ``OUT.json`` (the points) and ``OUT.png`` (plants kept against grass mown, a point per τ,
+the oracle's point).
+
+Run: ``python bench/spots_curve.py DEMO_OUT --seed N --z 5,6,7,8 --out docs/spots-curve-seedN``
+(~3 min per τ on one core; DEMO_OUT is a ``biomow demo --seed N --out DEMO_OUT`` folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from shared.codec import decode  # noqa: E402
+from shared.density import limit_threads  # noqa: E402
+from shared.density.core import DensityCore  # noqa: E402
+from shared.density.settings import DensityCoreSettings, GrassDeviationRule, PatchSettings  # noqa: E402
+from shared.density.store import BankStore  # noqa: E402
+from shared.ground import ViewModel, cell_centres, cell_radii, to_lawn  # noqa: E402
+from shared.lawn import SimSourceSettings, blade_sweep  # noqa: E402
+from shared.lawn.cutting import cut_along, stretches  # noqa: E402
+from shared.lawn.lawn import CellState, Lawn  # noqa: E402
+from shared.lawn.robot import Pose  # noqa: E402
+from shared.messages import Decision, Embedding  # noqa: E402
+from shared.messages import Pose as PoseMessage  # noqa: E402
+from shared.recording import RecordingReader  # noqa: E402
+from shared.spots import PlannerSettings, SpotPlanner  # noqa: E402
+
+
+def read_recording(folder: Path) -> tuple[list[tuple], int]:
+    """The recording's embeddings and poses in order, and how many poses came before the first mow decision."""
+    paths = sorted(folder.glob("*.mcap"))
+    if not paths:
+        raise SystemExit(f"no .mcap recording in {folder}: run biomow demo --out {folder} first")
+    events: list[tuple] = []
+    first_mow = None
+    with RecordingReader(paths[0]) as reader:
+        for m in reader.messages():
+            if m.key.endswith("localisation/pose"):
+                p = decode(m.payload, PoseMessage)
+                events.append(("pose", p.time_ns, Pose(p.x, p.y, p.heading)))
+            elif m.key.endswith("embedding"):
+                events.append(("embedding", 0, decode(m.payload, Embedding)))
+            elif m.key.endswith("density/decision") and first_mow is None:
+                d = decode(m.payload, Decision)
+                first_mow = d.frame.capture_ns if d.stage == "mow" else None
+    patrol_poses = sum(1 for kind, t, _ in events if kind == "pose" and (first_mow is None or t < first_mow))
+    return events, patrol_poses
+
+
+def score(lawn: Lawn) -> tuple[float, float]:
+    plant = lawn.kind > 0
+    lost = lawn.state == CellState.LOST
+    return 1.0 - float(lost[plant].mean()), float((lawn.state == CellState.MOWN)[~plant].mean())
+
+
+def oracle(lawn: Lawn, events: list[tuple], patrol_poses: int, width: float, switch_m: float = 0.03) -> tuple[float, float]:
+    plant = lawn.kind > 0
+    poses = [p for kind, _, p in events if kind == "pose"]
+    for a, b in zip(poses[patrol_poses:], poses[patrol_poses + 1 :]):
+        for s0, s1 in stretches([a, b], switch_m):
+            poly = blade_sweep([s0, s1], width)[0]
+            rows, cols = lawn.cells_under(poly)
+            on = not bool((plant[rows, cols] & (lawn.state[rows, cols] == CellState.INTACT)).any())
+            lawn.drive_over(poly, on)
+    return score(lawn)
+
+
+def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frames: int, model: ViewModel, width: float,
+           planner_settings: PlannerSettings) -> tuple[float, float]:
+    """One τ rule over the recording: the density core's rarity map → spots → planner → cut."""
+    base = DensityCoreSettings(patches=patches)
+    settings = base.model_copy(update={"patrol": base.patrol.model_copy(update={"switch_after_n": patrol_frames, "min_interval_s": 0.0})})
+    planner = SpotPlanner(planner_settings)
+    with tempfile.TemporaryDirectory() as tmp, BankStore(Path(tmp)) as store:
+        core = DensityCore(settings, store)
+        core.restore()
+        last, frame_pose, t, mowing = None, None, 0.0, False
+        for kind, _, item in events:
+            if kind == "embedding":
+                t = item.frame.seq / 10.0
+                grid = np.asarray(item.patches, np.float32)
+                verdict = core.accept(np.asarray(item.vector), item.backbone, item.weights_hash, len(item.vector), patches=grid)
+                if core.patrol_done() and core.stage == "patrol":
+                    core.start_mowing()
+                    mowing = True
+                    continue
+                if verdict.rarity is not None and frame_pose is not None and verdict.rarity.spared.any():
+                    spared = verdict.rarity.spared
+                    ahead = np.column_stack([cell_centres(model, spared.shape)[spared], cell_radii(model, spared.shape)[spared]])
+                    planner.add_lawn(np.column_stack([to_lawn(ahead[:, :2], frame_pose), ahead[:, 2]]), t)
+            else:
+                if last is not None and mowing:
+                    on = planner.clear_at(last.x, last.y, t, last.heading)
+                    cut_along(lawn, [last, item], width, on)
+                    if on:
+                        planner.cut((last.x, last.y), (item.x, item.y))
+                last = frame_pose = item
+    return score(lawn)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("demo", type=Path, help="a biomow demo --out folder (its recording)")
+    parser.add_argument("--seed", type=int, required=True, help="the demo's --seed (the lawn is drawn again from it)")
+    parser.add_argument("--z", default="5,6,7,8", help="grass-deviation z values, comma-separated")
+    parser.add_argument("--patrol", type=int, default=150, help="the demo's --patrol")
+    parser.add_argument("--out", type=Path, required=True, help="OUT.json and OUT.png")
+    args = parser.parse_args(argv)
+    limit_threads(1)
+    events, patrol_poses = read_recording(args.demo)
+    sim = SimSourceSettings().sim
+    lawn_settings = sim.lawn.model_copy(update={"seed": args.seed})
+    v, width = sim.view, sim.robot.blade_width_m
+    model = ViewModel(ahead_m=v.ahead_m, width_m=v.width_m, depth_m=v.depth_m)
+    planner = PlannerSettings(latency_s=0.0, relay_s=0.0, slack_m=0.01, step_m=0.03)  # the sim's exact pose, lock-step
+    points = {"oracle": oracle(Lawn.generate(lawn_settings), events, patrol_poses, width)}
+    print(f"oracle: plants {points['oracle'][0]:.1%}, grass {points['oracle'][1]:.1%}", flush=True)
+    for z in (float(x) for x in args.z.split(",")):
+        points[f"z {z:g}"] = replay(Lawn.generate(lawn_settings), events, PatchSettings(tau=GrassDeviationRule(z=z)),
+                                    args.patrol, model, width, planner)
+        print(f"z {z:g}: plants {points[f'z {z:g}'][0]:.1%}, grass {points[f'z {z:g}'][1]:.1%}", flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps({"seed": args.seed, "demo": str(args.demo), "points": points}, indent=1))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
+    curve = [(k, p) for k, p in points.items() if k != "oracle"]
+    ax.plot([p[1] * 100 for _, p in curve], [p[0] * 100 for _, p in curve], "o-", color="#1b7f3b", label="spots, grass-deviation z")
+    for k, p in curve:
+        ax.annotate(k, (p[1] * 100, p[0] * 100), textcoords="offset points", xytext=(5, -10), fontsize=8)
+    o = points["oracle"]
+    ax.plot([o[1] * 100], [o[0] * 100], "*", ms=14, color="#333333", label="oracle (truth, one 0.2 m disc)")
+    ax.axhline(95, color="#999999", lw=0.8, ls="--")
+    ax.axvline(62, color="#999999", lw=0.8, ls="--")
+    ax.set_xlabel("grass mown, % of the lawn's grass")
+    ax.set_ylabel("plants kept, % of the lawn's plants")
+    ax.set_title(f"biomow demo, seed {args.seed}: plants kept against grass mown as τ moves", fontsize=10)
+    ax.legend(loc="lower left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(args.out.with_suffix(".png"))
+    print(f"wrote {args.out.with_suffix('.json')} and {args.out.with_suffix('.png')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
