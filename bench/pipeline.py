@@ -1,4 +1,4 @@
-"""Pipeline benchmark: CPU per frame, memory and camera→blade latency of the real process set.
+"""Pipeline benchmark: CPU per frame, per metre and per second, memory and camera→blade latency of the real process set.
 
 Starts router, actuator, density, embedder, camera (synthetic source) and recorder as real
 processes (``python -m services.<name>`` through :class:`shared.launcher.ProcessGroup`) on a
@@ -9,6 +9,10 @@ measures over a window:
 - CPU per frame: utime + stime (+ the reaped children's) of each service's whole process tree
   from ``/proc/<pid>/stat`` (the actuator is a watchdog parent and its decision-loop child),
   divided by the frames the camera published in the window (its heartbeat's ``processed``);
+- CPU per metre and per second (issue 22): the same CPU over the metres driven in the window (the
+  camera's ``travelled_m``, camera/stats) and over the window (% of a core); the synthetic robot
+  drives in real time, each row at one ``--speed`` and ``--capture`` (travel and clock side by side
+  in one run). The standing run parks it with the density in patrol (blade off);
 - RSS: ``VmRSS`` of each tree at the end of the window;
 - camera→blade latency: the actuator's own figure (decision arrival minus the frame's capture,
   CLOCK_MONOTONIC), read from every ``blade/state`` it sends (it answers every decision) in the
@@ -55,7 +59,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from shared.bus import BusSettings, free_tcp_port, open_session  # noqa: E402
+from shared.codec import decode  # noqa: E402
 from shared.keys import Keys  # noqa: E402
+from shared.messages import Stats  # noqa: E402
 from shared.launcher import START_ORDER, ProcessGroup, service_env  # noqa: E402
 from bench.pipeline_watch import Watch  # noqa: E402
 from shared.procfs import niceness, tree_cpu_s, tree_rss_mib  # noqa: E402
@@ -128,12 +134,16 @@ class TreeGroup(ProcessGroup):
 # -- one run --------------------------------------------------------------------------------------
 @dataclass
 class Result:
-    """One window: CPU seconds and RSS per service, frames, and the blade's latencies."""
+    """One window: CPU seconds and RSS per service, frames, metres driven, and the blade's latencies."""
 
     label: str
     backbone: str
     competitors: int
     window_s: float
+    capture: str = "clock"
+    speed: float = 0.0
+    metres: float = float("nan")
+    floor_frames: int = 0  # of the frames, those the floor took (the blade may be on, little travel)
     code: str = "current"
     priority: str = "default"
     cpu_s: dict[str, float] = field(default_factory=dict)
@@ -145,6 +155,9 @@ class Result:
     def ms_per_frame(self, service: str | None = None) -> float:
         cpu = sum(self.cpu_s.values()) if service is None else self.cpu_s[service]
         return 1e3 * cpu / self.frames if self.frames else float("nan")
+
+    def s_per_metre(self) -> float:
+        return sum(self.cpu_s.values()) / self.metres if self.metres > 0 else float("nan")
 
     def core_pct(self, service: str | None = None) -> float:
         cpu = sum(self.cpu_s.values()) if service is None else self.cpu_s[service]
@@ -169,7 +182,8 @@ def busy_loops(n: int) -> Iterator[None]:
             proc.wait()
 
 
-def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path | None, tree: Path = ROOT) -> list[str]:
+def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path | None, tree: Path = ROOT,
+                 drive: tuple[str, float] | None = None) -> list[str]:
     """The shipped settings file of ``name`` (in ``tree``'s configs/) plus the bench's few overrides."""
     if name == "router":
         return []
@@ -180,6 +194,10 @@ def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path 
         argv += ["--set", f'directory="{work / "recordings"}"']
     elif name == "camera":
         argv += ["--set", f"fps={args.fps}"]
+        if drive is not None and (tree / "shared" / "capture.py").exists():  # a tree from before issue 22 has neither
+            capture, speed = drive
+            argv += ["--set", f"capture={capture}"]
+            argv += ["--set", f"source.speed_mps={speed}"] if speed > 0 else ["--set", "source.drive=standing"]
         if args.frame is not None:
             argv += ["--set", f"source.width={args.frame[0]}", "--set", f"source.height={args.frame[1]}"]
     elif name == "embedder" and weights is not None:
@@ -207,16 +225,24 @@ def wait_for(what: str, done, group: ProcessGroup, logs: Path, timeout_s: float)
         time.sleep(0.1)
 
 
+def travel(session) -> tuple[float, int]:
+    """The camera's ``travelled_m`` and ``frames_by_floor`` (camera/stats); NaN, 0 where it does not say."""
+    replies = [r for r in session.get(KEYS.stats("camera"), timeout=5.0) if r.ok is not None]
+    detail = decode(replies[0].ok.payload.to_bytes(), Stats).detail if replies else None
+    return getattr(detail, "travelled_m", float("nan")), getattr(detail, "frames_by_floor", 0)
+
+
 def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | None, competitors: int,
-             camera: bool = True, variant: Variant | None = None) -> Result:
-    """Start the process set, wait for the mow stage (or, without camera, for a quiet bus), measure one window."""
+             camera: bool = True, variant: Variant | None = None, drive: tuple[str, float] | None = None) -> Result:
+    """Start the process set, wait for the mow stage (standing: the first frame; without camera, a quiet bus), measure one window."""
     variant = variant or Variant("current", ROOT)
     work.mkdir(parents=True)
     logs = work / "logs"
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     names = [s for s in SERVICES if camera or s != "camera"]
     result = Result(label, "plantnet-resnet50" if weights else "efficientnet-lite0", competitors, args.window,
-                    code=variant.code, priority=variant.priority)
+                    code=variant.code, priority=variant.priority, capture=drive[0] if drive else "clock",
+                    speed=drive[1] if drive else 0.0)
     with TreeGroup(endpoint, logs, variant.tree, variant.nice) as group:
         group.start("router")
         session = open_session(BusSettings(connect=[endpoint], open_timeout_s=30))
@@ -227,8 +253,11 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
                 group.start(name, *service_args(name, work, args, weights, variant.tree))
             wait_for("liveliness of every service", lambda: set(upstream) <= watch.alive, group, logs, 120)
             if camera:
-                group.start("camera", *service_args("camera", work, args, weights, variant.tree))
-                wait_for("mow-stage decision", watch.mowing.is_set, group, logs, 120 + 10 * args.patrol / args.fps)
+                group.start("camera", *service_args("camera", work, args, weights, variant.tree, drive))
+                if drive is not None and drive[1] == 0:  # standing: one view, then nothing while the blade is off
+                    wait_for("the first frame", lambda: watch.counter("camera", "processed") >= 1, group, logs, 120)
+                else:
+                    wait_for("mow-stage decision", watch.mowing.is_set, group, logs, 120 + 10 * args.patrol / args.fps)
             time.sleep(args.settle)  # the start-up and the patrol→mow switch (τ, index build) pass
             group.check_niceness()
             with busy_loops(competitors):
@@ -236,10 +265,12 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
                 cpu0 = {name: tree_cpu_s(group.procs[name].pid) for name in names}
                 frames0, embedded0 = watch.counter("camera", "processed"), watch.counter("embedder", "processed")
                 seq0 = watch.newest_seq()
+                m0, floor0 = travel(session) if camera else (float("nan"), 0)
                 t0 = time.monotonic()
                 time.sleep(args.window)
                 cpu1 = {name: tree_cpu_s(group.procs[name].pid) for name in names}
                 result.window_s = time.monotonic() - t0
+                result.metres, result.floor_frames = (a - b for a, b in zip(travel(session) if camera else (m0, 0), (m0, floor0)))
                 result.frames = watch.counter("camera", "processed") - frames0
                 result.embedded = watch.counter("embedder", "processed") - embedded0
                 result.latency_ms = watch.latencies_after(seq0)
@@ -259,20 +290,20 @@ def _f(x: float, digits: int = 1) -> str:
 
 def markdown(results: list[Result], args: argparse.Namespace, notes: list[str]) -> str:
     loaded = [r for r in results if not r.label.startswith("idle")]
-    idle = [r for r in results if r.label.startswith("idle")]
+    idle = [r for r in results if r.label.startswith(("idle", "standing"))]
     frame = f"{args.frame[0]}x{args.frame[1]}" if args.frame else "455x256"
     lines = [f"# Pipeline at {args.fps:g} fps, {frame} frames: CPU per frame, RSS, camera→blade latency "
              f"({args.window:g} s windows, {os.cpu_count()} cores)", ""]
     if loaded:
         head = " | ".join(f"{s} ms/frame" for s in SERVICES)
-        lines += [f"| code | priority | backbone | busy loops | frames | embedded | {head} | **total ms/frame** | "
-                  "total % of a core | RSS total (MiB) | camera→blade p50 (ms) | p99 (ms) |",
-                  "|" + "---|" * (len(SERVICES) + 11)]
+        lines += [f"| code | priority | backbone | busy loops | capture | m/s | frames (by floor) | metres | embedded | {head} | "
+                  "**total ms/frame** | **CPU s/m** | total % of a core (CPU per s) | RSS total (MiB) | camera→blade p50 (ms) | p99 (ms) |",
+                  "|" + "---|" * (len(SERVICES) + 16)]
         for r in loaded:
             per = " | ".join(_f(r.ms_per_frame(s), 2) for s in SERVICES)
-            lines.append(f"| {r.code} | {r.priority} | {r.backbone} | {r.competitors} | {r.frames} | {r.embedded} | {per} | "
-                         f"**{_f(r.ms_per_frame(), 1)}** | {_f(r.core_pct())} | {_f(sum(r.rss_mib.values()), 0)} | "
-                         f"{_f(r.p(50))} | {_f(r.p(99))} |")
+            lines.append(f"| {r.code} | {r.priority} | {r.backbone} | {r.competitors} | {r.capture} | {r.speed:g} | {r.frames} ({r.floor_frames}) | "
+                         f"{_f(r.metres, 2)} | {r.embedded} | {per} | **{_f(r.ms_per_frame(), 1)}** | **{_f(r.s_per_metre(), 3)}** | "
+                         f"{_f(r.core_pct())} | {_f(sum(r.rss_mib.values()), 0)} | {_f(r.p(50))} | {_f(r.p(99))} |")
         lines += ["", "RSS per process at the end of each window (MiB, process tree summed):", "",
                   "| code | priority | backbone | busy loops | " + " | ".join(SERVICES) + " |",
                   "|" + "---|" * (len(SERVICES) + 4)]
@@ -281,12 +312,12 @@ def markdown(results: list[Result], args: argparse.Namespace, notes: list[str]) 
                          + " | ".join(_f(r.rss_mib[s], 0) for s in SERVICES) + " |")
     if idle:
         names = [s for s in SERVICES if s in idle[0].cpu_s]
-        lines += ["", f"Idle, no traffic (camera not started), {idle[0].window_s:.0f} s windows: % of a core per process "
-                  "(RSS MiB in brackets)", "",
-                  "| code | " + " | ".join(names) + " | total |", "|" + "---|" * (len(names) + 2)]
+        lines += ["", f"Idle (camera not started) and standing (robot parked, density in patrol: blade off), "
+                  f"{idle[0].window_s:.0f} s windows: % of a core per process (RSS MiB in brackets)", "",
+                  "| run | code | " + " | ".join(SERVICES) + " | total |", "|" + "---|" * (len(SERVICES) + 3)]
         for r in idle:
-            lines.append(f"| {r.code} | " + " | ".join(f"{r.core_pct(s):.2f} % ({r.rss_mib[s]:.0f})" for s in names)
-                         + f" | {r.core_pct():.2f} % |")
+            lines.append(f"| {r.label.split('-')[0]} | {r.code} | " + " | ".join(
+                f"{r.core_pct(s):.2f} % ({r.rss_mib[s]:.0f})" if s in r.cpu_s else "—" for s in SERVICES) + f" | {r.core_pct():.2f} % |")
     lines += ["", *notes] if notes else []
     return "\n".join(lines) + "\n"
 
@@ -324,20 +355,28 @@ def main(args: argparse.Namespace) -> int:
             save_plantnet_checkpoint(randomize_(ResNet50(), seed=0).state_dict(), weights)
             notes.append("plantnet-resnet50: the ResNet50 structure with random weights (timing only), "
                          "written as a Pl@ntNet-300K checkpoint to a temporary file.")
-        runs = [(b, c, v) for b in backbones for c in competitors for v in variants(args)]
+        drives = [(c, float(v)) for v in filter(None, args.speed.split(",")) for c in args.capture.split(",")]
+        runs = [(b, c, v, d) for b in backbones for c in competitors for v in variants(args) for d in drives]
+        standing = [] if args.no_standing or args.idle_only else [v for v in variants(args) if not v.nice]
         idle_runs = [] if args.no_idle else [v for v in variants(args) if not v.nice]
-        total = len(runs) + len(idle_runs)
-        for i, (backbone, n, variant) in enumerate(runs):
-            label = f"{backbone}-{n}-{variant.code}-{variant.priority}"
-            print(f"[{i + 1}/{total}] {backbone}, {n} busy loop(s), {variant.code} code, {variant.priority} priority ...",
-                  flush=True)
+        total = len(runs) + len(standing) + len(idle_runs)
+        for i, (backbone, n, variant, drive) in enumerate(runs):
+            label = f"{backbone}-{n}-{variant.code}-{variant.priority}-{drive[0]}-{drive[1]:g}"
+            print(f"[{i + 1}/{total}] {backbone}, {n} busy loop(s), {variant.code} code, {variant.priority} priority, "
+                  f"capture {drive[0]} at {drive[1]:g} m/s ...", flush=True)
             r = run_once(label, args, tmp_path / label, weights if backbone == "plantnet-resnet50" else None, n,
-                         variant=variant)
-            print(f"    {r.frames} frames, total {r.ms_per_frame():.1f} ms/frame "
-                  f"(embedder {r.ms_per_frame('embedder'):.1f}), p50 {r.p(50):.1f} ms, p99 {r.p(99):.1f} ms", flush=True)
+                         variant=variant, drive=drive)
+            print(f"    {r.frames} frames over {r.metres:.2f} m, total {r.ms_per_frame():.1f} ms/frame, {r.s_per_metre():.3f} s/m, "
+                  f"{r.core_pct():.1f} % of a core, p50 {r.p(50):.1f} ms, p99 {r.p(99):.1f} ms", flush=True)
+            results.append(r)
+        for j, variant in enumerate(standing):
+            print(f"[{len(runs) + j + 1}/{total}] standing, blade off, {variant.code} code ...", flush=True)
+            r = run_once(f"standing-{variant.code}", args, tmp_path / f"standing-{variant.code}", None, 0, variant=variant,
+                         drive=("travel", 0.0))
+            print(f"    {r.frames} frames, " + ", ".join(f"{s} {r.core_pct(s):.2f} %" for s in r.cpu_s), flush=True)
             results.append(r)
         for j, variant in enumerate(idle_runs):
-            print(f"[{len(runs) + j + 1}/{total}] idle, no camera, {variant.code} code ...", flush=True)
+            print(f"[{len(runs) + len(standing) + j + 1}/{total}] idle, no camera, {variant.code} code ...", flush=True)
             r = run_once(f"idle-{variant.code}", args, tmp_path / f"idle-{variant.code}", None, 0, camera=False,
                          variant=variant)
             print("    " + ", ".join(f"{s} {r.core_pct(s):.2f} %" for s in r.cpu_s), flush=True)
@@ -360,7 +399,10 @@ def _frame_size(text: str) -> tuple[int, int]:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--fps", type=float, default=10.0, help="camera rate (default 10)")
+    parser.add_argument("--fps", type=float, default=10.0, help="camera rate; with capture travel its ceiling (default 10)")
+    parser.add_argument("--capture", default="travel,clock", help="camera capture(s), comma-separated: travel, clock (default both)")
+    parser.add_argument("--speed", default="0.3,0.6", help="synthetic robot speeds, m/s, comma-separated (default 0.3,0.6)")
+    parser.add_argument("--no-standing", action="store_true", help="skip the standing run (robot parked, blade off)")
     parser.add_argument("--window", type=float, default=20.0, help="measurement window per run, s (default 20)")
     parser.add_argument("--settle", type=float, default=3.0, help="s after the first mow decision before measuring (default 3)")
     parser.add_argument("--patrol", type=int, default=50, help="patrol embeddings before mowing (default 50)")
@@ -376,6 +418,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--idle-only", action="store_true", help="only the idle run(s)")
     parser.add_argument("--out", type=Path, help="write the Markdown table here")
     args = parser.parse_args(argv)
+    if not set(args.capture.split(",")) <= {"travel", "clock"}:
+        parser.error(f"--capture: give travel and/or clock, comma-separated, got {args.capture!r}")
     for b in args.backbone.split(","):
         if b not in {"efficientnet-lite0", "plantnet-resnet50"}:
             parser.error(f"--backbone: unknown {b!r}; give efficientnet-lite0 and/or plantnet-resnet50")

@@ -29,7 +29,16 @@ class CameraStats(Detail):
     service: Literal["camera"] = "camera"
     seq: int = Field(ge=0, description="seq of the next frame, i.e. frames published so far")
     source: str = Field(max_length=64, description="source backend (its settings' `type` tag)")
-    fps: float = Field(ge=0, description="target publish rate; 0 = as fast as the source gives")
+    fps: float = Field(ge=0, description="target publish rate (travel: the ceiling); 0 = as fast as the source gives")
+    capture: str = Field(
+        default="clock", max_length=64,
+        description="how frames are taken now: travel, clock (set so), clock (no pose), clock (lock-step drive)",
+    )
+    travelled_m: float = Field(default=0.0, ge=0, description="distance the camera saw the mower drive (its poses' path)")
+    frames_by_travel: int = Field(default=0, ge=0, description="frames taken for distance driven")
+    frames_by_turn: int = Field(default=0, ge=0, description="frames taken when driving on in a new heading after a turn")
+    frames_by_floor: int = Field(default=0, ge=0, description="frames taken by the floor rate (blade may be on, little travel)")
+    frames_by_clock: int = Field(default=0, ge=0, description="frames taken by the clock (capture = clock, or no pose)")
 
 
 class EmbedderStats(Detail):

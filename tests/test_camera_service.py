@@ -1,8 +1,9 @@
-"""The camera as a real subprocess: frames in seq order with decodable JPEGs; SIGTERM stops it."""
+"""The camera as a real subprocess: frames in seq order with decodable JPEGs; SIGTERM stops it; frames by travel."""
 
 from __future__ import annotations
 
 import signal
+import threading
 import time
 
 import cv2
@@ -11,10 +12,11 @@ import pytest
 
 from services.camera.service import main as camera_main
 from services.camera.settings import CameraSettings
-from services.camera.sources import FolderSettings
+from services.camera.sources import FolderSettings, SyntheticSettings
+from shared.codec import decode, encode
 from shared.keys import Keys
-from shared.messages import Frame, Heartbeat
-from tests.harness import Collector, ServiceThread, service_process, write_config
+from shared.messages import BladeState, CameraStats, Frame, Heartbeat, Pose, Stats
+from tests.harness import Collector, ServiceThread, service_process, wait_until, write_config
 
 pytestmark = pytest.mark.process
 
@@ -61,7 +63,8 @@ def test_corrupt_image_in_folder_is_counted_and_the_loop_goes_on(bus, client, tm
     (folder / "b.jpg").write_bytes(b"\xff\xd8broken")
     frames = Collector(client, Keys().frame, Frame)
     heartbeats = Collector(client, Keys().heartbeat("camera"), Heartbeat)
-    settings = CameraSettings(bus=bus, fps=0, retry_s=0.01, source=FolderSettings(path=folder, loop=True), heartbeat_hz=20)
+    settings = CameraSettings(bus=bus, fps=0, capture="clock", retry_s=0.01, source=FolderSettings(path=folder, loop=True),
+                              heartbeat_hz=20)
     camera = ServiceThread(camera_main, settings).start()
     try:
         frames.wait_for(4, timeout=20)
@@ -72,7 +75,7 @@ def test_corrupt_image_in_folder_is_counted_and_the_loop_goes_on(bus, client, tm
 
 
 def test_max_frames_ends_the_run(bus):
-    camera = ServiceThread(camera_main, CameraSettings(bus=bus, fps=0, max_frames=5)).start()
+    camera = ServiceThread(camera_main, CameraSettings(bus=bus, fps=0, capture="clock", max_frames=5)).start()
     assert camera.join(timeout=20) == 5
 
 
@@ -86,7 +89,7 @@ def opencv_threads():
 
 def test_the_camera_runs_opencv_on_the_threads_it_is_given(bus, opencv_threads):
     cv2.setNumThreads(2)
-    camera = ServiceThread(camera_main, CameraSettings(bus=bus, fps=0, max_frames=1)).start()
+    camera = ServiceThread(camera_main, CameraSettings(bus=bus, fps=0, capture="clock", max_frames=1)).start()
     assert camera.join(timeout=20) == 1
     assert cv2.getNumThreads() == CameraSettings().threads == 1
 
@@ -98,6 +101,95 @@ def test_synthetic_frames_are_the_same_bytes_on_any_number_of_threads(opencv_thr
     frames = {}
     for threads in (1, 2):
         cv2.setNumThreads(threads)
-        with make_source(SyntheticSettings()) as source:
+        with make_source(SyntheticSettings(drive="lock-step")) as source:
             frames[threads] = [encode_jpeg(source.read(), 90) for _ in range(10)]
     assert frames[1] == frames[2]
+
+
+# -- frames by travel (issue 22) ---------------------------------------------------------------------
+def _stats(client, robot_id: str = "mower") -> CameraStats:
+    replies = [r for r in client.get(Keys(robot_id).stats("camera"), timeout=5.0) if r.ok is not None]
+    stats = decode(replies[0].ok.payload.to_bytes(), Stats)
+    assert isinstance(stats.detail, CameraStats)
+    return stats.detail
+
+
+def _synthetic(bus, robot_id: str, drive: str, speed: float = 1.0) -> CameraSettings:
+    source = SyntheticSettings(width=128, height=72, plant_patches=0, drive=drive, speed_mps=speed)
+    return CameraSettings(bus=bus, robot_id=robot_id, fps=10, source=source, heartbeat_hz=10)
+
+
+def test_travel_capture_sends_fewer_frames_standing_than_driving(bus, client):
+    """No actuator heard, so the blade may be on: standing gets the 4 Hz floor, driving 1 m/s a frame each 0.09 m."""
+    standing_frames = Collector(client, Keys("standing").frame, Frame)
+    driving_frames = Collector(client, Keys("driving").frame, Frame)
+    standing = ServiceThread(camera_main, _synthetic(bus, "standing", "standing")).start()
+    driving = ServiceThread(camera_main, _synthetic(bus, "driving", "real-time")).start()
+    try:
+        standing_frames.wait_for(1, timeout=30)
+        driving_frames.wait_for(1, timeout=30)
+        n_standing, n_driving = len(standing_frames.messages), len(driving_frames.messages)
+        driving_frames.wait_for(n_driving + 30, timeout=30)
+        new_standing = len(standing_frames.messages) - n_standing
+        stood, drove = _stats(client, "standing"), _stats(client, "driving")
+    finally:
+        standing.shutdown()
+        driving.shutdown()
+    assert new_standing < 0.7 * 30  # the floor (4 Hz) against every tick (10 Hz)
+    assert stood.capture == drove.capture == "travel"
+    assert stood.frames_by_travel == 1 and stood.frames_by_floor >= 1 and stood.travelled_m == 0
+    assert drove.frames_by_travel >= 30 and drove.frames_by_floor == 0 and drove.travelled_m > 30 * 0.09
+
+
+@pytest.mark.parametrize("on", [False, True], ids=["blade-off-nothing", "blade-on-floor"])
+def test_standing_the_camera_sends_the_floor_only_while_the_blade_is_on(bus, client, on):
+    pub = client.declare_publisher(Keys().blade_state)
+    stop = threading.Event()
+
+    def blade_off() -> None:
+        while not stop.wait(0.05):
+            pub.put(encode(BladeState(robot_id="mower", on=on, reason="decision" if on else "patrol", time_ns=time.time_ns())))
+
+    heartbeats = Collector(client, Keys().heartbeat("camera"), Heartbeat)
+    sender = threading.Thread(target=blade_off, daemon=True)
+    sender.start()
+    camera = ServiceThread(camera_main, _synthetic(bus, "mower", "standing")).start()
+    try:
+        first = heartbeats.wait_where(lambda h: h.counters.get("received", 0) >= 10 and h.counters.get("processed", 0) >= 1,
+                                      timeout=30)
+        later = heartbeats.wait_where(lambda h: h.counters.get("received", 0) >= first.counters["received"] + 20, timeout=30)
+    finally:
+        stop.set()
+        camera.shutdown()
+    assert later.counters["frames_by_travel"] == 1
+    if on:  # 20 blade states are 1 s: about 4 floor frames
+        assert later.counters["frames_by_floor"] >= first.counters.get("frames_by_floor", 0) + 2
+    else:
+        assert later.counters["processed"] == first.counters["processed"] == 1
+
+
+def test_without_a_pose_travel_falls_back_to_the_clock_and_says_so(router, client, tmp_path):
+    """A folder has no pose of its own: clock until poses come on localisation/pose, clock again once they stop."""
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.png"), np.full((40, 60, 3), 90, np.uint8))
+    settings = CameraSettings(bus=router.client_settings(), fps=10, pose_timeout_s=0.5, heartbeat_hz=10,
+                              source=FolderSettings(path=folder, loop=True))
+    heartbeats = Collector(client, Keys().heartbeat("camera"), Heartbeat)
+    poses = client.declare_publisher(Keys().pose)
+    with service_process("camera", write_config(tmp_path / "camera.json", settings)) as camera:
+        heartbeats.wait_where(lambda h: h.counters.get("frames_by_clock", 0) >= 5, timeout=30)
+        assert _stats(client).capture == "clock (no pose)"
+        for seq in range(60):  # a parked mower's odometry at 20 Hz for 3 s
+            poses.put(encode(Pose(robot_id="mower", seq=seq, time_ns=time.time_ns(), mono_ns=time.monotonic_ns(),
+                                  x=1.0, y=2.0, heading=0.5, source="odometry")))
+            if seq == 40:
+                during = _stats(client)
+            time.sleep(0.05)
+        wait_until(lambda: _stats(client).capture == "clock (no pose)", timeout=10, what="the clock again after the poses stop")
+        assert camera.proc.poll() is None
+        camera.signal(signal.SIGTERM)
+        assert camera.wait(timeout=5) == 0
+        log = camera.output()
+    assert during.capture == "travel" and during.frames_by_travel == 1 and during.frames_by_floor >= 2
+    assert "capture: clock (no pose)" in log and "capture: travel (pose is back)" in log

@@ -81,7 +81,7 @@ def test_video_file_written_with_opencv(tmp_path):
 
 
 def test_synthetic_lawn_is_green_varied_and_moves():
-    with make_source(SyntheticSettings(width=128, height=96, seed=3)) as source:
+    with make_source(SyntheticSettings(width=128, height=96, seed=3, drive="lock-step")) as source:
         a, b = source.read(), source.read()
     assert a.shape == (96, 128, 3) and a.dtype == np.uint8
     b_mean, g_mean, r_mean = a.reshape(-1, 3).mean(0)
@@ -145,3 +145,58 @@ def test_attach_is_a_no_op_for_a_source_that_needs_no_bus(tmp_path):
     with make_source(FolderSettings(path=tmp_path)) as source:
         source.attach(None)  # the camera service attaches every source; a folder ignores the bus
         assert int(source.read()[0, 0, 0]) == 7
+
+
+# -- the drive: lock-step, real-time, standing (issue 22) -------------------------------------------
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+@pytest.mark.parametrize("drive, travelled", [("real-time", 0.6), ("lock-step", 0.15), ("standing", 0.0)],
+                         ids=["real-time", "lock-step", "standing"])
+def test_the_drive_moves_by_wall_clock_time_one_step_a_frame_or_not_at_all(drive, travelled):
+    from services.camera.sources.sim import LawnDrive
+
+    clock = _Clock()
+    lawn = LawnDrive(_small_sim().sim.model_copy(update={"lawn": LawnSettings(width_m=4.0, height_m=3.0, resolution=20)}),
+                     0.15, drive, clock=clock)
+    lawn.advance()  # real-time: the clock starts here, not while the lawn was drawn
+    start = lawn.robot.odometer_m
+    clock.t += 2.0  # two seconds at 0.3 m/s
+    lawn.advance()
+    assert lawn.robot.odometer_m - start == pytest.approx(travelled)
+
+
+def test_a_drive_pose_costs_no_render_and_the_next_frame_is_taken_there(monkeypatch):
+    import services.camera.sources.sim as sim
+
+    renders = []
+    real = sim.render_view
+    monkeypatch.setattr(sim, "render_view", lambda *a, **k: renders.append(a[1]) or real(*a, **k))
+    with make_source(SyntheticSettings(width=64, height=36, plant_patches=0, speed_mps=2.0)) as source:
+        poses = [source.drive_pose() for _ in range(5)]
+        assert renders == []
+        source.read()
+    assert len(renders) == 1 and renders[0].x >= poses[-1][0] > poses[0][0]
+
+
+@pytest.mark.parametrize("settings, paced", [(SyntheticSettings(), False), (SyntheticSettings(drive="lock-step"), True),
+                                             (_small_sim(), True), (_small_sim(drive="real-time"), False)],
+                         ids=["synthetic", "synthetic-lock-step", "sim", "sim-real-time"])
+def test_lock_step_drives_are_paced_by_frames_and_give_no_drive_pose(settings, paced):
+    with make_source(settings) as source:
+        assert source.frame_paced is paced
+        assert (source.drive_pose() is None) is paced
+        assert source.view_depth_m() == pytest.approx(0.18, abs=1e-3)  # 455 × 256 keeps square pixels
+
+
+def test_defaults_synthetic_drives_a_real_mower_and_the_demo_source_stays_lock_step():
+    assert SyntheticSettings().drive == "real-time" and SyntheticSettings().speed_mps == 0.3
+    assert SyntheticSettings().sim().robot.speed_mps == 0.3
+    assert SimSourceSettings().drive == "lock-step"
+    with pytest.raises(ValueError, match="substep_m .* lock-step"):
+        SimSourceSettings(drive="real-time", substep_m=0.03)

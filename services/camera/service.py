@@ -1,5 +1,8 @@
 """The camera service: read a source, JPEG-encode, publish Frames on ``camera/frame``.
 
+The loop ticks at ``fps``; with ``capture = "travel"`` (the default) :class:`~services.camera.pacing.Pacer`
+lets only the ticks through at which the mower has driven a step, turned onto new ground, or the
+blade needs a fresh decision (shared/capture.py), so CPU follows metres driven, not seconds.
 A source that knows the robot's pose (the simulated lawn) has it published on
 ``localisation/pose`` with the frame's capture times, so the density service can join them.
 """
@@ -11,6 +14,7 @@ import time
 
 import cv2
 
+from services.camera.pacing import Pacer
 from services.camera.settings import CameraSettings
 from services.camera.sources import SourceError, SourceExhausted, make_source
 from shared.messages import CameraStats, Frame, Pose
@@ -52,14 +56,28 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
     stop = stop or threading.Event()
     cv2.setNumThreads(settings.threads)  # process-wide; before the source renders or decodes anything
     seq = 0
-    detail = lambda: CameraStats(seq=seq, source=settings.source.type, fps=settings.fps)  # noqa: E731
+    pacer: Pacer | None = None
+
+    def detail() -> CameraStats:
+        if pacer is None:
+            return CameraStats(seq=seq, source=settings.source.type, fps=settings.fps, capture="starting")
+        n = pacer.rule.counts
+        return CameraStats(seq=seq, source=settings.source.type, fps=settings.fps, capture=pacer.capture,
+                           travelled_m=pacer.rule.travelled_m, frames_by_travel=n["travel"], frames_by_turn=n["turn"],
+                           frames_by_floor=n["floor"], frames_by_clock=n["clock"])
+
     with Runtime("camera", settings, stop, detail=detail) as rt, make_source(settings.source) as source:
         publish = rt.publisher(rt.keys.frame)
         publish_pose = rt.publisher(rt.keys.pose)
         source.attach(rt)  # a closed-loop source (sim) subscribes to what it needs here
+        pacer = Pacer(settings, source, rt)
         clock = RateClock(settings.fps)
         while clock.wait(stop):
             rt.beat()
+            tick_s = time.monotonic()
+            reason = pacer.due(tick_s)
+            if reason is None:
+                continue
             try:
                 image = source.read()
                 t0 = time.perf_counter()
@@ -94,6 +112,7 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
                 )
             )
             rt.counters.inc("processed")
+            pacer.took(reason, tick_s)
             rt.observe_latency((time.perf_counter() - t0) * 1e3)
             seq += 1
             if settings.max_frames is not None and seq >= settings.max_frames:

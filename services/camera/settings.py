@@ -1,18 +1,53 @@
-"""Camera publisher settings."""
+"""Camera publisher settings.
+
+How frames are taken (issue 22, shared/capture.py): ``capture = "travel"`` takes one each
+``travel_step_m`` the mower drives, ``= view depth × (1 − overlap)`` unless set (0.18 m × 0.5 →
+0.09 m: every spot seen twice), with ``floor_hz`` frames at least while the blade may be on and
+``fps`` frames at most. The floor keeps the actuator's decisions fresh: one frame every
+``1 / floor_hz`` s must stay within half of its ``min(safety.deadman_s, safety.max_age_s)``
+(0.5 s shipped → ≥ 4 Hz; :func:`shared.capture.floor_problem`, checked on the shipped configs by
+tests/test_capture_by_travel.py). ``capture = "clock"`` takes ``fps`` frames a second, as does
+travel while no pose is known (the stats and heartbeat say so).
+"""
 
 from __future__ import annotations
 
-from pydantic import Field
+from typing import Literal
+
+from pydantic import Field, model_validator
 
 from services.camera.sources import SourceSettings, SyntheticSettings
+from shared.capture import travel_step_m
 from shared.keys import IDENT
 from shared.runtime import ServiceSettings
+
+#: the paper's view, 0.32 × 0.18 m of ground ahead of the blades: the depth when neither the settings nor the source give one.
+DEFAULT_VIEW_DEPTH_M = 0.18
 
 
 class CameraSettings(ServiceSettings):
     camera_id: str = Field(default="front", pattern=IDENT)
     source: SourceSettings = Field(default_factory=SyntheticSettings)
-    fps: float = Field(default=10.0, ge=0, le=240, description="publish rate; 0 = as fast as the source gives")
+    fps: float = Field(default=10.0, ge=0, le=240, description="publish rate (travel: the ceiling); 0 = as fast as the source gives")
+    capture: Literal["travel", "clock"] = Field(
+        default="travel",
+        description="travel: a frame each travel_step_m driven (pose from the source or localisation/pose), floor_hz at "
+        "least while the blade may be on, fps at most; clock: fps frames a second (travel falls back to it without a pose)",
+    )
+    overlap: float = Field(default=0.5, ge=0, lt=1, description="share of the view depth consecutive frames share (travel)")
+    view_depth_m: float | None = Field(
+        default=None, gt=0, le=10,
+        description=f"ground depth of the view along the heading, m; None: the simulated lawn's own, else {DEFAULT_VIEW_DEPTH_M}",
+    )
+    travel_step_m: float | None = Field(default=None, gt=0, le=5, description="travel between frames, m; None: view depth × (1 − overlap)")
+    turn_deg: float = Field(default=5.0, gt=0, le=180, description="a frame once the mower drives on this far off the last frame's heading")
+    floor_hz: float = Field(
+        default=4.0, gt=0, le=240,
+        description="frames at least this often while the blade may be on (on, or its state unknown): 1/floor_hz must stay "
+        "within half the actuator's min(deadman_s, max_age_s); never more than fps, the ceiling",
+    )
+    blade_timeout_s: float = Field(default=1.5, gt=0, le=30, description="a blade/state older than this is unknown: the blade may be on")
+    pose_timeout_s: float = Field(default=1.0, gt=0, le=30, description="a pose from localisation/pose older than this counts as none")
     jpeg_quality: int = Field(default=90, ge=1, le=100)
     max_frames: int | None = Field(default=None, ge=1, description="stop after this many frames (None: run on)")
     retry_s: float = Field(default=0.5, gt=0, le=60, description="pause after a source error before retrying")
@@ -21,3 +56,16 @@ class CameraSettings(ServiceSettings):
         description="OpenCV's worker threads (the sim render, resizing): at 455x256 a second thread saves nothing "
         "and wakes 6 times a frame; the frames are the same bytes either way",
     )
+
+    @model_validator(mode="after")
+    def _travel_has_a_ceiling(self) -> CameraSettings:
+        if self.capture == "travel" and self.fps == 0:
+            raise ValueError("capture = 'travel' polls the pose at fps, its ceiling, so fps = 0 (as fast as the source gives) "
+                             "would spin; set fps > 0 (e.g. 10) or capture = 'clock'")
+        return self
+
+    def step_m(self, source_depth_m: float | None = None) -> float:
+        """Travel between frames: ``travel_step_m``, else the view depth (settings, the source's, the paper's) × (1 − overlap)."""
+        if self.travel_step_m is not None:
+            return self.travel_step_m
+        return travel_step_m(self.view_depth_m or source_depth_m or DEFAULT_VIEW_DEPTH_M, self.overlap)

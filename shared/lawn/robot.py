@@ -76,6 +76,19 @@ class Robot:
     def turning(self) -> bool:
         return self._target is not None
 
+    @property
+    def speed_mps(self) -> float:
+        """Driving speed now; starts at ``settings.speed_mps``."""
+        return self._speed
+
+    @speed_mps.setter
+    def speed_mps(self, value: float) -> None:
+        """Change speed from the next step on (a drive with speed changes); 0 stands still (turns go on)."""
+        if not (math.isfinite(value) and 0 <= value <= 5):
+            msg = f"speed_mps must be in [0, 5] m/s, got {value}"
+            raise ValueError(msg)
+        self._speed = float(value)
+
     def step(self, dt: float) -> Pose:
         """Advance ``dt`` seconds; returns the new pose.
 

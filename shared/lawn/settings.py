@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 __all__ = [
     "DEFAULT_MIX",
     "DEFAULT_TRAITS",
+    "DriveMode",
     "DynamicsSettings",
     "GrassSettings",
     "KindTraits",
@@ -236,12 +237,20 @@ class OdometrySettings(_Model):
     seed: int = Field(default=0, description="seed of the noise")
 
 
+#: How a simulated robot's time passes. ``lock-step``: one ``step_m`` per frame, so a run's result
+#: does not depend on the machine (the demo, the season); ``real-time``: the wall-clock time
+#: between reads × ``robot.speed_mps``, as a real mower drives while the camera captures;
+#: ``standing``: not at all (a parked mower, for the standing benchmark).
+DriveMode = Literal["lock-step", "real-time", "standing"]
+
+
 class SimSourceSettings(_Model):
     """The camera's ``sim`` source: a robot driving this simulated lawn (the demo and the camera share it)."""
 
     type: Literal["sim"] = "sim"
     sim: SimSettings = Field(default_factory=SimSettings)
-    step_m: float = Field(default=0.15, gt=0, le=1.0, description="robot travel between frames (keep below the view depth)")
+    drive: DriveMode = Field(default="lock-step", description="lock-step (one step_m per frame: the demo), real-time or standing")
+    step_m: float = Field(default=0.15, gt=0, le=1.0, description="robot travel between frames in lock-step (keep below the view depth)")
     lockstep_timeout_s: float = Field(default=2.0, ge=0, le=30, description="longest wait for the blade's answer to a frame")
     out_dir: Path | None = Field(default=None, description="where map.png and lawn.json go at the end (None: nowhere)")
     pose: Literal["off", "truth", "odometry"] = Field(
@@ -253,6 +262,14 @@ class SimSourceSettings(_Model):
         description="cut each step in stretches this long, each with the blade the actuator answers for a pose published at "
         "its start (the spot planner lifts the blade within a step); None: one blade state per step, the frame's",
     )
+
+    @model_validator(mode="after")
+    def _substeps_are_lock_step(self) -> SimSourceSettings:
+        if self.substep_m is not None and self.drive != "lock-step":
+            msg = (f"substep_m waits for the blade's answer to each stretch, which only the lock-step drive does; "
+                   f"unset it or set drive = 'lock-step' (got {self.drive!r})")
+            raise ValueError(msg)
+        return self
 
     def spare_hold_frames(self) -> float:
         """Frames until ground seen now has passed under the blades: (look-ahead + depth/2 + radius) / step."""

@@ -67,6 +67,28 @@ class Source:
         """
         return None
 
+    @property
+    def frame_paced(self) -> bool:
+        """Whether the source's own time is its frames (a lock-step simulated drive): every frame is one step, taken by the clock."""
+        return False
+
+    def view_depth_m(self) -> float | None:
+        """Depth of the viewed ground along the heading (metres), if the source knows it (the simulated lawn)."""
+        return None
+
+    def drive_pose(self) -> tuple[float, float, float] | None:
+        """Drive the source's own robot on to now without rendering, and say where it is: (x, y, heading).
+
+        What lets the camera take frames by travel at the cost of a pose, not a render. None: the
+        source has no drive of its own (a device, files: the pose comes from the bus) or its drive
+        is lock-step (:attr:`frame_paced`).
+        """
+        self._check_open()
+        return self._drive_pose()
+
+    def _drive_pose(self) -> tuple[float, float, float] | None:
+        return None
+
     def _check_open(self) -> None:
         if self._state != "open":
             raise RuntimeError(f"{type(self).__name__} is {self._state}; use it inside `with`")

@@ -3,14 +3,16 @@
 Two sources share the drive:
 
 - ``synthetic`` (the camera's default) drives a small lawn open-loop: the blades never cut, no
-  bus is needed, so the camera runs with no files, hardware or other service.
+  bus is needed, so the camera runs with no files, hardware or other service. It drives in
+  real time at a Landroid-class mower's 0.3 m/s by default, so ``biomow up``'s CPU figures are
+  per metre of a real mower's drive (issue 22).
 Both publish the robot's pose with each frame (``localisation/pose``; the sim source its truth,
 drifting odometry, or none, as its ``pose`` setting says), as a localiser on a real robot would.
 
 - ``sim`` closes the loop for ``biomow demo``: it listens to ``blade/state`` and, before moving
   on, waits (bounded) until the actuator has answered the previous frame, so the run goes in
   lock-step at whatever speed the pipeline manages and its result does not depend on the
-  machine. While the blades are on, the ground under them is cut (grass: mown, plants: lost).
+  machine (``drive = "lock-step"``, its default). While the blades are on, the ground under them is cut (grass: mown, plants: lost).
   At the end it writes map.png and lawn.json into ``out_dir``.
 """
 
@@ -21,7 +23,7 @@ import logging
 import math
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Callable, Literal
 
 import numpy as np
 from pydantic import Field
@@ -43,6 +45,7 @@ from shared.lawn import (
     render_view,
 )
 from shared.lawn.odometry import Odometry
+from shared.lawn.settings import DriveMode
 from shared.lawn.cutting import stretches
 from shared.messages import BladeState
 from shared.messages import Pose as PoseMessage
@@ -68,6 +71,12 @@ class SyntheticSettings(SourceSettingsBase):
     height: int = Field(default=256, ge=32, le=4096, description="frame height in pixels")
     seed: int = Field(default=0, description="seed of the lawn and of the robot's drive")
     plant_patches: int = Field(default=12, ge=0, description=f"plant patches on the 4 × 3 m lawn (at most {_MAX_PATCHES} are drawn)")
+    drive: DriveMode = Field(
+        default="real-time",
+        description="real-time: the robot drives speed_mps in wall-clock time, as a real mower under a real camera; "
+        f"lock-step: {_SYNTHETIC_STEP_M} m per frame, whatever the rate (the same frames on every machine); standing: parked",
+    )
+    speed_mps: float = Field(default=0.3, gt=0, le=5, description="the robot's speed (a Landroid-class mower drives ~0.3 m/s)")
 
     def sim(self) -> SimSettings:
         """The lawn, robot and view these settings stand for.
@@ -83,23 +92,41 @@ class SyntheticSettings(SourceSettingsBase):
         view = default.model_copy(
             update={"width_m": math.sqrt(area * aspect), "depth_m": math.sqrt(area / aspect), "out_w": self.width, "out_h": self.height}
         )
-        return SimSettings(lawn=lawn, robot=RobotSettings(seed=self.seed), view=view)
+        return SimSettings(lawn=lawn, robot=RobotSettings(seed=self.seed, speed_mps=self.speed_mps), view=view)
 
 
 class LawnDrive:
-    """A lawn drawn once and a robot driving it ``step_m`` per frame: what both lawn sources share."""
+    """A lawn drawn once and a robot driving it: what both lawn sources share.
 
-    def __init__(self, sim: SimSettings, step_m: float) -> None:
+    Args:
+        step_m: the lock-step drive's travel per :meth:`advance` (one frame).
+        drive: lock-step, real-time (``clock()`` time since the last :meth:`advance` × the robot's
+            speed; the clock starts at the first call, not while the lawn is drawn) or standing.
+    """
+
+    def __init__(self, sim: SimSettings, step_m: float, drive: DriveMode = "lock-step",
+                 clock: Callable[[], float] = time.monotonic) -> None:
         t0 = time.monotonic()
         self.lawn = Lawn.generate(sim.lawn)
         self.robot = Robot(sim.robot, self.lawn.width_m, self.lawn.height_m)
         self.view = sim.view
+        self.drive = drive
         self._dt = step_m / sim.robot.speed_mps
-        log.info("simulated lawn %.1f × %.1f m drawn in %.1f s", self.lawn.width_m, self.lawn.height_m, time.monotonic() - t0)
+        self._clock = clock
+        self._t: float | None = None
+        log.info("simulated lawn %.1f × %.1f m drawn in %.1f s; %s drive", self.lawn.width_m, self.lawn.height_m,
+                 time.monotonic() - t0, drive)
 
     def advance(self) -> list[Pose]:
-        """Drive one frame's step; returns the blade centre's waypoints along it."""
-        self.robot.step(self._dt)
+        """Drive on (one step, the time since the last call, or not at all); the blade centre's waypoints along it."""
+        if self.drive == "lock-step":
+            self.robot.step(self._dt)
+        elif self.drive == "real-time":
+            now = self._clock()
+            self.robot.step(0.0 if self._t is None else max(0.0, now - self._t))
+            self._t = now
+        else:
+            self.robot.step(0.0)
         return self.robot.last_waypoints
 
     def look(self) -> np.ndarray:
@@ -119,11 +146,24 @@ class SyntheticSource(Source):
         p = self._drive.robot.pose
         return p.x, p.y, p.heading, "truth"
 
+    @property
+    def frame_paced(self) -> bool:
+        return self.settings.drive == "lock-step"
+
+    def view_depth_m(self) -> float | None:
+        return self.settings.sim().view.depth_m
+
     def _open(self) -> None:
-        self._drive = LawnDrive(self.settings.sim(), _SYNTHETIC_STEP_M)
+        self._drive = LawnDrive(self.settings.sim(), _SYNTHETIC_STEP_M, self.settings.drive)
+
+    def _drive_pose(self) -> tuple[float, float, float] | None:
+        if self.frame_paced:
+            return None
+        p = self._drive.advance()[-1]
+        return p.x, p.y, p.heading
 
     def _read(self) -> np.ndarray:
-        if self._frames:
+        if self._frames or not self.frame_paced:
             self._drive.advance()
         self._frames += 1
         return self._drive.look()
@@ -146,8 +186,31 @@ class SimSource(Source):
         self._pose_seq = 0
 
     def _open(self) -> None:
-        self._drive = LawnDrive(self.settings.sim, self.settings.step_m)
+        self._drive = LawnDrive(self.settings.sim, self.settings.step_m, self.settings.drive)
         self._odometry = Odometry(self._drive.robot.pose, self.settings.odometry)
+
+    @property
+    def frame_paced(self) -> bool:
+        return self.settings.drive == "lock-step"
+
+    def view_depth_m(self) -> float | None:
+        return self.settings.sim.view.depth_m
+
+    def _drive_pose(self) -> tuple[float, float, float] | None:
+        if self.frame_paced:
+            return None
+        self._drive_on()
+        if self.settings.pose == "off":  # a robot that does not localise: the camera captures by clock
+            return None
+        p = self._drive.robot.pose if self.settings.pose == "truth" else self._odometry.pose
+        return p.x, p.y, p.heading
+
+    def _drive_on(self) -> None:
+        """Real-time and standing: drive to now, cutting the way with the blade as the actuator last said (no waiting)."""
+        self._drain(wait_for_seq=-1)
+        waypoints = self._drive.advance()
+        self._odometry.step(self._drive.robot.pose)
+        cut_along(self._drive.lawn, waypoints, self.settings.sim.robot.blade_width_m, self._blade_on)
 
     def pose(self) -> tuple[float, float, float, str] | None:
         """The pose the settings publish: the truth, the drifting odometry's estimate, or none.
@@ -189,7 +252,9 @@ class SimSource(Source):
                 self._answered_pose = max(self._answered_pose, state.pose_seq)
 
     def _read(self) -> np.ndarray:
-        if self._frames:
+        if not self.frame_paced:
+            self._drive_on()
+        elif self._frames:
             self._drain(wait_for_seq=self._frames - 1)
             waypoints = self._drive.advance()
             self._odometry.step(self._drive.robot.pose)

@@ -1,0 +1,103 @@
+"""Which ticks of the camera's clock take a frame: the travel rule (shared/capture.py) fed from the bus.
+
+The camera's loop ticks at ``fps`` (the ceiling) and asks :class:`Pacer` at every tick. The pose
+comes from the source's own drive where it has one (the simulated lawn: a pose costs no render),
+else from ``localisation/pose`` (a mower's odometry or localiser, the OpenMower bridge); one
+older than ``pose_timeout_s`` counts as none, and without a pose every tick is a frame, as a
+clock camera's ("clock (no pose)" in the stats, ``frames_by_clock`` in the heartbeat). The floor
+applies while the blade may be on: its last ``blade/state`` said on, or is older than
+``blade_timeout_s`` (no actuator heard: unknown, so assume on).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from shared.capture import CaptureReason, TravelRule
+from shared.codec import DecodeError, decode
+from shared.messages import BladeState, Pose
+
+if TYPE_CHECKING:
+    from services.camera.settings import CameraSettings
+    from services.camera.sources import Source
+    from shared.runtime import Runtime
+
+_NS = 1e-9
+
+
+class Pacer:
+    """Decides tick by tick whether the camera takes a frame; ``capture`` says how it decides now."""
+
+    def __init__(self, settings: CameraSettings, source: Source, rt: Runtime) -> None:
+        self.settings, self.source, self.rt = settings, source, rt
+        floor_hz = min(settings.floor_hz, settings.fps) if settings.fps > 0 else settings.floor_hz  # fps 0: clock only
+        self.rule = TravelRule(step_m=settings.step_m(source.view_depth_m()), floor_s=1.0 / floor_hz,
+                               turn_rad=math.radians(settings.turn_deg))
+        if settings.capture == "travel" and settings.floor_hz > settings.fps:
+            rt.log.warning("floor_hz %g is above fps %g, the ceiling: the floor is %g Hz; check it still feeds the actuator's "
+                           "deadman (docs/robot-guide.md)", settings.floor_hz, settings.fps, settings.fps)
+        self._fixed: str | None = None
+        if settings.capture == "clock":
+            self._fixed = "clock"
+        elif source.frame_paced:
+            self._fixed = "clock (lock-step drive)"
+        self._own = not source.frame_paced and source.drive_pose() is not None
+        self._poses = None if source.frame_paced or self._own else rt.inbox(rt.keys.pose, maxsize=8, overflow="drop-oldest")
+        self._blades = None if self._fixed else rt.inbox(rt.keys.blade_state, maxsize=4, overflow="drop-oldest")
+        self._pose: tuple[float, float, float] | None = None
+        self._pose_rx_s = -math.inf
+        self._blade_on = False
+        self._blade_rx_s = -math.inf
+        self._tick_pose: tuple[float, float, float] | None = None
+        self.capture = self._fixed or ("travel" if self._own else "clock (no pose)")
+        rt.log.info("capture: %s (step %.3f m, floor %g Hz while the blade may be on, ceiling %g fps, pose from %s)",
+                    self.capture, self.rule.step_m, settings.floor_hz, settings.fps,
+                    "—" if self._fixed else "the source" if self._own else "localisation/pose")
+
+    def due(self, now_s: float) -> CaptureReason | None:
+        """Whether this tick (at monotonic ``now_s``) takes a frame, and why."""
+        if self.source.frame_paced:
+            return "clock"
+        pose = self.source.drive_pose() if self._own else self._bus_pose(now_s)
+        if self._fixed is not None:  # capture = clock: the way is still measured, for CPU per metre
+            if pose is not None:
+                self.rule.observe(pose)
+            return "clock"
+        capture = "travel" if pose is not None else "clock (no pose)"
+        if capture != self.capture:
+            log = self.rt.log.info if pose is not None else self.rt.log.warning
+            why = "pose is back" if pose is not None else (
+                f"no pose on localisation/pose for {self.settings.pose_timeout_s:g} s: a frame every tick at {self.settings.fps:g} fps")
+            log("capture: %s (%s)", capture, why)
+            self.capture = capture
+        self._tick_pose = pose
+        return self.rule.due(pose, now_s, self._blade_may_be_on(now_s))
+
+    def took(self, reason: CaptureReason, now_s: float) -> None:
+        """The frame this tick asked for was published."""
+        self.rule.took(reason, self._tick_pose, now_s)
+        self.rt.counters.inc(f"frames_by_{reason}")
+
+    def _bus_pose(self, now_s: float) -> tuple[float, float, float] | None:
+        assert self._poses is not None
+        for item in self._poses.get_batch(self._poses.maxsize, timeout=0):
+            pose = self._decoded(item, Pose)
+            if pose is not None and pose.robot_id == self.settings.robot_id:
+                self._pose, self._pose_rx_s = (pose.x, pose.y, pose.heading), item.recv_mono_ns * _NS
+        return self._pose if now_s - self._pose_rx_s <= self.settings.pose_timeout_s else None
+
+    def _blade_may_be_on(self, now_s: float) -> bool:
+        assert self._blades is not None
+        for item in self._blades.get_batch(self._blades.maxsize, timeout=0):
+            state = self._decoded(item, BladeState)
+            if state is not None:
+                self._blade_on, self._blade_rx_s = state.on, item.recv_mono_ns * _NS
+        return self._blade_on or now_s - self._blade_rx_s > self.settings.blade_timeout_s
+
+    def _decoded(self, item, model):
+        try:
+            return decode(item.payload, model)
+        except DecodeError as exc:
+            self.rt.reject(exc.reason, f"{item.key}: {exc}")
+            return None
