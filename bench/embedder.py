@@ -305,7 +305,7 @@ def patch_report(backbones: list[str], images: int, idle_s: float = 0.0) -> str:
                      f"({100 * upto / whole:.0f} %)")
     lines += ["", "| backbone | frame | route | CPU ms / image (median) | p90 | others' cores |", "|---|---|---|---|---|---|"]
     for size in ((455, 256), (1920, 1080)):
-        with SyntheticSource(SyntheticSettings(width=size[0], height=size[1], seed=3)) as source:
+        with SyntheticSource(SyntheticSettings(width=size[0], height=size[1], seed=3, drive="lock-step")) as source:
             frames = [encode_jpeg(source.read(), 90) for _ in range(8)]
         for name in backbones:
             variants = patch_variants(name, frames, size)

@@ -41,7 +41,7 @@ PAUSE_S = 0.05  # between images, as between camera frames: caches go cold as th
 
 
 def lawn_inputs(n: int, seed: int) -> list[np.ndarray]:
-    with SyntheticSource(SyntheticSettings(width=455, height=256, seed=seed)) as source:
+    with SyntheticSource(SyntheticSettings(width=455, height=256, seed=seed, drive="lock-step")) as source:
         return [preprocess_bgr(source.read(), TF_LITE) for _ in range(n)]
 
 

@@ -44,7 +44,7 @@ def _frame(photo, width: int, height: int) -> np.ndarray:
 
 def _lawn(width: int, height: int, n: int = 3) -> list[np.ndarray]:
     """RGB views of the synthetic camera's lawn, as the shipped camera sends them."""
-    with SyntheticSource(SyntheticSettings(width=width, height=height)) as source:
+    with SyntheticSource(SyntheticSettings(width=width, height=height, drive="lock-step")) as source:  # the same frames every run
         return [np.ascontiguousarray(source.read()[:, :, ::-1]) for _ in range(n)]
 
 
