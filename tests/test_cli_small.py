@@ -6,6 +6,7 @@ import os
 import pty
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -92,3 +93,11 @@ def test_the_first_hour_is_linked_and_names_only_commands_that_exist():
     assert used and used <= set(COMMANDS) | {"--version"}, used - set(COMMANDS)
     for link in re.findall(r"\]\(([\w.-]+\.md)\)", text):
         assert (docs / link).is_file(), link
+
+
+def test_the_demo_says_its_drive_is_lock_step_not_a_real_mowers():
+    from services.tools.demo.options import DemoOptions
+    from services.tools.demo.report import banner
+
+    line = banner(DemoOptions(out=Path("out/demo"), step=0.2), "tcp/127.0.0.1:7447")
+    assert "lock-step (0.2 m a frame" in line and "faster than a real mower" in line

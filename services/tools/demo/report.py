@@ -147,5 +147,6 @@ def warnings(m: DemoMetrics, options: DemoOptions) -> list[str]:
 
 def banner(options: DemoOptions, endpoint: str) -> str:
     """The line printed before the processes start."""
-    return (f"biomow demo: simulated 6 × 4 m lawn, {options.patrol} patrol + {options.mow} mowing frames at {options.fps:g} fps; "
-            f"router {endpoint}; output {options.out}")
+    return (f"biomow demo: simulated 6 × 4 m lawn, {options.patrol} patrol + {options.mow} mowing frames at {options.fps:g} fps, "
+            f"lock-step ({options.step:g} m a frame whenever the blade has answered: faster than a real mower, the same "
+            f"result on any machine); router {endpoint}; output {options.out}")
