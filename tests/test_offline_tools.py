@@ -63,9 +63,18 @@ def test_an_out_file_that_is_a_folder_is_refused_before_any_work(lawn_folders, t
     assert "embedding" not in run.stderr  # refused before the network was loaded
 
 
+#: ``biomow`` with SIGINT as a terminal gives it: a background job or a test runner may pass it on
+#: ignored or blocked, and Python then never raises KeyboardInterrupt.
+AS_AT_A_TERMINAL = (
+    "import runpy, signal, sys; signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
+    "signal.signal(signal.SIGINT, signal.default_int_handler); sys.argv = ['biomow', *sys.argv[1:]]; "
+    "runpy.run_module('services.cli', run_name='__main__')"
+)
+
+
 def test_embed_stopped_with_ctrl_c_says_so_and_the_next_run_goes_on(lawn_folders, tmp_path):
     cache = tmp_path / "cache"
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "embed", str(lawn_folders / "patrol"), str(lawn_folders / "frames"),
+    proc = subprocess.Popen([sys.executable, "-c", AS_AT_A_TERMINAL, "embed", str(lawn_folders / "patrol"), str(lawn_folders / "frames"),
                              "--out", str(tmp_path / "all.npz"), "--cache", str(cache)],
                             cwd=REPO, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
