@@ -29,13 +29,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from services.tools.demo.plan import DEMO_PLANNER, SUBSTEP_M  # noqa: E402
+from services.tools.season.spots import oracle_stretch  # noqa: E402
 from shared.codec import decode  # noqa: E402
 from shared.density import limit_threads  # noqa: E402
 from shared.density.core import DensityCore  # noqa: E402
 from shared.density.settings import DensityCoreSettings, GrassDeviationRule, PatchSettings  # noqa: E402
 from shared.density.store import BankStore  # noqa: E402
 from shared.ground import ViewModel, cell_centres, cell_radii, to_lawn  # noqa: E402
-from shared.lawn import SimSourceSettings, blade_sweep  # noqa: E402
+from shared.lawn import SimSourceSettings  # noqa: E402
 from shared.lawn.cutting import cut_along, stretches  # noqa: E402
 from shared.lawn.lawn import CellState, Lawn  # noqa: E402
 from shared.lawn.robot import Pose  # noqa: E402
@@ -72,15 +74,13 @@ def score(lawn: Lawn) -> tuple[float, float]:
     return 1.0 - float(lost[plant].mean()), float((lawn.state == CellState.MOWN)[~plant].mean())
 
 
-def oracle(lawn: Lawn, events: list[tuple], patrol_poses: int, width: float, switch_m: float = 0.03) -> tuple[float, float]:
+def oracle(lawn: Lawn, events: list[tuple], patrol_poses: int, width: float) -> tuple[float, float]:
+    """The season's oracle (every plant, the demo's lawn has no flowering season) along the recorded mowing poses."""
     plant = lawn.kind > 0
     poses = [p for kind, _, p in events if kind == "pose"]
     for a, b in zip(poses[patrol_poses:], poses[patrol_poses + 1 :]):
-        for s0, s1 in stretches([a, b], switch_m):
-            poly = blade_sweep([s0, s1], width)[0]
-            rows, cols = lawn.cells_under(poly)
-            on = not bool((plant[rows, cols] & (lawn.state[rows, cols] == CellState.INTACT)).any())
-            lawn.drive_over(poly, on)
+        for s0, s1 in stretches([a, b], SUBSTEP_M):
+            oracle_stretch(lawn, s0, s1, width, plant)
     return score(lawn)
 
 
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     lawn_settings = sim.lawn.model_copy(update={"seed": args.seed})
     v, width = sim.view, sim.robot.blade_width_m
     model = ViewModel(ahead_m=v.ahead_m, width_m=v.width_m, depth_m=v.depth_m)
-    planner = PlannerSettings(latency_s=0.0, relay_s=0.0, slack_m=0.01, step_m=0.03)  # the sim's exact pose, lock-step
+    planner = PlannerSettings(**DEMO_PLANNER)  # the demo's: the sim's exact pose, lock-step
     points = {"oracle": oracle(Lawn.generate(lawn_settings), events, patrol_poses, width)}
     print(f"oracle: plants {points['oracle'][0]:.1%}, grass {points['oracle'][1]:.1%}", flush=True)
     for z in (float(x) for x in args.z.split(",")):

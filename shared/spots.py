@@ -176,8 +176,9 @@ class SpotPlanner:
 class CutGround:
     """The ground the disc cut this session, in squares of ``cell_m`` (a square counts when wholly under the disc).
 
-    Kept by whoever knows the pose and the blade: the actuator's planner drops spots on it, the
-    density lets the patch memory learn from it (nothing on cut ground is a plant to spare).
+    Kept by whoever knows the pose and the blade: the actuator's planner drops spots on it; the
+    season's spot strategy also lets the patch memory learn from it (nothing on cut ground is a
+    plant to spare). The density service does not: it does not know where the disc cut.
     """
 
     def __init__(self, blade_radius_m: float, cell_m: float, max_step_m: float) -> None:

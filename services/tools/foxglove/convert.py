@@ -50,7 +50,7 @@ from foxglove.messages import (
 from foxglove.messages import Pose as ScenePose
 
 from shared.messages import Frame, Message, Pose, RarityMap
-from shared.palette import SPARE
+from shared.palette import SPARE, rgba
 
 #: the frames a pose joins in Foxglove's 3D panel (set "lawn" as its display frame).
 LAWN_FRAME = "lawn"
@@ -146,8 +146,8 @@ def scene_schema() -> SchemaSpec:
 
 
 def _color(hex_colour: str, alpha: float) -> Color:
-    r, g, b = (int(hex_colour[i : i + 2], 16) / 255 for i in (1, 3, 5))
-    return Color(r=r, g=g, b=b, a=alpha)
+    r, g, b, a = rgba(hex_colour, alpha)
+    return Color(r=r, g=g, b=b, a=a)
 
 
 def cell_boxes(grid: tuple[int, int], width: int, height: int) -> np.ndarray:

@@ -28,7 +28,7 @@ from shared.density.places import view_point
 from shared.density.store import BankStore
 from shared.ground import ViewModel, cell_centres, cell_radii, to_lawn
 from shared.lawn import Lawn, Pose, Robot, blade_sweep
-from shared.lawn.cutting import stretches
+from shared.lawn.cutting import cut_along, stretches
 from shared.lawn.lawn import CellState
 from shared.messages import Decision, FrameRef
 from shared.spots import SpotPlanner
@@ -40,9 +40,13 @@ from services.tools.season.strategies import CameraCounts, SessionCore
 log = logging.getLogger("biomow.season")
 
 
-def _cut(lawn: Lawn, a: Pose, b: Pose, width: float, on: bool) -> None:
-    for poly in blade_sweep([a, b], width):
-        lawn.drive_over(poly, on)
+def oracle_stretch(lawn: Lawn, a: Pose, b: Pose, width: float, plants: np.ndarray) -> bool:
+    """The oracle over one stretch: cut a → b unless the disc's sweep touches an intact cell of ``plants``; whether it ran."""
+    sweep = blade_sweep([a, b], width)[0]
+    rows, cols = lawn.cells_under(sweep)
+    on = not bool((plants[rows, cols] & (lawn.state[rows, cols] == CellState.INTACT)).any())
+    lawn.drive_over(sweep, on)
+    return on
 
 
 def drive_oracle(lawn: Lawn, robot: Robot, season: SeasonSettings, strategy: OracleStrategy,
@@ -55,9 +59,7 @@ def drive_oracle(lawn: Lawn, robot: Robot, season: SeasonSettings, strategy: Ora
     for i in range(1, season.frames):
         robot.step(season.dt_s)
         for a, b in stretches(robot.last_waypoints, strategy.switch_m):
-            rows, cols = lawn.cells_under(blade_sweep([a, b], width)[0])
-            on = not bool((flowering[rows, cols] & (lawn.state[rows, cols] == CellState.INTACT)).any())
-            _cut(lawn, a, b, width, on)
+            on = oracle_stretch(lawn, a, b, width, flowering)
             length = math.hypot(b.x - a.x, b.y - a.y)
             on_len, total = on_len + on * length, total + length
         if progress is not None and i % 100 == 0:
@@ -185,7 +187,7 @@ def drive_spots(
             parts = stretches(waypoints, switch) if waypoints else []
             for i, (a, b) in enumerate(parts):
                 on = blades.blade_on(a, seq - 1, i / len(parts))
-                _cut(lawn, a, b, width, on)
+                cut_along(lawn, [a, b], width, on)
                 if on and blades.strategy.pose:
                     blades.planner.cut((a.x, a.y), (b.x, b.y))
                 length = math.hypot(b.x - a.x, b.y - a.y)
