@@ -37,13 +37,14 @@ class Pacer:
         if settings.capture == "travel" and settings.floor_hz > settings.fps:
             rt.log.warning("floor_hz %g is above fps %g, the ceiling: the floor is %g Hz; check it still feeds the actuator's "
                            "deadman (docs/robot-guide.md)", settings.floor_hz, settings.fps, settings.fps)
+        self._paced = source.frame_paced  # a source's settings fix it: read once, not every tick
         self._fixed: str | None = None
         if settings.capture == "clock":
             self._fixed = "clock"
-        elif source.frame_paced:
+        elif self._paced:
             self._fixed = "clock (lock-step drive)"
-        self._own = not source.frame_paced and source.drive_pose() is not None
-        self._poses = None if source.frame_paced or self._own else rt.inbox(rt.keys.pose, maxsize=8, overflow="drop-oldest")
+        self._own = not self._paced and source.drive_pose() is not None
+        self._poses = None if self._paced or self._own else rt.inbox(rt.keys.pose, maxsize=8, overflow="drop-oldest")
         self._blades = None if self._fixed else rt.inbox(rt.keys.blade_state, maxsize=4, overflow="drop-oldest")
         self._pose: tuple[float, float, float] | None = None
         self._pose_rx_s = -math.inf
@@ -57,7 +58,7 @@ class Pacer:
 
     def due(self, now_s: float) -> CaptureReason | None:
         """Whether this tick (at monotonic ``now_s``) takes a frame, and why."""
-        if self.source.frame_paced:
+        if self._paced:
             return "clock"
         pose = self.source.drive_pose() if self._own else self._bus_pose(now_s)
         if self._fixed is not None:  # capture = clock: the way is still measured, for CPU per metre
