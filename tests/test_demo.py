@@ -16,6 +16,7 @@ from services.tools.demo.report import DemoMetrics, LawnReport, summary, warning
 from services.tools.demo.run import Observed, last_error
 from services.tools.demo.watch import DecisionCounts
 from shared.lawn import LawnMetrics
+from shared.details import RarityStats
 from shared.messages import DensityStats, Heartbeat
 from tests.harness import REPO
 
@@ -72,9 +73,21 @@ def test_metrics_json_keeps_lawn_json_whole_and_prints_the_summary(tmp_path):
     text = summary(metrics, tmp_path)
     assert "plants preserved 90.0 % (80.0 % of those driven over), grass mown 50.0 % (coverage 60.0 %, 12 m driven)" in text
     assert "patrol σ_D = 8.246 (bank of 20 when the patrol ended; 7.975 at the end, 30 points), τ = 0.0847" in text
-    assert "(spare-share, aiming at 20.0 %, k = 10, l2)" in text
+    assert "(spare-share, aiming at 20.0 % of the patrol's views, k = 10, l2)" in text
     assert "2 mow, 1 spare (33.3 % of the mowing frames spared)" in text
+    assert written["frame_decisions"] == {"patrol": 3, "mow": 2, "spare": 1}  # the density's own counts
     assert "latency p50 20.0 ms, p99 40.0 ms" in text
+
+
+def test_with_spots_the_spare_share_is_said_beside_the_frame_rules_in_the_unit_of_its_aim(tmp_path):
+    """50 % of the frames hold spots while τ aims at 20 % of the patrol's views: the frame rule's own share says the aim was met."""
+    rarity = RarityStats(tau=0.04, tau_rule="grass-deviation", memory=3999, judged=300, spotted=151, spared_cell_share=0.129)
+    seen = Observed(decisions=DecisionCounts(patrol=150, mow=149, spare=151), beats={},
+                    density=_density(patrol=150, mown=248, spared=52, rarity=rarity))
+    text = summary(DemoMetrics.of(LawnReport(**asdict(LAWN), frames=450), seen, wall_time_s=1.0), tmp_path)
+    assert "aiming at 20.0 % of the patrol's views" in text
+    assert "149 mow, 151 spare (50.3 % of the mowing frames hold spare spots; the frame rule alone spared 52 of 300, 17.3 %)" in text
+    assert "spots in 151 of 300 views, 12.9 % of the ground they saw spared" in text
 
 
 def test_metrics_without_a_density_answer_or_actuator_heartbeat(tmp_path):
@@ -133,15 +146,22 @@ def test_a_childs_own_error_line_is_what_the_demo_prints(tmp_path):
     assert last_error(log, "camera") == "12:00:01.000 ERROR   biomow.camera: source failed"
 
 
-@pytest.mark.process
-def test_short_demo_writes_map_metrics_and_recording(tmp_path):
-    out = tmp_path / "demo"
+@pytest.fixture(scope="module")
+def short_demo(tmp_path_factory):
+    """One short demo run (30 patrol + 60 mowing frames) that the tests below read: (its folder, its stdout)."""
+    out = tmp_path_factory.mktemp("short-demo") / "demo"
     run = subprocess.run(
         [sys.executable, "-m", "services.tools.demo", "--out", str(out), "--patrol", "30", "--mow", "60"],
         cwd=REPO, capture_output=True, text=True, timeout=300,
     )
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-3000:]
-    assert "plants preserved" in run.stdout
+    return out, run.stdout
+
+
+@pytest.mark.process
+def test_short_demo_writes_map_metrics_and_recording(short_demo):
+    out, stdout = short_demo
+    assert "plants preserved" in stdout
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["frames"] == 90
     assert metrics["decisions"]["patrol"] == 30 and metrics["decisions"]["mow"] + metrics["decisions"]["spare"] == 60
@@ -153,6 +173,20 @@ def test_short_demo_writes_map_metrics_and_recording(tmp_path):
     image = cv2.imread(str(out / "map.png"))
     assert image is not None and image.shape[0] > 300 and image.shape[1] > 300
     assert list(out.glob("*.mcap")), "the recorder wrote no MCAP file"
+
+
+@pytest.mark.process
+def test_places_png_counts_the_decisions_the_summary_counts(short_demo):
+    """One story (issue 35): places.png, ``biomow map`` of the recording and the summary count the same decisions."""
+    from services.tools.map.sources import RECORDING_COUNTS, from_recording
+
+    out, stdout = short_demo
+    d = json.loads((out / "metrics.json").read_text())["decisions"]
+    line = next(line for line in stdout.splitlines() if "places.png" in line)
+    assert f"; {d['mow']} mow / {d['spare']} spare {RECORDING_COUNTS}" in line, line
+    assert f"decisions: {d['patrol']} patrol, {d['mow']} mow, {d['spare']} spare (" in stdout
+    assert from_recording(next(out.glob("*.mcap"))).decisions() == (d["mow"], d["spare"])  # what biomow map draws
+    assert cv2.imread(str(out / "places.png")) is not None
 
 
 def test_the_map_title_gives_the_plants_preserved_of_all_and_of_those_driven_over():

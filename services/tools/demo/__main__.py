@@ -63,21 +63,24 @@ def cli(argv: list[str] | None = None) -> int:
 
 
 def place_map(out: Path, lawn_m: tuple[float, float]) -> str:
-    """places.png, the density's biodiversity map of the session (its state at the end); the line saying so."""
+    """places.png, the biodiversity map of the session; the line saying so and what it counts.
+
+    Drawn from the run's recording, so its mow and spare are the published decisions the summary
+    counts (and ``biomow map`` on the recording draws the same); without a recording, from the
+    density's state, whose place table keeps the frame decisions — the caption says which.
+    """
     from services.tools.map.plot import save_place_map
-    from services.tools.map.sources import MapSourceError, from_state_dir, poses_in
+    from services.tools.map.sources import MapSourceError, from_recording, from_state_dir
     from shared.recording import RecordingError
 
     try:
-        pm = from_state_dir(out / "state")
-        pm.lawn_m = lawn_m
         recordings = sorted(out.glob("biomow_mower_*.mcap"))
-        if recordings:
-            pm.path = poses_in(recordings[-1])
-        save_place_map(pm, out / "places.png", title="biomow demo: the density's place map at the end of the session")
+        pm = from_recording(recordings[-1]) if recordings else from_state_dir(out / "state")
+        pm.lawn_m = lawn_m
+        save_place_map(pm, out / "places.png", title="biomow demo: the place map of the session")
     except (MapSourceError, RecordingError, OSError) as exc:
         return f"  no place map: {exc}"
-    return f"  wrote {out / 'places.png'}: {len(pm.places)} places of {pm.cell_m:g} m"
+    return f"  wrote {out / 'places.png'}: {pm.caption()}"
 
 
 if __name__ == "__main__":

@@ -50,6 +50,7 @@ class DemoMetrics(BaseModel):
     metric: str | None = None
     spared_share: float | None = None  # of the mowing decisions, the share spared
     rarity: RarityStats | None = None  # --method spots: the rarity map's τ, memory and the ground it spared
+    frame_decisions: DecisionCounts | None = None  # the density's frame decisions (ρ vs τ), before the rarity map's spots
     decisions: DecisionCounts
     camera_to_blade_latency_ms: dict[str, float]  # p50/p90/p99 from the actuator's last heartbeat
     frames_dropped: dict[str, int]  # by service
@@ -89,7 +90,8 @@ def _method(density: DensityStats | None) -> dict[str, object]:
         return {}
     return {"sigma_d_patrol": density.sigma_d_patrol, "patrol_bank": density.patrol_bank, "sigma_d_end": density.sigma_d,
             "bank_end": density.n, "tau": density.tau, "tau_rule": density.tau_rule, "tau_share": density.tau_share,
-            "k": density.k, "metric": density.metric, "rarity": density.rarity}
+            "k": density.k, "metric": density.metric, "rarity": density.rarity,
+            "frame_decisions": DecisionCounts(patrol=density.patrol, mow=density.mown, spare=density.spared)}
 
 
 def _pct(x: float | None) -> str:
@@ -100,13 +102,24 @@ def _r(x: float | None, digits: int) -> str:
     return "None" if x is None else f"{round(x, digits):g}"
 
 
+def _shares(m: DemoMetrics) -> str:
+    """What the spare count is a share of; with spots, beside the frame rule's own share (the unit of τ's aim)."""
+    if m.rarity is None:
+        return f"{_pct(m.spared_share)} of the mowing frames spared"
+    said = f"{_pct(m.spared_share)} of the mowing frames hold spare spots"
+    f = m.frame_decisions
+    if f is None or not f.mow + f.spare:
+        return said
+    return f"{said}; the frame rule alone spared {f.spare} of {f.mow + f.spare}, {_pct(f.spare / (f.mow + f.spare))}"
+
+
 def summary(m: DemoMetrics, out: Path) -> str:
     """The lines printed at the end of a run."""
     lat = m.camera_to_blade_latency_ms
     d = m.decisions
     bank = f" (bank of {m.patrol_bank} when the patrol ended; {_r(m.sigma_d_end, 3)} at the end, {m.bank_end} points)" \
         if m.patrol_bank is not None else ""
-    aim = f", aiming at {_pct(m.tau_share)}" if m.tau_rule == "spare-share" and m.tau_share is not None else ""
+    aim = f", aiming at {_pct(m.tau_share)} of the patrol's views" if m.tau_rule == "spare-share" and m.tau_share is not None else ""
     r = m.rarity
     spots = (f"  rarity map: τ = {_r(r.tau, 5)} ({r.tau_rule}, {r.memory} grass patches); spots in {r.spotted} of {r.judged} "
              f"views, {_pct(r.spared_cell_share)} of the ground they saw spared (the blade lifts only over those)\n") if r else ""
@@ -116,7 +129,7 @@ def summary(m: DemoMetrics, out: Path) -> str:
         f"  patrol σ_D = {_r(m.sigma_d_patrol, 3)}{bank}, "
         f"τ = {_r(m.tau, 5)} ({m.tau_rule}{aim}, k = {m.k}, {m.metric})\n"
         f"{spots}"
-        f"  decisions: {d.patrol} patrol, {d.mow} mow, {d.spare} spare ({_pct(m.spared_share)} of the mowing frames {'with spots' if r else 'spared'}); "
+        f"  decisions: {d.patrol} patrol, {d.mow} mow, {d.spare} spare ({_shares(m)}); "
         f"camera→blade latency p50 {lat.get('p50', float('nan')):.1f} ms, p99 {lat.get('p99', float('nan')):.1f} ms\n"
         f"  frames dropped: {m.frames_dropped}; {m.wall_time_s} s wall time\n"
         f"  wrote {out / 'map.png'}, {out / 'metrics.json'}, recording and logs in {out}"

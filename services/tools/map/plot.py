@@ -112,11 +112,8 @@ def save_place_map(pm: PlaceMap, path: Path, title: str | None = None) -> Path:
     if pm.path is not None and len(pm.path) > 1:
         handles.append(Line2D([], [], color="black", linewidth=0.8, alpha=0.6, label="the robot's path"))
     fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9, frameon=False)
-    mown = sum(p.mown for p in pm.places)
-    spared = sum(p.spared for p in pm.places)
     head = title or f"biodiversity map: {Path(pm.source).name}"
-    sub = f"{len(pm.places)} places of {pm.cell_m:g} m; {mown} mow / {spared} spare decisions placed"
-    fig.suptitle("\n".join([head, sub, *pm.notes]), fontsize=10)
+    fig.suptitle("\n".join([head, pm.caption(), *pm.notes]), fontsize=10)
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     fig.savefig(path)
     return path

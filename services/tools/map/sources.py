@@ -26,7 +26,7 @@ from shared.messages import Decision, Embedding, PlaceFigure, Pose
 from shared.pose import PoseTrack, TimedPose
 from shared.recording import META_EXPORT, RecordingReader
 
-__all__ = ["MapSourceError", "PlaceMap", "from_recording", "from_state_dir", "poses_in"]
+__all__ = ["RECORDING_COUNTS", "STATE_COUNTS", "MapSourceError", "PlaceMap", "from_recording", "from_state_dir", "poses_in"]
 
 
 class MapSourceError(ValueError):
@@ -38,6 +38,8 @@ class PlaceMap:
     """What a map is drawn from.
 
     Attributes:
+        counts: which decisions the places' mow and spare counts are, in words (the map's caption
+            says it: a state directory and a recording of one run count different ones).
         path: (N, 2) robot positions in metres, in time order, where known (a recording's poses).
         lawn_m: the lawn's width and height in metres, where known (its outline is drawn).
     """
@@ -45,9 +47,25 @@ class PlaceMap:
     cell_m: float
     places: list[PlaceFigure]
     source: str
+    counts: str
     notes: list[str] = field(default_factory=list)
     path: np.ndarray | None = None
     lawn_m: tuple[float, float] | None = None
+
+    def decisions(self) -> tuple[int, int]:
+        """(mow, spare) decisions placed on the map, patrol views not counted."""
+        return sum(p.mown for p in self.places), sum(p.spared for p in self.places)
+
+    def caption(self) -> str:
+        """The line under the title: how many places, and which decisions they count."""
+        mown, spared = self.decisions()
+        return f"{len(self.places)} places of {self.cell_m:g} m; {mown} mow / {spared} spare {self.counts}"
+
+
+#: What a state directory's place table counts: the frame decision, before the rarity map's spots.
+STATE_COUNTS = "frame decisions (ρ vs τ, the density's place table: a frame spared only for its spots counts as mown)"
+#: What a recording's decisions count: each frame's published decision, the one the blade followed.
+RECORDING_COUNTS = "decisions as published (a frame with spare spots is a spare, as the demo's summary counts)"
 
 
 def poses_in(recording: Path) -> np.ndarray:
@@ -101,7 +119,7 @@ def from_state_dir(directory: Path) -> PlaceMap:
             pending = 0  # damaged or unreadable: the snapshot is still the map
         if pending:
             notes.append(f"{pending} views journalled since the snapshot are not drawn")
-    return PlaceMap(table.cell_m, place_figures_of(table, snap.bank), str(directory), notes)
+    return PlaceMap(table.cell_m, place_figures_of(table, snap.bank), str(directory), STATE_COUNTS, notes)
 
 
 def from_recording(path: Path, places: PlaceSettings | None = None) -> PlaceMap:
@@ -179,7 +197,7 @@ def from_recording(path: Path, places: PlaceSettings | None = None) -> PlaceMap:
     if bad:
         notes.append(f"{bad} messages could not be decoded and were skipped")
     figures = place_figures_of(table, bank)  # type: ignore[arg-type]
-    return PlaceMap(table.cell_m, figures, str(path), notes, path=np.asarray(path_xy, np.float64))
+    return PlaceMap(table.cell_m, figures, str(path), RECORDING_COUNTS, notes, path=np.asarray(path_xy, np.float64))
 
 
 class _Views:
