@@ -104,6 +104,10 @@ class DensityStats(Detail):
     cell_m: float = Field(default=0.5, gt=0, description="side of a place, metres")
     places: list[PlaceFigure] = Field(default_factory=list, description="the biodiversity map: every place seen")
     rarity: RarityStats | None = Field(default=None, description="the rarity map's figures; None without patches")
+    camera_model: str | None = Field(
+        default=None, max_length=600, description="which camera model places the rarity map's cells (settings, the camera's own), "
+        "or why none can (the views are then spared whole)",
+    )
 
 
 class ActuatorStats(Detail):

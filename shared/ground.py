@@ -17,13 +17,15 @@ h is (−sin h, cos h); an east-north-up frame (y up, e.g. a ROS ``map``) has it
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Annotated, Literal
 
-import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-__all__ = ["CameraModel", "HomographyModel", "LawnAxes", "ViewModel", "cell_centres", "cell_radii", "to_lawn"]
+from shared.config import load_settings
+
+__all__ = ["CameraFile", "CameraModel", "HomographyModel", "LawnAxes", "ViewModel", "cell_centres", "cell_radii", "read_camera_file", "to_lawn"]
 
 LawnAxes = Literal["y-down", "y-up"]
 
@@ -32,7 +34,30 @@ class _Frozen(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-class ViewModel(_Frozen):
+class _Camera(_Frozen):
+    """What every camera model has: the frame size it was made for."""
+
+    frame_size: tuple[int, int] | None = Field(
+        default=None, description="width x height in pixels of the frames the model was made for (None: any); a camera "
+        "publishing frames of another size is refused with it",
+    )
+
+    @field_validator("frame_size")
+    @classmethod
+    def _positive(cls, size: tuple[int, int] | None) -> tuple[int, int] | None:
+        if size is not None and not all(0 < n <= 16384 for n in size):
+            raise ValueError("frame_size is [width, height] in pixels, each 1…16384")
+        return size
+
+    def size_problem(self, width: int, height: int) -> str | None:
+        """Why this model cannot place the cells of ``width`` × ``height`` frames; None: it can."""
+        if self.frame_size is None or tuple(self.frame_size) == (width, height):
+            return None
+        w, h = self.frame_size
+        return f"the camera model is for {w}x{h} frames, the camera sends {width}x{height}"
+
+
+class ViewModel(_Camera):
     """The simulator's view: a ground rectangle ``width_m`` × ``depth_m`` centred ``ahead_m`` in front of the blade."""
 
     type: Literal["view"] = "view"
@@ -46,7 +71,7 @@ class ViewModel(_Frozen):
         return np.array([[0.0, -self.depth_m, far], [self.width_m, 0.0, -self.width_m / 2], [0.0, 0.0, 1.0]])
 
 
-class HomographyModel(_Frozen):
+class HomographyModel(_Camera):
     """A real camera: four image points (u, v in 0…1) and the ground points (forward, right metres) under them.
 
     Take them from a photo of four marks on the ground, measured from the blade centre, far pair
@@ -65,6 +90,8 @@ class HomographyModel(_Frozen):
         return points
 
     def homography(self) -> np.ndarray:
+        import cv2  # only where a homography is solved: the messages import this module
+
         src = np.asarray(self.image_points, np.float32)
         dst = np.asarray(self.ground_points, np.float32)
         if abs(cv2.contourArea(src)) < 1e-4 or abs(cv2.contourArea(dst)) < 1e-6:
@@ -104,3 +131,19 @@ def to_lawn(points: np.ndarray, pose: tuple[float, float, float], axes: LawnAxes
     fwd = np.array([math.cos(h), math.sin(h)])
     right = np.array([-fwd[1], fwd[0]]) if axes == "y-down" else np.array([fwd[1], -fwd[0]])
     return np.array([x, y]) + points[..., :1] * fwd + points[..., 1:2] * right
+
+
+class CameraFile(BaseModel):
+    """A camera model file, as ``biomow calibrate --save`` writes it: one ``[camera]`` table (a camera reads it: ``model_file``)."""
+
+    model_config = ConfigDict(extra="forbid")
+    camera: CameraModel
+
+
+def read_camera_file(path: str | Path) -> ViewModel | HomographyModel:
+    """The model in a camera model file (TOML or JSON).
+
+    Raises:
+        shared.config.ConfigError: the file is missing, unreadable, or its ``[camera]`` table is not a valid model.
+    """
+    return load_settings(CameraFile, path).camera

@@ -44,6 +44,11 @@ class Keys:
         return f"{self.root}/camera/frame"
 
     @property
+    def camera_model(self) -> str:
+        """The camera describing itself (CameraInfo: frame size, camera model), after its first frame and ~1 Hz."""
+        return f"{self.root}/camera/model"
+
+    @property
     def embedding(self) -> str:
         return f"{self.root}/embedder/embedding"
 

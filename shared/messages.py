@@ -28,6 +28,7 @@ from shared.details import (  # noqa: F401 - the stats details travel inside Sta
     RouterStats,
     ServiceStats,
 )
+from shared.ground import CameraModel
 from shared.keys import IDENT
 from shared.ndarray import NdArray
 
@@ -115,6 +116,28 @@ View = Literal["centre-crop", "whole"]
 
 #: the smallest patch grid an Embedding may carry (the backbones' 14 x 14 at 224 input).
 MIN_PATCH_GRID = 14
+
+
+class CameraInfo(Message):
+    """What a camera says about itself on ``camera/model`` (ARCHITECTURE §4c): its frames and where they lie on the ground.
+
+    ``model`` is the camera model (shared.ground: the simulator's view rectangle, or a real
+    camera's homography from ``biomow calibrate --save``), whose ground points are metres from the
+    blade centre: the camera's mounting (height, tilt, offset) is in it. None: the camera has no
+    model (a real camera not yet calibrated); a density then cannot place spots and the blade
+    stays off while mowing. Published after the first frame and about once a second after, so a
+    service that starts later hears it within a second.
+    """
+
+    SCHEMA: ClassVar[str] = "biomow.CameraInfo"
+    VERSION: ClassVar[int] = 1
+    robot_id: str = Field(pattern=IDENT)
+    camera_id: str = Field(pattern=IDENT)
+    time_ns: int = Field(ge=0)
+    width: int = Field(gt=0, le=16384, description="the frames' width in pixels, as published")
+    height: int = Field(gt=0, le=16384, description="the frames' height in pixels")
+    model: CameraModel | None = Field(default=None, description="where the image lies on the ground; None: not calibrated")
+    origin: str = Field(max_length=300, description="where the model comes from: the source's own view, a calibration file")
 
 
 class Embedding(Message):
@@ -322,7 +345,7 @@ class Stats(Message):
     """Reply of a ``<service>/stats`` queryable: the heartbeat plus service-specific detail."""
 
     SCHEMA: ClassVar[str] = "biomow.Stats"
-    VERSION: ClassVar[int] = 4  # 3: the density's place map; 4: the router's stats
+    VERSION: ClassVar[int] = 5  # 3: the density's place map; 4: the router's stats; 5: the density's camera model
     heartbeat: Heartbeat
     detail: ServiceStats | None = Field(default=None, description="None for a service without one")
 
@@ -357,12 +380,12 @@ class Reply(Message):
     """Answer to a :class:`Command`; the density's control replies carry its stats."""
 
     SCHEMA: ClassVar[str] = "biomow.Reply"
-    VERSION: ClassVar[int] = 3  # 3: DensityStats carries the place map
+    VERSION: ClassVar[int] = 4  # 3: DensityStats carries the place map; 4: its camera model
     ok: bool
     message: str = ""
     detail: DensityStats | None = None
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
-    Frame, Embedding, Decision, BladeState, RarityMap, Pose, Heartbeat, Stats, Command, Reply, MowerState,
+    Frame, CameraInfo, Embedding, Decision, BladeState, RarityMap, Pose, Heartbeat, Stats, Command, Reply, MowerState,
 )

@@ -18,10 +18,11 @@ from services.actuator.spots import SpotSettings
 from services.density.service import main as density_main
 from services.density.settings import DensityServiceSettings
 from shared.blade_rule import SafetySettings
-from shared.codec import encode
+from shared.codec import decode, encode
 from shared.density.settings import DensitySettings, PatchSettings, PatrolSettings, SpareShareRule
 from shared.keys import Keys
-from shared.messages import BladeState, Decision, Embedding, FrameRef, Heartbeat, Pose, RarityMap
+from shared.ground import ViewModel
+from shared.messages import BladeState, CameraInfo, Decision, Embedding, FrameRef, Heartbeat, Pose, RarityMap, Stats
 from shared.pose import PoseChecks
 from shared.spots import PlannerSettings
 from tests.harness import Collector, ServiceThread, Upstream, wait_matched, wait_until
@@ -41,18 +42,34 @@ def view(rng: np.random.Generator, flower: bool) -> np.ndarray:
     return p.astype(np.float16)
 
 
-def test_the_density_publishes_a_rarity_map_with_its_spots_before_each_decision(bus, client, tmp_path):
-    settings = DensityServiceSettings(
+def density_with_patches(bus, tmp_path, **settings) -> ServiceThread:
+    return ServiceThread(density_main, DensityServiceSettings(
         bus=bus, state_dir=tmp_path / "state", patrol=PatrolSettings(switch_after_n=20), recalibrate="never", heartbeat_hz=10,
         density=DensitySettings(k=5, update="none"),
-        patches=PatchSettings(memory=600, min_patrol_views=10, tau=SpareShareRule(share=0.05)),
-    )
-    service = ServiceThread(density_main, settings).start()
+        patches=PatchSettings(memory=600, min_patrol_views=10, tau=SpareShareRule(share=0.05)), **settings,
+    )).start()
+
+
+def describe_camera(client, model: ViewModel | None, size: tuple[int, int] = (455, 256)) -> None:
+    """The camera's CameraInfo on camera/model, as the camera service publishes it after a frame."""
+    pub = wait_matched(client.declare_publisher(KEYS.camera_model))
+    pub.put(encode(CameraInfo(robot_id="mower", camera_id="front", time_ns=time.time_ns(), width=size[0], height=size[1],
+                              model=model, origin="the synthetic source's own view")))
+
+
+def density_stats(client) -> Stats:
+    return decode(next(iter(client.get(KEYS.density_stats, timeout=5))).ok.payload.to_bytes(), Stats)
+
+
+def test_the_density_publishes_a_rarity_map_with_its_spots_before_each_decision(bus, client, tmp_path):
+    """No [camera] block: the camera's own model, heard on camera/model, places the spots, and the stats say so."""
+    service = density_with_patches(bus, tmp_path)
     maps, decisions = Collector(client, KEYS.rarity, RarityMap), Collector(client, KEYS.decision, Decision)
     pub, poses = client.declare_publisher(KEYS.embedding), client.declare_publisher(KEYS.pose)
     rng = np.random.default_rng(0)
     try:
         wait_matched(pub)
+        describe_camera(client, ViewModel(frame_size=(455, 256)))
         for seq in range(23):
             flower = seq == 22
             frame = ref(seq)
@@ -76,6 +93,30 @@ def test_the_density_publishes_a_rarity_map_with_its_spots_before_each_decision(
         np.testing.assert_allclose(rarity.lawn_spots[mine, 0], 2.0 + forward, atol=1e-5)  # heading 0: ahead is +x
         grass = maps.wait_where(lambda m: m.frame.seq == 21)
         assert not grass.spared[2:5, 6:9].all() and grass.action in ("mow", "spare")
+        said = density_stats(client).detail.camera_model
+        assert said.startswith("camera model view from camera 'front' on camera/model") and "455x256" in said
+    finally:
+        service.shutdown()
+
+
+def test_a_camera_model_for_another_frame_size_is_refused_and_every_view_spared_whole(bus, client, tmp_path):
+    """The density's [camera] block was measured on 1280x720 frames; the camera sends 455x256: no spots, the blade stays off."""
+    service = density_with_patches(bus, tmp_path, camera=ViewModel(frame_size=(1280, 720)))
+    decisions = Collector(client, KEYS.decision, Decision)
+    pub = wait_matched(client.declare_publisher(KEYS.embedding))
+    rng = np.random.default_rng(0)
+    try:
+        describe_camera(client, ViewModel(frame_size=(455, 256)))
+        for seq in range(23):
+            pub.put(encode(Embedding(frame=ref(seq), backbone="bb", weights_hash="h", dim=4, vector=rng.normal(5, 1, 4).astype(np.float32),
+                                     inference_ms=1.0, view="whole", patches=view(rng, seq % 2 == 0))))
+            decisions.wait_for(seq + 1, timeout=15)  # one at a time: the patrol ends between two
+        mowing = [d for d in decisions.messages if d.stage == "mow"]
+        assert mowing and all(d.action == "spare" and d.spots is None for d in mowing)  # a frame-level spare: the actuator's hold
+        assert "1280x720" in mowing[0].reason and "455x256" in mowing[0].reason
+        stats = density_stats(client)
+        assert stats.heartbeat.counters["rejected_camera_model"] == len(mowing)
+        assert stats.detail.camera_model.startswith("camera model refused: the camera model is for 1280x720 frames")
     finally:
         service.shutdown()
 

@@ -14,6 +14,7 @@ import time
 
 import cv2
 
+from services.camera.model import CameraDescription
 from services.camera.pacing import Pacer
 from services.camera.settings import CameraSettings
 from services.camera.sources import SourceError, SourceExhausted, make_source
@@ -69,6 +70,7 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
     with Runtime("camera", settings, stop, detail=detail) as rt, make_source(settings.source) as source:
         publish = rt.publisher(rt.keys.frame)
         publish_pose = rt.publisher(rt.keys.pose)
+        describe = CameraDescription(settings, source, rt.publisher(rt.keys.camera_model), rt.log)
         source.attach(rt)  # a closed-loop source (sim) subscribes to what it needs here
         pacer = Pacer(settings, source, rt)
         clock = RateClock(settings.fps)
@@ -111,6 +113,7 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
                     data=data,
                 )
             )
+            describe.frame(width, height)
             rt.counters.inc("processed")
             pacer.took(reason, tick_s)
             rt.observe_latency((time.perf_counter() - t0) * 1e3)

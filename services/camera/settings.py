@@ -12,6 +12,7 @@ travel while no pose is known (the stats and heartbeat say so).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, model_validator
@@ -54,6 +55,11 @@ class CameraSettings(ServiceSettings):
         description="what a pose from localisation/pose must be to pace the frames; a refused one counts as none "
         "(a frame every tick: no ground missed)",
     )
+    model_file: Path | None = Field(
+        default=None,
+        description="this camera's model, as `biomow calibrate --save FILE` wrote it (a [camera] table), published on "
+        "camera/model for every service; the simulated sources know their own",
+    )
     jpeg_quality: int = Field(default=90, ge=1, le=100)
     max_frames: int | None = Field(default=None, ge=1, description="stop after this many frames (None: run on)")
     retry_s: float = Field(default=0.5, gt=0, le=60, description="pause after a source error before retrying")
@@ -68,6 +74,13 @@ class CameraSettings(ServiceSettings):
         if self.capture == "travel" and self.fps == 0:
             raise ValueError("capture = 'travel' polls the pose at fps, its ceiling, so fps = 0 (as fast as the source gives) "
                              "would spin; set fps > 0 (e.g. 10) or capture = 'clock'")
+        return self
+
+    @model_validator(mode="after")
+    def _simulated_sources_know_their_model(self) -> CameraSettings:
+        if self.model_file is not None and self.source.type in ("synthetic", "sim"):
+            raise ValueError(f"model_file: the {self.source.type} source publishes its own view as its camera model; "
+                             "model_file is for a real camera (device, video, folder)")
         return self
 
     def step_m(self, source_depth_m: float | None = None) -> float:

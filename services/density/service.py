@@ -13,13 +13,14 @@ import threading
 import time
 from collections.abc import Callable
 
+from services.density.camera import CameraChoice
 from services.density.rarity import rarity_message, spots_of
 from services.density.settings import CaptureTimeSettings, DensityServiceSettings
 from shared.density import BankTooSmall, EmbeddingRejected, limit_threads
 from shared.density.core import DensityCore
 from shared.density.store import BankStore
 from shared.density.places import view_point
-from shared.messages import Command, ControlOp, Decision, Embedding, FrameRef, Pose, Reply
+from shared.messages import CameraInfo, Command, ControlOp, Decision, Embedding, FrameRef, Pose, Reply
 from shared.pose import PoseGate, PoseTrack, TimedPose
 from shared.inbox import Received
 from shared.runtime import Runtime
@@ -35,11 +36,14 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
         core = DensityCore(settings, store)
         for problem in core.restore():
             log.error("%s", problem)
-        with Runtime("density", settings, stop, detail=core.stats) as rt:
+        camera = CameraChoice(settings.camera)
+        with Runtime("density", settings, stop, detail=lambda: core.stats().model_copy(update={"camera_model": camera.describe()})) as rt:
+            rt.log.info("%s", camera.describe())
             rt.counters.inc("quarantined", core.quarantined)  # journal records set aside at start-up
             rt.serve(rt.keys.density_control, lambda cmd: control(core, cmd))
             embeddings = rt.inbox(rt.keys.embedding, maxsize=settings.queue_size, overflow="drop-oldest")
             poses = rt.inbox(rt.keys.pose, maxsize=256, overflow="drop-oldest")
+            infos = rt.inbox(rt.keys.camera_model, maxsize=4, overflow="drop-oldest")
             track = PoseTrack()
             gate = PoseGate(settings.pose)
             publish = rt.publisher(rt.keys.decision, express=True)
@@ -49,6 +53,7 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
                     rt.beat()
                     for item in embeddings.get_batch(64, timeout=rt.idle_wait_s):
                         take_poses(rt, settings, poses.get_batch(256, timeout=0), track, gate)
+                        take_camera(rt, settings, infos.get_batch(4, timeout=0), camera)
                         embedding = rt.decode(item, Embedding)
                         if embedding is None:
                             continue
@@ -72,13 +77,19 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
                             rt.reject(exc.reason, f"embedding of frame #{embedding.frame.seq}: {exc}")
                             continue
                         spots = lawn_spots = None
+                        action, reason = verdict.action, verdict.reason
                         if verdict.rarity is not None:
-                            spots, lawn_spots = spots_of(verdict.rarity, settings.camera, settings.lawn_axes, pose)
-                            publish_map(rarity_message(embedding, verdict.rarity, spots, lawn_spots))
+                            model, why = camera.current()
+                            if model is None:  # no spot can be placed: the whole view is spared, the blade stays off
+                                rt.reject("camera_model", f"embedding of frame #{embedding.frame.seq}: {why}; spared whole")
+                                action, reason = "spare", f"camera model {why}"[:200]
+                            else:
+                                spots, lawn_spots = spots_of(verdict.rarity, model, settings.lawn_axes, pose)
+                                publish_map(rarity_message(embedding, verdict.rarity, spots, lawn_spots))
                         publish(
                             Decision(
                                 frame=embedding.frame, stage=verdict.stage, density=verdict.density, tau=verdict.tau,
-                                action=verdict.action, reason=verdict.reason, spots=spots, lawn_spots=lawn_spots,
+                                action=action, reason=reason, spots=spots, lawn_spots=lawn_spots,
                             )
                         )
                         rt.observe_latency((time.perf_counter() - t0) * 1e3)
@@ -86,6 +97,7 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
                         if core.places.refused > rt.counters.get("places_full"):  # a view at a new place beyond places.max_places
                             rt.counters.inc("places_full", core.places.refused - rt.counters.get("places_full"))
                     take_poses(rt, settings, poses.get_batch(256, timeout=0), track, gate)
+                    take_camera(rt, settings, infos.get_batch(4, timeout=0), camera)
                     if core.patrol_done():
                         try:
                             tau = core.start_mowing()
@@ -139,6 +151,20 @@ def take_poses(rt: Runtime, settings: DensityServiceSettings, items: list[Receiv
             continue
         track.add(TimedPose(pose.mono_ns, pose.x, pose.y, pose.heading))
         rt.counters.inc("poses")
+
+
+def take_camera(rt: Runtime, settings: DensityServiceSettings, items: list[Received], camera: CameraChoice) -> None:
+    """Hand the camera's descriptions to ``camera``; a change of model is logged (an error when no spot can be placed)."""
+    for item in items:
+        info = rt.decode(item, CameraInfo)
+        if info is None:
+            continue
+        if info.robot_id != settings.robot_id:
+            rt.reject("identity", f"camera model of robot {info.robot_id!r}, not {settings.robot_id!r}")
+            continue
+        line = camera.hear(info)
+        if line is not None:
+            rt.log.log(logging.INFO if camera.current()[0] is not None else logging.ERROR, "%s", line)
 
 
 def pose_of(rt: Runtime, settings: DensityServiceSettings, track: PoseTrack, embedding: Embedding) -> TimedPose | None:

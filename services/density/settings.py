@@ -7,7 +7,7 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, Field
 
 from shared.density.settings import DensityCoreSettings
-from shared.ground import CameraModel, LawnAxes, ViewModel
+from shared.ground import CameraModel, LawnAxes
 from shared.pose import PoseChecks
 from shared.runtime import ServiceSettings
 
@@ -43,10 +43,11 @@ class DensityServiceSettings(ServiceSettings, DensityCoreSettings):
     queue_size: int = Field(default=64, ge=1, le=100_000)
     threads: int = Field(default=1, ge=1, le=64, description="BLAS/OpenMP threads (1 avoids oversubscribing a small board)")
     capture: CaptureTimeSettings = Field(default_factory=CaptureTimeSettings)
-    camera: CameraModel = Field(
-        default_factory=ViewModel,
-        description="where the camera's image lies on the ground (the rarity map's cells → spots): the sim's view, or a "
-        "homography from four measured points (docs/spots.md)",
+    camera: CameraModel | None = Field(
+        default=None,
+        description="where the camera's image lies on the ground (the rarity map's cells → spots); None: the camera's own, "
+        "from camera/model (the sim's view, or the calibration file the camera reads); a block here (the sim's view, or "
+        "a homography from four measured points: biomow calibrate) wins, checked against the camera's frame size (docs/spots.md)",
     )
     lawn_axes: LawnAxes = Field(default="y-down", description="the pose's lawn frame: y down (the sim's) or y up (east-north-up)")
     pose: PoseChecks = Field(

@@ -8,16 +8,16 @@ what this module leaves out is refused. Per robot ``R`` (keys ``biomow/R/...``):
 ========== ===================================================================================
 role       may
 ========== ===================================================================================
-camera     put ``camera/frame`` and ``localisation/pose`` (the sim source's pose); subscribe ``blade/state``
+camera     put ``camera/frame``, ``camera/model`` and ``localisation/pose`` (the sim source's pose); subscribe ``blade/state``
 embedder   subscribe ``camera/frame``; put ``embedder/embedding``
 localiser  put ``localisation/pose`` (a robot's own localisation, e.g. RTK or odometry)
-density    subscribe ``embedder/embedding`` and ``localisation/pose``; put ``density/decision`` and ``density/rarity``; serve ``density/control``
+density    subscribe ``embedder/embedding``, ``camera/model`` and ``localisation/pose``; put ``density/decision`` and ``density/rarity``; serve ``density/control``
 actuator   subscribe ``density/decision``, ``density/rarity``, ``localisation/pose``, ``mower/state`` and every heartbeat;
            watch liveliness; put ``blade/state``
 recorder   subscribe ``biomow/R/**``
 operator   subscribe, watch liveliness and query everything under ``biomow/R/`` (control included)
 observer   subscribe and watch everything under ``biomow/R/``; query ``*/stats`` only
-replay     put and subscribe ``camera/frame`` and ``localisation/pose`` (a recorded drive in
+replay     put and subscribe ``camera/frame``, ``camera/model`` and ``localisation/pose`` (a recorded drive in
            place of the camera, and a check that it passed); watch liveliness; declare
            ``replay/alive``. Never a decision, embedding, blade state, heartbeat or service token
 bridge     ``biomow bridge`` (a mower stack over MQTT): put ``localisation/pose`` and ``mower/state``;
@@ -86,13 +86,13 @@ def _own(service: str) -> list[Grant]:
 
 ROLE_GRANTS: dict[str, list[Grant]] = {
     "camera": [
-        *_own("camera"), Grant("publish", ("camera/frame", "localisation/pose")), Grant("subscribe", ("blade/state",)),
+        *_own("camera"), Grant("publish", ("camera/frame", "camera/model", "localisation/pose")), Grant("subscribe", ("blade/state",)),
     ],
     "localiser": [Grant("publish", ("localisation/pose",))],
     "embedder": [*_own("embedder"), Grant("subscribe", ("camera/frame",)), Grant("publish", ("embedder/embedding",))],
     "density": [
         *_own("density"),
-        Grant("subscribe", ("embedder/embedding", "localisation/pose")),
+        Grant("subscribe", ("embedder/embedding", "camera/model", "localisation/pose")),
         Grant("publish", ("density/decision", "density/rarity")),
         Grant("serve", ("density/control",)),
     ],
@@ -109,8 +109,8 @@ ROLE_GRANTS: dict[str, list[Grant]] = {
     # frames and poses it may also read, so a second session can confirm they passed; its own
     # token and liveliness let it prove that no actuator is alive before replaying decisions.
     "replay": [
-        Grant("publish", ("camera/frame", "localisation/pose")),
-        Grant("subscribe", ("camera/frame", "localisation/pose")),
+        Grant("publish", ("camera/frame", "camera/model", "localisation/pose")),
+        Grant("subscribe", ("camera/frame", "camera/model", "localisation/pose")),
         Grant("watch", ("*/alive",)),
         Grant("token", ("replay/alive",)),
     ],

@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 if TYPE_CHECKING:
+    from shared.ground import HomographyModel, ViewModel
     from shared.runtime import Runtime
 
 
@@ -74,6 +75,10 @@ class Source:
 
     def view_depth_m(self) -> float | None:
         """Depth of the viewed ground along the heading (metres), if the source knows it (the simulated lawn)."""
+        return None
+
+    def camera_model(self) -> ViewModel | HomographyModel | None:
+        """Where the source's image lies on the ground, if it knows (the simulated lawn's view); a real camera's is calibrated."""
         return None
 
     def drive_pose(self) -> tuple[float, float, float] | None:

@@ -30,6 +30,7 @@ from pydantic import Field
 
 from services.camera.sources.base import Source, SourceSettingsBase
 from shared.codec import DecodeError, decode
+from shared.ground import ViewModel
 from shared.lawn import (
     Lawn,
     LawnSettings,
@@ -133,8 +134,38 @@ class LawnDrive:
         """The camera's view at the robot's pose: ``out_h × out_w × 3`` uint8 BGR."""
         return render_view(self.lawn, self.robot.pose, self.view)
 
+    @property
+    def frame_paced(self) -> bool:
+        """Whether the drive's time is its frames (lock-step): every frame one step, taken by the clock."""
+        return self.drive == "lock-step"
 
-class SyntheticSource(Source):
+    @property
+    def view_depth_m(self) -> float:
+        return self.view.depth_m
+
+    def camera_model(self) -> ViewModel:
+        """The rectangle the view renders, exactly, for its frame size (ARCHITECTURE §4c: the camera describes itself)."""
+        v = self.view
+        return ViewModel(ahead_m=v.ahead_m, width_m=v.width_m, depth_m=v.depth_m, frame_size=(v.out_w, v.out_h))
+
+
+class _LawnSource(Source):
+    """A source over a :class:`LawnDrive` (``self._drive``, made on open): its pacing, depth and model are the drive's."""
+
+    _drive: LawnDrive
+
+    @property
+    def frame_paced(self) -> bool:
+        return self._drive.frame_paced
+
+    def view_depth_m(self) -> float | None:
+        return self._drive.view_depth_m
+
+    def camera_model(self) -> ViewModel:
+        return self._drive.camera_model()
+
+
+class SyntheticSource(_LawnSource):
     """Views of a simulated lawn along an open-loop drive; the lawn never changes. Publishes the true pose."""
 
     def __init__(self, settings: SyntheticSettings) -> None:
@@ -145,13 +176,6 @@ class SyntheticSource(Source):
     def pose(self) -> tuple[float, float, float, str] | None:
         p = self._drive.robot.pose
         return p.x, p.y, p.heading, "truth"
-
-    @property
-    def frame_paced(self) -> bool:
-        return self.settings.drive == "lock-step"
-
-    def view_depth_m(self) -> float | None:
-        return self.settings.sim().view.depth_m
 
     def _open(self) -> None:
         self._drive = LawnDrive(self.settings.sim(), _SYNTHETIC_STEP_M, self.settings.drive)
@@ -169,7 +193,7 @@ class SyntheticSource(Source):
         return self._drive.look()
 
 
-class SimSource(Source):
+class SimSource(_LawnSource):
     """A simulated lawn in closed loop with the actuator; cut where the blades were on."""
 
     def __init__(self, settings: SimSourceSettings) -> None:
@@ -188,13 +212,6 @@ class SimSource(Source):
     def _open(self) -> None:
         self._drive = LawnDrive(self.settings.sim, self.settings.step_m, self.settings.drive)
         self._odometry = Odometry(self._drive.robot.pose, self.settings.odometry)
-
-    @property
-    def frame_paced(self) -> bool:
-        return self.settings.drive == "lock-step"
-
-    def view_depth_m(self) -> float | None:
-        return self.settings.sim.view.depth_m
 
     def _drive_pose(self) -> tuple[float, float, float] | None:
         if self.frame_paced:

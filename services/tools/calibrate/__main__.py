@@ -23,8 +23,10 @@ map's 14 x 14 cells on the ground (the spots it spares).
 Writes a picture (--out) of the photo with a ground grid every --grid-cm (lines of constant
 forward and right distance, in metres from the blade centre), the rarity cells and the four
 points drawn over it, beside the photo laid on the ground seen from above: check that the grid
-lies on the ground. Prints the [camera] block for the density settings (configs/density.toml),
-the view's footprint and the cells' sizes (as TOML comments, so the output can be appended).
+lies on the ground. Prints the [camera] block (with the photo's frame size), the view's footprint
+and the cells' sizes (as TOML comments); --save FILE writes the block as the camera's model file:
+set model_file = FILE in the camera's settings and the camera publishes it on camera/model, where
+the density service takes it.
 
 Points: u,v in 0..1 across and down the photo (or pixels with --pixels); forward,right in metres
 (forward > 0 ahead of the blade centre, right > 0 to its right), in the same order, round the
@@ -36,7 +38,7 @@ EXAMPLE = """\
 example:
   biomow calibrate --photo frame.jpg --out calib.png \\
       --image-points 0.18,0.22 0.83,0.21 0.95,0.88 0.06,0.9 \\
-      --ground-points 0.60,-0.20 0.60,0.20 0.25,0.15 0.25,-0.15
+      --ground-points 0.60,-0.20 0.60,0.20 0.25,0.15 0.25,-0.15 --save /etc/biomow/camera-model.toml
   biomow calibrate --demo --out calib.png"""
 
 
@@ -50,6 +52,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--pixels", action="store_true", help="--image-points are pixel x,y in the photo, not 0..1")
     p.add_argument("--config", type=Path, help="a density settings file (.toml/.json) whose [camera] block gives the points")
     p.add_argument("--grid-cm", type=float, default=10.0, help="spacing of the ground grid drawn, cm (default 10)")
+    p.add_argument("--save", type=Path, help="also write the [camera] block as the camera's model file (TOML; the camera "
+                   "service's model_file); its folder is created")
     p.add_argument("--out", type=Path, default=Path("calib.png"), help="picture to write (default calib.png; .png or .jpg; "
                    ".png is added to a name without a suffix; its folder is created)")
     return p.parse_args(argv)
@@ -106,7 +110,8 @@ def plan(args: argparse.Namespace) -> Job:
 
         camera, named = load_camera(args.config)
         if not named:
-            notes.append(f"{args.config} has no [camera] block: the density service uses the sim's view rectangle, shown here")
+            notes.append(f"{args.config} has no [camera] block: the density service takes the camera's own model "
+                         "(the sim's: its view rectangle, shown here)")
     demo = args.photo is None
     if demo:
         from services.tools.calibrate.demo import demo_view
@@ -141,8 +146,8 @@ def _fail(message: str) -> int:
     return 2
 
 
-def main(job: Job, out: Path, grid_m: float) -> str:
-    """Check ``job``'s points, write the picture to ``out``; returns what to print (the TOML block and the footprint).
+def main(job: Job, out: Path, grid_m: float, save: Path | None = None) -> str:
+    """Check ``job``'s points, write the picture to ``out`` (and the model file to ``save``); returns what to print.
 
     Raises:
         PointsError: the points are not a camera looking at the ground ahead of the blade.
@@ -153,11 +158,11 @@ def main(job: Job, out: Path, grid_m: float) -> str:
     from services.tools.calibrate.geometry import GRID, calibration
     from services.tools.calibrate.picture import draw_calibration
     from services.tools.calibrate.points import check_points
-    from services.tools.calibrate.report import report
+    from services.tools.calibrate.report import model_file, report
 
     image, ground = np.round(job.image, 6), np.round(job.ground, 4)  # what the block prints, checked as such
     check_points(image, ground)
-    cal = calibration(image, ground, GRID)
+    cal = calibration(image, ground, GRID, frame_size=(job.photo.shape[1], job.photo.shape[0]))
     notes = list(job.notes)
     share = abs(cv2.contourArea(image.astype(np.float32)))
     if share < 0.1:
@@ -172,6 +177,9 @@ def main(job: Job, out: Path, grid_m: float) -> str:
     picture = draw_calibration(job.photo, cal, grid_m, caption)
     if not cv2.imwrite(str(out), picture):
         raise OSError(f"OpenCV could not write {out}")
+    if save is not None:
+        save.write_text(model_file(cal, job.source))
+        notes.append(f"wrote the camera model to {save}: set model_file = \"{save}\" in the camera's settings")
     return report(cal, job.source, str(out), notes)
 
 
@@ -179,7 +187,8 @@ def cli(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:
         out = output_file(args.out, (".png", ".jpg", ".jpeg"))
-        text = main(plan(args), out, args.grid_cm / 100)
+        save = None if args.save is None else output_file(args.save, (".toml",), "--save")
+        text = main(plan(args), out, args.grid_cm / 100, save)
     except ValueError as exc:  # UsageError, PointsError, ConfigError
         return _fail(str(exc))
     except OSError as exc:

@@ -74,12 +74,13 @@ def camera_points(camera: ViewModel | HomographyModel) -> tuple[np.ndarray, np.n
     return CORNERS.copy(), ground
 
 
-def calibration(image: np.ndarray, ground: np.ndarray, grid: tuple[int, int] = GRID) -> Calibration:
-    """The model through four checked pairs ((4, 2) u, v and (4, 2) forward, right), rounded as printed."""
+def calibration(image: np.ndarray, ground: np.ndarray, grid: tuple[int, int] = GRID,
+                frame_size: tuple[int, int] | None = None) -> Calibration:
+    """The model through four checked pairs ((4, 2) u, v and (4, 2) forward, right), rounded as printed, for ``frame_size`` frames."""
     from shared.ground import cell_centres
 
     model = HomographyModel(image_points=[(round(float(u), 6), round(float(v), 6)) for u, v in image],
-                            ground_points=[(round(float(f), 4), round(float(r), 4)) for f, r in ground])
+                            ground_points=[(round(float(f), 4), round(float(r), 4)) for f, r in ground], frame_size=frame_size)
     h = model.homography()
     corners, _ = project(h, CORNERS)
     (fl, fr, nr, nl) = corners

@@ -1,7 +1,7 @@
-"""What ``biomow calibrate`` prints: a ``[camera]`` block to paste into the density settings, and what it means.
+"""What ``biomow calibrate`` prints: the ``[camera]`` block (a camera model file with ``--save``), and what it means.
 
-Every line that is not the block is a TOML comment, so the whole output can be appended to
-``density.toml`` as it is (``biomow calibrate ... >> /etc/biomow/density.toml``) and still loads.
+Every line that is not the block is a TOML comment, so the whole output is itself a camera model
+file, and can be appended to ``density.toml`` as it is and still loads.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import numpy as np
 
 from services.tools.calibrate.geometry import Calibration
 
-__all__ = ["camera_block", "report"]
+__all__ = ["camera_block", "model_file", "report"]
 
 
 def _num(x: float) -> str:
@@ -24,14 +24,27 @@ def _pairs(points) -> str:
 
 
 def camera_block(cal: Calibration) -> list[str]:
-    """The ``[camera]`` table of the density service's settings for this calibration."""
+    """The ``[camera]`` table of this calibration: a camera model file's, or the density service's settings'."""
     m = cal.model
+    size = [] if m.frame_size is None else [f"frame_size = [{m.frame_size[0]}, {m.frame_size[1]}]   # the photo's width, height: "
+                                            "frames of another size are refused"]
     return [
         "[camera]",
         'type = "homography"',
         f"image_points = {_pairs(m.image_points)}   # u, v: 0…1 across and down the image",
         f"ground_points = {_pairs(m.ground_points)}   # forward, right: metres from the blade centre",
+        *size,
     ]
+
+
+def model_file(cal: Calibration, source: str) -> str:
+    """The camera model file ``--save`` writes: the block under a comment saying what reads it."""
+    return "\n".join([
+        f"# biomow calibrate: {source}",
+        "# The camera's model: the camera service reads it (model_file in its settings) and publishes it on",
+        "# camera/model, where the density service takes it (docs/robot-guide.md, \"Calibrate the camera\").",
+        *camera_block(cal),
+    ]) + "\n"
 
 
 def _cm(x: float) -> str:
@@ -51,8 +64,8 @@ def report(cal: Calibration, source: str, picture: str, notes: list[str]) -> str
     gh, gw = cal.cell_size.shape[:2]
     lines = [
         f"# biomow calibrate: {source}",
-        "# Paste into the density service's settings (configs/density.toml, /etc/biomow/density.toml),",
-        "# replacing any [camera] table there; then restart the density service.",
+        "# Save it with --save FILE and set model_file = FILE in the camera's settings (the camera publishes it",
+        "# to every service); or paste it into the density's settings (overrides the camera's own; restart it).",
         *camera_block(cal),
         f"# view on the ground: {fp.near_m:.3f} to {fp.far_m:.3f} m ahead of the blade centre "
         f"(image centre {fp.centre_m:.3f} m), {fp.near_width_m:.3f} m wide at the near edge, "

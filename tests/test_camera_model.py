@@ -1,0 +1,73 @@
+"""The camera describes itself (ARCHITECTURE §4c): what it publishes on camera/model, and which model the density takes."""
+
+from __future__ import annotations
+
+import logging
+
+import pytest
+
+from services.camera.model import CameraDescription
+from services.camera.settings import CameraSettings
+from services.camera.sources import make_source
+from services.density.camera import CameraChoice
+from services.tools.calibrate.__main__ import cli as calibrate
+from shared.config import ConfigError
+from shared.ground import HomographyModel, ViewModel, read_camera_file
+from shared.messages import CameraInfo
+
+LOG = logging.getLogger("test")
+CALIBRATED = HomographyModel(image_points=[(0, 0), (1, 0), (1, 1), (0, 1)], ground_points=[(0.8, -0.4), (0.8, 0.4), (0.25, 0.15), (0.25, -0.15)],
+                             frame_size=(1280, 720))
+
+
+def info(model, size=(1280, 720)) -> CameraInfo:
+    return CameraInfo(robot_id="mower", camera_id="front", time_ns=1, width=size[0], height=size[1], model=model, origin="a test")
+
+
+@pytest.mark.parametrize("configured, heard, want", [
+    (None, None, "camera model none yet"),
+    (None, info(None), "camera model none: camera 'front' is not calibrated"),
+    (None, info(CALIBRATED), "camera model homography from camera 'front' on camera/model (a test), 1280x720 frames"),
+    (None, info(CALIBRATED, (640, 480)), "camera model refused: the camera model is for 1280x720 frames, the camera sends 640x480"),
+    (ViewModel(), None, "camera model view from the density's [camera] setting, not checked"),
+    (ViewModel(), info(CALIBRATED, (640, 480)), "camera model view from the density's [camera] setting, 640x480 frames"),
+    (CALIBRATED, info(ViewModel(), (455, 256)), "camera model refused: the camera model is for 1280x720 frames, the camera sends 455x256"),
+], ids=["unheard", "uncalibrated", "the-cameras", "the-cameras-for-another-size", "settings-unchecked", "settings-win",
+        "settings-for-another-size"])
+def test_the_density_takes_the_settings_or_the_cameras_model_and_says_which(configured, heard, want):
+    choice = CameraChoice(configured)
+    if heard is not None:
+        assert choice.hear(heard) == choice.describe()  # a change is a line for the log
+        assert choice.hear(heard) is None  # the same again is not
+    assert choice.describe().startswith(want)
+    assert (choice.current()[0] is None) == ("none" in want or "refused" in want)
+
+
+def test_the_synthetic_camera_publishes_its_view_after_the_first_frame_and_once_a_second():
+    sent: list[CameraInfo] = []
+    settings = CameraSettings(source={"type": "synthetic", "width": 64, "height": 36, "plant_patches": 0})
+    with make_source(settings.source) as source:
+        describe = CameraDescription(settings, source, sent.append, LOG)
+        for t in (0.0, 0.5, 0.99, 1.0, 1.5):
+            describe.frame(64, 36, now_s=t)
+    assert len(sent) == 2
+    model = sent[0].model
+    assert isinstance(model, ViewModel) and model.frame_size == (64, 36) and model == source.camera_model()
+    assert (sent[0].width, sent[0].height) == (64, 36) and "synthetic source's own view" in sent[0].origin
+
+
+def test_a_real_cameras_model_comes_from_the_file_biomow_calibrate_saves(tmp_path, capsys):
+    saved = tmp_path / "camera-model.toml"
+    assert calibrate(["--demo", "--out", str(tmp_path / "calib.png"), "--save", str(saved)]) == 0
+    assert f'model_file = "{saved}"' in capsys.readouterr().out
+    settings = CameraSettings(source={"type": "folder", "path": tmp_path}, model_file=saved)
+    sent: list[CameraInfo] = []
+    describe = CameraDescription(settings, make_source(settings.source), sent.append, LOG)
+    describe.frame(455, 256, now_s=0.0)
+    assert sent[0].model == read_camera_file(saved) and sent[0].model.frame_size == (455, 256)
+    assert f"calibration file {saved}" == sent[0].origin
+    with pytest.raises(ValueError, match="model_file is for a real camera"):
+        CameraSettings(model_file=saved)  # the synthetic source knows its own
+    (tmp_path / "bad.toml").write_text('[camera]\ntype = "homography"\n')
+    with pytest.raises(ConfigError, match="image_points"):
+        read_camera_file(tmp_path / "bad.toml")
