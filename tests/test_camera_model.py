@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import logging
 
+import cv2
+import numpy as np
 import pytest
 
 from services.camera.model import CameraDescription
@@ -57,8 +59,11 @@ def test_the_synthetic_camera_publishes_its_view_after_the_first_frame_and_once_
 
 
 def test_a_real_cameras_model_comes_from_the_file_biomow_calibrate_saves(tmp_path, capsys):
-    saved = tmp_path / "camera-model.toml"
-    assert calibrate(["--demo", "--out", str(tmp_path / "calib.png"), "--save", str(saved)]) == 0
+    saved, photo = tmp_path / "camera-model.toml", tmp_path / "frame.png"
+    cv2.imwrite(str(photo), np.full((256, 455, 3), 90, np.uint8))  # the pixels do not matter here, the frame size does
+    assert calibrate(["--photo", str(photo), "--pixels", "--out", str(tmp_path / "calib.png"), "--save", str(saved),
+                      "--image-points", "57,43", "398,43", "398,213", "57,213",
+                      "--ground-points", "0.36,-0.12", "0.36,0.12", "0.24,0.12", "0.24,-0.12"]) == 0
     assert f'model_file = "{saved}"' in capsys.readouterr().out
     settings = CameraSettings(source={"type": "folder", "path": tmp_path}, model_file=saved)
     sent: list[CameraInfo] = []

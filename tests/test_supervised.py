@@ -1,6 +1,8 @@
-"""The robot's process set under supervisord (`biomow up`, secure by default): SIGKILL one service at a time.
+"""The robot's process set under supervisord (`biomow up`, secure by default, the shipped configs): spots, then SIGKILL one service at a time.
 
-Density killed mid-mowing → blades off at once, supervisord restarts it, it reloads its bank and
+With the shipped configs the density spares spots: a mow-stage decision carries the rarity map's
+spots, placed on the lawn through the synthetic camera's own model (camera/model), and the
+blade lifts over one (``blade/state`` reason ``spot``). Density killed mid-mowing → blades off at once, supervisord restarts it, it reloads its bank and
 decisions resume in the mow stage; the embedder likewise; a killed actuator's successor starts
 with the relay off.
 """
@@ -8,6 +10,7 @@ with the relay off.
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -29,17 +32,19 @@ LOST = {"deadman", "liveliness", "heartbeat"}
 DEADMAN_S = 0.5
 
 
-def write_configs(folder: Path, relay_log: Path) -> Path:
-    folder.mkdir()
-    (folder / "camera.toml").write_text("fps = 8\n[source]\ntype = \"synthetic\"\n")
-    (folder / "embedder.toml").write_text("[backbone]\ntype = \"efficientnet-lite0\"\nthreads = 1\n")
-    (folder / "density.toml").write_text("snapshot_every_s = 1\n[patrol]\nswitch_after_n = 20\n[density]\nk = 5\n")
-    (folder / "actuator.toml").write_text(
-        f"[relay]\ntype = \"sim\"\nlog_file = \"{relay_log}\"\n"
-        f"[safety]\ndeadman_s = {DEADMAN_S}\nmax_age_s = 1.0\nheartbeat_timeout_s = 1.0\nmin_off_s = 0.0\n"
-    )
-    (folder / "recorder.toml").write_text("flush_interval_s = 0.5\n")
-    return folder
+def shipped_configs(folder: Path, relay_log: Path) -> tuple[Path, dict[str, str]]:
+    """A copy of configs/ as shipped, and the few overrides a test run needs, as environment variables `biomow up` passes on.
+
+    A short patrol, the relay's switches logged, and room for a loaded 2-core machine running
+    eight processes (decisions up to 1 s old, heartbeats 1 s, no off→on hold).
+    """
+    shutil.copytree(REPO / "configs", folder)
+    return folder, {
+        "BIOMOW_DENSITY__PATROL__SWITCH_AFTER_N": "20", "BIOMOW_DENSITY__SNAPSHOT_EVERY_S": "1",
+        "BIOMOW_ACTUATOR__RELAY__LOG_FILE": str(relay_log), "BIOMOW_ACTUATOR__SAFETY__DEADMAN_S": str(DEADMAN_S),
+        "BIOMOW_ACTUATOR__SAFETY__MAX_AGE_S": "1.0", "BIOMOW_ACTUATOR__SAFETY__HEARTBEAT_TIMEOUT_S": "1.0",
+        "BIOMOW_ACTUATOR__SAFETY__MIN_OFF_S": "0.0", "BIOMOW_RECORDER__FLUSH_INTERVAL_S": "0.5",
+    }
 
 
 def supervisor_pid(env: dict[str, str], program: str) -> int:
@@ -54,11 +59,11 @@ def supervisor_pid(env: dict[str, str], program: str) -> int:
 def robot(tmp_path):
     endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
     relay_log = tmp_path / "relay.log"
-    configs = write_configs(tmp_path / "configs", relay_log)
+    configs, overrides = shipped_configs(tmp_path / "configs", relay_log)
     run_dir = tmp_path / "run"
     up = subprocess.Popen(
         [sys.executable, "-m", "services.tools.up", "--configs", str(configs), "--run-dir", str(run_dir), "--endpoint", endpoint],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, **overrides},
     )
     # `biomow up` creates the credentials on first run; the test watches as the robot's observer.
     observer = run_dir / "credentials" / "mower.observer.pem"
@@ -95,6 +100,10 @@ def test_sigkill_each_service_under_supervision(robot):
     decisions = Collector(session, KEYS.decision, Decision)
     states = Collector(session, KEYS.blade_state, BladeState)
     decisions.wait_where(lambda d: d.stage == "mow", timeout=120)
+    spotted = decisions.wait_where(lambda d: d.stage == "mow" and d.spots is not None and len(d.spots) > 0, timeout=180)
+    assert spotted.lawn_spots is not None and len(spotted.lawn_spots) == len(spotted.spots)  # placed by the camera's pose
+    lifted = states.wait_where(lambda s: not s.on and s.reason == "spot", timeout=180)  # the disc over a spot, the rest mown
+    assert lifted.pose_seq is not None
 
     for program in ("density", "embedder"):
         pid = supervisor_pid(env, program)

@@ -384,11 +384,16 @@ class DensityCoreSettings(BaseModel):
     patches: PatchSettings | None = Field(
         default=None,
         description="the rarity map: each view's patches against a grass-only patch memory decide where the blade may run "
-        "(the embedder must publish patches); None: a decision per frame",
+        "(the embedder must publish patches); None (false in a file): a decision per frame",
     )
     overgrowth: OvergrowthSettings = Field(
         default_factory=OvergrowthSettings, description="rules that mow rare places now and then so none becomes jungle",
     )
+
+    @field_validator("patches", mode="before")
+    @classmethod
+    def _false_is_per_frame(cls, value: Any) -> Any:
+        return None if value is False else value  # TOML has no null: `patches = false` decides per frame
 
 
 #: The density service's settings a tool's DensitySection does not check: the core's besides
