@@ -43,3 +43,19 @@ def test_bridge_config_validates_and_says_what_the_defaults_are():
     s = load_settings(BridgeSettings, CONFIGS / "bridge.toml")
     defaults = BridgeSettings()
     assert (s.openmower, s.homeassistant) == (defaults.openmower, defaults.homeassistant)
+
+
+def test_the_shipped_configs_spare_spots_and_per_frame_stays_selectable():
+    """Spots by default (issue 33): the embedder's patches, the density's map with the camera's own model, the actuator's spot guard."""
+    from services.actuator.settings import ActuatorSettings
+    from services.density.settings import DensityServiceSettings
+    from services.embedder.settings import EmbedderSettings
+
+    embedder = load_settings(EmbedderSettings, CONFIGS / "embedder.toml")
+    density = load_settings(DensityServiceSettings, CONFIGS / "density.toml")
+    assert embedder.view == "whole" and embedder.patches
+    assert density.patches is not None and density.camera is None  # the camera describes itself on camera/model
+    assert load_settings(ActuatorSettings, CONFIGS / "actuator.toml").spots is not None
+    per_frame = load_settings(DensityServiceSettings, CONFIGS / "density.toml", env_prefix="BIOMOW_DENSITY",
+                              environ={"BIOMOW_DENSITY__PATCHES": "false"})
+    assert per_frame.patches is None
