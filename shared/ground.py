@@ -25,7 +25,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from shared.config import load_settings
 
-__all__ = ["CameraFile", "CameraModel", "HomographyModel", "LawnAxes", "ViewModel", "cell_centres", "cell_radii", "read_camera_file", "to_lawn"]
+__all__ = ["CameraFile", "CameraModel", "HomographyModel", "LawnAxes", "ViewModel", "cell_centres", "cell_radii", "project", "read_camera_file",
+           "to_lawn"]
 
 LawnAxes = Literal["y-down", "y-up"]
 
@@ -102,10 +103,18 @@ class HomographyModel(_Camera):
 CameraModel = Annotated[ViewModel | HomographyModel, Field(discriminator="type")]
 
 
+def project(h: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(…, 2) points through the 3×3 homography ``h`` → ((…, 2) mapped points, (…,) the homogeneous w).
+
+    w's sign says which side of the horizon a point lies (``biomow calibrate``'s checks).
+    """
+    p = np.concatenate([points, np.ones((*points.shape[:-1], 1))], axis=-1) @ h.T
+    return p[..., :2] / p[..., 2:3], p[..., 2]
+
+
 def _apply(h: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """(…, 2) image points through the 3×3 homography ``h`` → (…, 2) ground points."""
-    p = np.concatenate([uv, np.ones((*uv.shape[:-1], 1))], axis=-1) @ h.T
-    return p[..., :2] / p[..., 2:3]
+    return project(h, uv)[0]
 
 
 def cell_centres(model: ViewModel | HomographyModel, grid: tuple[int, int]) -> np.ndarray:

@@ -12,8 +12,7 @@ import math
 import cv2
 import numpy as np
 
-from services.tools.calibrate.geometry import project
-from shared.ground import ViewModel, to_lawn
+from shared.ground import ViewModel, project, to_lawn
 
 __all__ = ["demo_view"]
 

@@ -10,20 +10,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.ground import HomographyModel, ViewModel
+from shared.ground import HomographyModel, ViewModel, project
 
-__all__ = ["GRID", "Calibration", "Footprint", "calibration", "camera_points", "project"]
+__all__ = ["GRID", "Calibration", "Footprint", "calibration", "camera_points"]
 
 #: The rarity map's grid: the embedder's patch grid at 224 input (``shared.backbones.Backbone.patch_grid``).
 GRID = (14, 14)
 #: The image's corners in the order the points are asked for: far-left, far-right, near-right, near-left.
 CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-
-
-def project(h: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(…, 2) points through the 3×3 homography ``h`` → ((…, 2) mapped points, (…,) the homogeneous w)."""
-    p = np.concatenate([points, np.ones((*points.shape[:-1], 1))], axis=-1) @ h.T
-    return p[..., :2] / p[..., 2:3], p[..., 2]
 
 
 @dataclass(frozen=True)

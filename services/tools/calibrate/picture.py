@@ -15,7 +15,8 @@ import math
 import cv2
 import numpy as np
 
-from services.tools.calibrate.geometry import Calibration, project
+from services.tools.calibrate.geometry import Calibration
+from shared.ground import project
 
 __all__ = ["draw_calibration"]
 

@@ -15,6 +15,8 @@ from itertools import combinations
 
 import numpy as np
 
+from shared.ground import HomographyModel, project
+
 __all__ = ["PointsError", "check_points", "parse_pairs", "to_unit"]
 
 #: A triangle of three of the points whose height is under this share of its longest side counts as a line.
@@ -112,18 +114,14 @@ def check_points(image: np.ndarray, ground: np.ndarray) -> None:
 
 def _check_horizon(image: np.ndarray, ground: np.ndarray) -> None:
     """The whole photo must lie below the horizon these points imply, or its far cells have no ground under them."""
-    import cv2
-
-    h = cv2.getPerspectiveTransform(image.astype(np.float32), ground.astype(np.float32)).astype(np.float64)
-    w_points = (np.column_stack([image, np.ones(4)]) @ h.T)[:, 2]
-    corners = np.array([[0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], np.float64)
-    w_corners = corners @ h.T
+    h = HomographyModel(image_points=image.tolist(), ground_points=ground.tolist()).homography()  # what the density will use
+    _, w_points = project(h, image)
+    ahead, w_corners = project(h, np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64))
     sign = np.sign(w_points[0])
-    if np.any(np.sign(w_points) != sign) or np.any(w_corners[:, 2] * sign <= 1e-9 * np.abs(w_points).max()):
+    if np.any(np.sign(w_points) != sign) or np.any(w_corners * sign <= 1e-9 * np.abs(w_points).max()):
         raise PointsError("these points put the horizon inside the photo: the rarity map's cells beyond it would see "
                           "no ground. Check the points (far marks higher in the image than near ones), or tilt the "
                           "camera down until it sees only the ground")
-    ahead = w_corners[:, :2] / w_corners[:, 2:3]
     if np.any(ahead[:, 0] > 50):
         raise PointsError(f"these points put the photo's far edge {ahead[:, 0].max():.0f} m ahead: the camera sees almost "
                           "to the horizon; check the points, or tilt the camera down")
