@@ -204,21 +204,24 @@ class Decision(Message):
             value = getattr(self, name)
             if value is not None and math.isnan(value):
                 raise ValueError(f"{name} is NaN")
-        _check_spots(self.spots, "spots")
-        _check_spots(self.lawn_spots, "lawn_spots")
-        if self.lawn_spots is not None and (self.spots is None or len(self.lawn_spots) != len(self.spots)):
-            raise ValueError("lawn_spots go with spots, one for one")
+        _check_spots(self.spots, self.lawn_spots)
         return self
 
 
-def _check_spots(spots: np.ndarray | None, name: str, n: int | None = None) -> None:
-    """Spots are finite float32 (n, 3): a position and a radius each."""
-    if spots is None:
-        return
-    if spots.ndim != 2 or spots.shape[1] != 3 or spots.dtype != np.float32 or not np.all(np.isfinite(spots)):
-        raise ValueError(f"{name} must be finite float32 of shape (n, 3), got {spots.dtype}{list(spots.shape)}")
-    if n is not None and len(spots) != n:
-        raise ValueError(f"{name} must hold one spot per spared cell ({n}), got {len(spots)}")
+def _check_spots(spots: np.ndarray | None, lawn_spots: np.ndarray | None, n: int | None = None) -> None:
+    """Spots are finite float32 (n, 3), a position and a radius each; lawn spots go with spots one for one.
+
+    The one check of a Decision's and a RarityMap's spots; ``n``: how many there must be (a map's spared cells).
+    """
+    for name, array in (("spots", spots), ("lawn_spots", lawn_spots)):
+        if array is None:
+            continue
+        if array.ndim != 2 or array.shape[1] != 3 or array.dtype != np.float32 or not np.all(np.isfinite(array)):
+            raise ValueError(f"{name} must be finite float32 of shape (n, 3), got {array.dtype}{list(array.shape)}")
+        if n is not None and len(array) != n:
+            raise ValueError(f"{name} must hold one spot per spared cell ({n}), got {len(array)}")
+    if lawn_spots is not None and (spots is None or len(lawn_spots) != len(spots)):
+        raise ValueError("lawn_spots go with spots, one for one")
 
 
 class BladeState(Message):
@@ -263,9 +266,7 @@ class RarityMap(Message):
             raise ValueError(f"density must be a finite 2-d float32 grid, got {self.density.dtype}{list(self.density.shape)}")
         if self.spared.shape != self.density.shape or self.spared.dtype != np.bool_:
             raise ValueError(f"spared must be a bool grid of the density's shape {list(self.density.shape)}")
-        n = int(self.spared.sum())
-        _check_spots(self.spots, "spots", n)
-        _check_spots(self.lawn_spots, "lawn_spots", n)
+        _check_spots(self.spots, self.lawn_spots, int(self.spared.sum()))
         return self
 
 
