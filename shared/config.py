@@ -17,7 +17,7 @@ from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from shared.settings_tree import TaggedUnion, merge_layer, resolve, unknown_key_hint
+from shared.settings_tree import TaggedUnion, follow, merge_layer, resolve, unknown_key_hint
 
 S = TypeVar("S", bound=BaseModel)
 
@@ -186,14 +186,26 @@ def format_validation_error(
         if err["type"] == "extra_forbidden" and model is not None:
             lines.append(f"  {loc}: {unknown_key_hint(model, err['loc'], hints)}")
             continue
+        if err["type"] == "missing" and model is not None and (what := _description(model, err["loc"])):
+            lines.append(f"  {loc}: Field required — {what}")
+            continue
         noun = next((str(p).replace("_", " ") for p in reversed(parts) if isinstance(p, str)), "settings")
         hint = _union_hint(union, loc, noun, err["type"], given) if union is not None else None
         if hint is not None:
             lines.append(f"  {loc}: {hint}")
             continue
         shown = "" if isinstance(given, dict) else f" (got {given!r})"
-        lines.append(f"  {loc}: {err['msg']}{shown}")
+        lines.append(f"  {loc}: {err['msg'].removeprefix('Value error, ')}{shown}")  # a validator's own message
     return "\n".join(lines)
+
+
+def _description(model: type[BaseModel], loc: tuple[int | str, ...]) -> str | None:
+    """The description of the field at ``loc`` (what a required setting wants), None without one."""
+    parent = follow(model, loc[:-1])
+    if parent is None or not isinstance(parent.tp, type) or not issubclass(parent.tp, BaseModel):
+        return None
+    field = parent.tp.model_fields.get(str(loc[-1]))
+    return field.description if field is not None else None
 
 
 def _either(options: list[str]) -> str:

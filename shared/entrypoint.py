@@ -143,7 +143,12 @@ def progress_bar(total: int | None, desc: str, unit: str, *, off: bool = False, 
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, disable=off or not terminal, **kwargs)
 
 
-def service_parser(name: str, description: str) -> argparse.ArgumentParser:
+#: the ``--set`` example of a service that names none of its own: a key every service has.
+GENERIC_EXAMPLE = ("log_level=DEBUG",)
+
+
+def service_parser(name: str, description: str, example: Sequence[str] = GENERIC_EXAMPLE) -> argparse.ArgumentParser:
+    """The parser of ``biomow NAME`` for a service; ``example``: ``KEY=VALUE`` pairs of its own settings for ``--set``'s help."""
     parser = tool_parser(name, description)
     parser.add_argument("--config", type=Path, help="settings file (.toml or .json); built-in defaults without it")
     parser.add_argument(
@@ -151,7 +156,7 @@ def service_parser(name: str, description: str) -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override one setting, e.g. --set fps=10 --set source.type=folder (repeatable)",
+        help=f"override one setting, e.g. {' '.join('--set ' + pair for pair in example)} (repeatable)",
     )
     parser.add_argument("--print-config", action="store_true", help="print the resolved settings as JSON and exit")
     return parser
@@ -165,14 +170,16 @@ def run_service(
     argv: Sequence[str] | None = None,
     options: Callable[[argparse.ArgumentParser], None] | None = None,
     option_overrides: Callable[[argparse.Namespace], dict] | None = None,
+    example: Sequence[str] = GENERIC_EXAMPLE,
 ) -> int:
-    """Parse, validate, run ``main`` until a signal; returns the process exit code.
+    """Parse, validate, check what the settings name (:func:`preflight`), run ``main`` until a signal; returns the exit code.
 
     Args:
         options: adds service-specific flags to the parser.
         option_overrides: turns those flags into settings overrides (applied before ``--set``).
+        example: ``KEY=VALUE`` pairs of this service's settings that ``--help`` shows for ``--set``.
     """
-    parser = service_parser(name, description)
+    parser = service_parser(name, description, example)
     if options is not None:
         options(parser)
     args = parser.parse_args(argv)
@@ -185,7 +192,35 @@ def run_service(
     if args.print_config:
         print(settings.model_dump_json(indent=2))
         return 0
+    try:
+        preflight(settings)
+    except ConfigError as exc:
+        print(f"biomow {name}: {exc}", file=sys.stderr)
+        return 2
     return run_main(name, settings, main)
+
+
+def preflight(settings: BaseModel, prefix: str = "") -> None:
+    """Check what the settings name outside the process (folders, files, devices) before anything opens.
+
+    Every model in the settings tree may define ``preflight()``, raising ValueError with a
+    message that starts with its field name (``path: ...``); this walks the tree, depth first,
+    so a service refuses a missing camera folder or weights file at once (exit code 2) instead
+    of after waiting for the router or loading a network.
+
+    Raises:
+        ConfigError: one line, the field's dotted name first (``source.path: ...``).
+    """
+    for field in type(settings).model_fields:
+        value = getattr(settings, field)
+        if isinstance(value, BaseModel):
+            preflight(value, f"{prefix}{field}.")
+    check = getattr(settings, "preflight", None)
+    if callable(check):
+        try:
+            check()
+        except ValueError as exc:
+            raise ConfigError(f"{prefix}{exc}") from None
 
 
 def run_main(name: str, settings: S, main: Callable[[S, threading.Event], object]) -> int:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from typing import TYPE_CHECKING
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,9 @@ import numpy as np
 
 from PIL import Image
 
-from shared.backbones.backbone import Backbone
+if TYPE_CHECKING:  # torch is loaded only when a network runs: a cached re-run needs none
+    from shared.backbones.backbone import Backbone
+
 from shared.backbones.preprocess import load_image, resize_short_side
 from shared.imagefiles import IMAGE_SUFFIXES
 
@@ -147,7 +150,7 @@ def count_frames(path: Path, interval_s: float) -> int:
     return (n + step - 1) // step
 
 
-def _cache_file(cache: Path, backbone: Backbone, path: Path, interval_s: float) -> Path:
+def _cache_file(cache: Path, weights_hash: str, path: Path, interval_s: float) -> Path:
     st = path.stat()
     if path.is_dir():
         newest = max((p.stat().st_mtime_ns for p in path.iterdir()), default=st.st_mtime_ns)
@@ -155,7 +158,7 @@ def _cache_file(cache: Path, backbone: Backbone, path: Path, interval_s: float) 
     else:
         fingerprint = f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}|{interval_s}"
     key = hashlib.sha256(fingerprint.encode()).hexdigest()[:24]
-    return cache / backbone.weights_hash / f"{key}.npz"
+    return cache / weights_hash / f"{key}.npz"
 
 
 def _set(block: np.ndarray, names: list[str], label: str, backbone: Backbone, bad: list[str]) -> EmbeddedSet:
@@ -174,6 +177,31 @@ def _resume(partial: Path | None, progress: Callable[[int], None] | None) -> tup
     if progress:
         progress(len(done.items))
     return list(done.items), [done.vectors], []
+
+
+def cached_inputs(inputs: list[Path], weights_hash: str, interval_s: float, cache: Path) -> EmbeddedSet | None:
+    """What :func:`embed_inputs` would give, from the cache alone; None unless every input is cached.
+
+    Needs the weights' hash only (:func:`shared.backbones.identity.weights_hash`), not the network:
+    a second run over the same lawn reads files, it does not import torch or build a backbone.
+    """
+    hits = []
+    for path in inputs:
+        if not path.exists():
+            return None
+        cached = _cache_file(cache, weights_hash, path, interval_s)
+        if not cached.exists():
+            return None
+        try:
+            hits.append((path.name or str(path), EmbeddedSet.load(cached)))
+        except DatasetError:
+            return None
+    if not hits:
+        return None
+    first = hits[0][1]
+    return EmbeddedSet(np.concatenate([h.vectors for _, h in hits]), [i for _, h in hits for i in h.items],
+                       [label for label, h in hits for _ in h.items], first.backbone, first.weights_hash, first.dim,
+                       [b for _, h in hits for b in h.skipped])
 
 
 def embed_inputs(
@@ -196,7 +224,7 @@ def embed_inputs(
         if path.is_file() and path.suffix.lower() not in VIDEO_SUFFIXES:
             raise DatasetError(f"{path} is neither an image folder nor a video ({', '.join(VIDEO_SUFFIXES)})")
         label = path.name or str(path)
-        cached = _cache_file(cache, backbone, path, interval_s) if cache is not None else None
+        cached = _cache_file(cache, backbone.weights_hash, path, interval_s) if cache is not None else None
         if cached is not None and cached.exists():
             hit = EmbeddedSet.load(cached)
             vectors.append(hit.vectors)

@@ -48,6 +48,7 @@ def cli(argv=None) -> int:
         ActuatorSettings,
         guarded_main,
         argv,
+        example=("safety.deadman_s=0.5", "relay.type=gpiod", "relay.line=17"),
     )
 
 

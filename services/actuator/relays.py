@@ -67,6 +67,13 @@ class GpiodRelaySettings(BaseModel):
         "toggles at every pulse while on and rests low while off",
     )
 
+    def preflight(self) -> None:
+        """The chip's device is there (:func:`shared.entrypoint.preflight`: before the router is awaited)."""
+        device = Path(self.chip if self.chip.startswith("/") else f"/dev/{self.chip}")
+        if not device.exists():
+            raise ValueError(f"chip: GPIO chip {device} does not exist; `gpiodetect` lists this board's chips "
+                             f"(e.g. --set relay.chip=/dev/gpiochip0), or use --set relay.type=sim")
+
 
 RelaySettings = Annotated[Union[SimRelaySettings, GpiodRelaySettings], Field(discriminator="type")]
 

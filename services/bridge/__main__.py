@@ -42,6 +42,7 @@ def cli(argv=None) -> int:
                                          help="announce biomow to Home Assistant (MQTT discovery): blade, spared share, "
                                               "σ_D, stage, health; end patrol and the spare share as controls"),
         option_overrides=lambda a: {"homeassistant": {"enabled": True}} if a.homeassistant else {},
+        example=("openmower.overlay.enabled=false", "openmower.state_timeout_s=5"),
     )
 
 

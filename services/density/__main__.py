@@ -16,6 +16,7 @@ def cli(argv=None) -> int:
         DensityServiceSettings,
         main,
         argv,
+        example=("density.k=50", "state_dir=/var/lib/biomow/density"),
     )
 
 

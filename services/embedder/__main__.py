@@ -13,6 +13,7 @@ def cli(argv=None) -> int:
         EmbedderSettings,
         main,
         argv,
+        example=("backbone.threads=2", "queue_size=4"),
     )
 
 

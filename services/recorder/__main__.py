@@ -12,6 +12,7 @@ def cli(argv=None) -> int:
         RecorderSettings,
         main,
         argv,
+        example=("directory=/data/recordings", "key=camera/frame"),
     )
 
 

@@ -153,6 +153,7 @@ def cli(argv=None) -> int:
         argv,
         options=_options,
         option_overrides=_overrides,
+        example=("log_refusals=true", "robot_id=mower2"),
     )
 
 

@@ -12,12 +12,35 @@ import os
 # imported; a value the user exported wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from .backbone import Backbone  # noqa: E402
-from .engine import PrecisionError, cpu_has_bf16  # noqa: E402
-from .preprocess import ImageDecodeError, decode_jpeg, preprocess_bgr  # noqa: E402
-from .registry import efficientnet_lite0_weights_path, load_backbone  # noqa: E402
-from .settings import BackboneSettings, EfficientNetLite0Settings, PlantNetResNet50Settings  # noqa: E402
-from .weights import WeightsError, save_plantnet_checkpoint  # noqa: E402
+#: where each public name lives: imported on first use (PEP 562), so reading the settings
+#: (``shared.backbones.settings``, a tool checking its command line) does not load torch.
+_HOMES = {
+    "Backbone": "backbone",
+    "PrecisionError": "engine",
+    "cpu_has_bf16": "engine",
+    "ImageDecodeError": "preprocess",
+    "decode_jpeg": "preprocess",
+    "preprocess_bgr": "preprocess",
+    "efficientnet_lite0_weights_path": "registry",
+    "load_backbone": "registry",
+    "BackboneSettings": "settings",
+    "EfficientNetLite0Settings": "settings",
+    "PlantNetResNet50Settings": "settings",
+    "WeightsError": "weights",
+    "save_plantnet_checkpoint": "weights",
+}
+
+
+def __getattr__(name: str):
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f".{home}", __name__), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "Backbone",

@@ -16,17 +16,11 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from .identity import HASH_CHARS, file_sha256  # noqa: F401 (file_sha256: importable from here too)
+
 PLANTNET_KEYS = ("epoch", "model", "optimizer")
-HASH_CHARS = 16
-
-
 class WeightsError(ValueError):
     """A weights file is missing, unreadable, or does not fit the architecture exactly."""
-
-
-def file_sha256(path: Path, chars: int = HASH_CHARS) -> str:
-    """First ``chars`` hex digits of the file's SHA-256: the weights id carried in embeddings."""
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:chars]
 
 
 def read_weights_file(path: Path, what: str) -> tuple[object, str]:

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from services.camera.sources.base import CaptureSource, Source, SourceError, SourceExhausted, SourceSettingsBase
-from shared.imagefiles import IMAGE_SUFFIXES
+from shared.imagefiles import IMAGE_SUFFIXES, count_images
 
 
 class FolderSettings(SourceSettingsBase):
@@ -17,11 +17,28 @@ class FolderSettings(SourceSettingsBase):
     path: Path
     loop: bool = False
 
+    def preflight(self) -> None:
+        """The folder exists and holds images (:func:`shared.entrypoint.preflight`: before the router is awaited)."""
+        folder = self.path
+        if not folder.is_dir():
+            what = "is a file, not a folder" if folder.exists() else "does not exist"
+            looked = "" if folder.is_absolute() else f" (looked at {folder.resolve()})"
+            raise ValueError(f"path: camera folder {folder} {what}{looked}; "
+                             f"give a folder of images, e.g. --set source.path=DIR")
+        if not count_images(folder):
+            raise ValueError(f"path: camera folder {folder} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+
 
 class VideoSettings(SourceSettingsBase):
     type: Literal["video"] = "video"
     path: Path
     loop: bool = False
+
+    def preflight(self) -> None:
+        """The video file exists (:func:`shared.entrypoint.preflight`)."""
+        if not self.path.is_file():
+            raise ValueError(f"path: camera video {self.path} does not exist (looked at {self.path.resolve()}); "
+                             f"give a video file, e.g. --set source.path=FILE.mp4")
 
 
 class FolderSource(Source):

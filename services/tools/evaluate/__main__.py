@@ -94,6 +94,19 @@ def load_sections(args: argparse.Namespace):
     return density, embedder, patches, core
 
 
+def check_counts(patrol_n: int, frames_n: int, k: int, args: argparse.Namespace) -> None:
+    """Refuse, before any photo is embedded, folders that cannot give a decision: τ needs k+1 patrol photos.
+
+    Raises:
+        UsageError: naming the folder, the count and the fix.
+    """
+    if patrol_n < k + 1:
+        raise UsageError(f"density.k = {k} needs at least k+1 = {k + 1} patrol images, {args.patrol} holds {patrol_n}: "
+                         f"give a longer patrol or a lower k (--set density.k={max(1, patrol_n - 1)})")
+    if frames_n == 0:
+        raise UsageError(f"{args.frames} holds no images to decide")
+
+
 def _rule_of(rule) -> str:
     """A τ rule in a few words: ``spare-share 20 %``, ``grass-deviation z=6``, ``fixed 0.3``, ``patrol-mean``."""
     extra = {"spare-share": lambda r: f" {100 * r.share:g} %", "grass-deviation": lambda r: f" z={r.z:g}",
@@ -126,8 +139,38 @@ def map_line(verdicts: list, actions: list[str], memory, mode: str, rule: str, s
     )
 
 
+def check(args: argparse.Namespace):
+    """Everything the command line names, before torch is imported or a photo embedded (exit code 2 on a problem).
+
+    Returns:
+        The CSV's path, the settings (:func:`load_sections`) and the patrol's and frames' image counts.
+
+    Raises:
+        ConfigError, UsageError: one line naming the key, folder or file and the fix.
+    """
+    from shared.entrypoint import preflight
+    from shared.imagefiles import count_images
+
+    out = output_file(args.out, (".csv",))
+    sections = load_sections(args)
+    for folder in (args.patrol, args.frames):
+        if not folder.is_dir():
+            raise UsageError(f"{folder} is not a folder of images")
+    preflight(sections[1])  # the embedder's weights file
+    counts = count_images(args.patrol), count_images(args.frames)
+    check_counts(*counts, sections[0].density.k, args)
+    return out, sections, counts
+
+
 def cli(argv=None) -> int:
     args = parse_args(argv)  # before the heavy imports: --help and usage errors come at once
+    from shared.config import ConfigError
+
+    try:
+        out, (settings, embedder, patch_settings, core_settings), (patrol_n, frames_n) = check(args)
+    except (ConfigError, UsageError) as exc:
+        print(f"biomow evaluate: {exc}", file=sys.stderr)
+        return 2
     import csv
     import time
 
@@ -136,24 +179,18 @@ def cli(argv=None) -> int:
     from services.tools.evaluate.service_core import offline_limits, run_sequential
     from services.tools.evaluate.patch_cache import patches_of
     from shared.backbones import load_backbone
-    from shared.config import ConfigError
     from shared.density import BankDecision, BankTooSmall, DensityError, MemoryBank, limit_threads
     from shared.logs import setup_logging
-    from shared.offline import DEFAULT_CACHE, DatasetError, count_frames, embed_inputs, skipped_line
+    from shared.offline import DEFAULT_CACHE, DatasetError, embed_inputs, skipped_line
 
     mode: Mode = "sequential" if args.sequential else "frozen"
     cache = args.cache or DEFAULT_CACHE
     setup_logging("WARNING")
     memory, maps, no_map = None, None, None
     try:
-        out = output_file(args.out, (".csv",))
-        settings, embedder, patch_settings, core_settings = load_sections(args)
-        for folder in (args.patrol, args.frames):
-            if not folder.is_dir():
-                raise DatasetError(f"{folder} is not a folder of images")
         limit_threads(settings.threads)
         backbone = load_backbone(embedder.backbone)
-        total = count_frames(args.patrol, 1.0) + count_frames(args.frames, 1.0)
+        total = patrol_n + frames_n
         with progress_bar(total, "embedding", "image", off=args.no_progress) as bar:
             patrol = embed_inputs([args.patrol], backbone, cache=cache, progress=bar.update)
             frames = embed_inputs([args.frames], backbone, cache=cache, progress=bar.update)
