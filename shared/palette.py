@@ -13,6 +13,7 @@ SPARE = "#1b7f3b"  # green: a spare decision, blades held off, a place spared
 UNSEEN = "#c9c9c9"  # grey: no view there (the place map, the web page)
 NEVER_MOWN = "#7a0019"  # dark red: seen and decided, never mown
 BORDERLINE = "#555555"  # grey: frames whose density lies near τ
+RARE = "#e000e0"  # magenta: a rare cell's tint over a photo (the contact sheet); no flower or leaf is this colour
 
 
 def bgr(colour: str) -> tuple[int, int, int]:

@@ -7,16 +7,20 @@ import re
 from pathlib import Path
 
 import cv2
+import pytest
 import numpy as np
 
 from services.tools.evaluate.contact_sheet import (
     BORDER,
     HEADER,
+    MAT,
     LINE,
     THUMB,
     Tile,
     choose,
+    _fit,
     contact_sheet,
+    fit_thumb,
     render_tile,
     typical_ratio,
 )
@@ -114,7 +118,7 @@ def test_a_spared_cell_is_outlined_in_the_spare_colour_where_it_lies():
     assert (with_map[ys.start + 1 : ys.stop - 1, xs.start + 1 : xs.stop - 1] != 128).any()  # the cell inside: tinted
 
 
-def test_rare_cells_are_tinted_warm_and_typical_ones_not():
+def test_rare_cells_are_tinted_magenta_and_typical_ones_not():
     image = np.full((90, 160, 3), 128, np.uint8)
     density = np.full(GRID, 1.5)
     density[10, 2] = 1.0  # at τ: the full tint
@@ -123,7 +127,9 @@ def test_rare_cells_are_tinted_warm_and_typical_ones_not():
     drawn = thumb_of(render_tile(tile, image, typical=1.5))
     full, light, none = (drawn[cell_box(10, c)] for c in (2, 6, 12))
     assert (none == 128).all()  # a typical cell: the photo as it is
-    assert (full[..., 2] > full[..., 0]).all() and (full[..., 2] - full[..., 0]).min() > (light[..., 2] - light[..., 0]).max() > 0
+    b, g, r = full[..., 0], full[..., 1], full[..., 2]
+    assert (b > g + 60).all() and (r > g + 60).all()  # magenta: red and blue, no green (no yellow, orange or leaf)
+    assert (full[..., 1]).max() < (light[..., 1]).min() < 128  # the rarer, the stronger the tint
     assert not (drawn == np.asarray(bgr(SPARE))).all(axis=-1).any()  # no cell at or below τ spared: no outline
 
 
@@ -142,3 +148,64 @@ def test_a_sheet_with_maps_says_each_maps_decision(tmp_path):
     assert (sheet == np.asarray(bgr(SPARE))).all(axis=-1).sum() > 0
     plain = cv2.imread(str(contact_sheet([Tile(t.path, t.density, t.tau, t.action) for t in given], tmp_path / "plain.png")))
     assert sheet.shape[0] > plain.shape[0]  # a line more in the legend and under each tile
+
+
+# ------------------------------------------------------------------ one signal per card (issue 35.5)
+
+
+def caption(cell: np.ndarray, line: int) -> np.ndarray:
+    """The pixels of caption line ``line`` (0: the decision, 1: the map's line where there is one)."""
+    top = THUMB[1] + 2 * BORDER + line * LINE
+    return cell[top : top + LINE].astype(int)
+
+
+def reddish(pixels: np.ndarray) -> bool:
+    pixels = pixels.astype(int)
+    b, g, r = pixels[..., 0], pixels[..., 1], pixels[..., 2]
+    return bool(((r > g + 60) & (r > b + 60)).any())
+
+
+def test_a_spare_card_whose_map_spares_nothing_shows_no_red():
+    """A green-framed SPARE card carried a red "map mow: 0 of 196 cells": the decision's colour is the frame's alone."""
+    image = np.full((90, 160, 3), 128, np.uint8)
+    cell = render_tile(Tile(Path("s.jpg"), 0.5, 1.0, "spare", verdict([])), image)
+    assert tuple(int(c) for c in cell[1, cell.shape[1] // 2]) == bgr(SPARE)
+    assert not reddish(cell)
+    first = caption(cell, 0)
+    green = (np.abs(first - np.asarray(bgr(SPARE))) < 40).all(axis=-1)
+    assert green.any()  # the first line says SPARE in the frame's green
+
+
+def test_a_mow_card_whose_map_spares_a_spot_names_the_cells_in_neutral_ink():
+    image = np.full((90, 160, 3), 128, np.uint8)
+    cell = render_tile(Tile(Path("m.jpg"), 2.0, 1.0, "mow", verdict([(2, 2)])), image)
+    line = caption(cell, 1)
+    b, g, r = line[..., 0], line[..., 1], line[..., 2]
+    assert (line < 128).all(axis=-1).any()  # there is text
+    assert not ((np.abs(r - g) > 40) | (np.abs(g - b) > 40)).any()  # in grey ink, neither red nor green
+
+
+@pytest.mark.parametrize("size", [(128, 128), (300, 100), (90, 160)], ids=["square", "tall", "wide"])
+def test_a_thumbnail_keeps_its_photos_aspect(size):
+    h, w = size
+    thumb, (x, y) = fit_thumb(np.zeros((h, w, 3), np.uint8))
+    th, tw = thumb.shape[:2]
+    assert tw <= THUMB[0] and th <= THUMB[1] and (tw == THUMB[0] or th == THUMB[1])
+    assert abs(tw / th - w / h) < 0.05 * (w / h)
+    assert x == (THUMB[0] - tw) // 2 and y == (THUMB[1] - th) // 2
+
+
+def test_a_square_photo_is_framed_not_stretched():
+    cell = render_tile(Tile(Path("s.jpg"), 0.5, 1.0, "spare"), np.zeros((128, 128, 3), np.uint8))
+    box = thumb_of(cell)
+    assert (box[:, 0] == MAT).all() and (box[:, -1] == MAT).all()  # the mat beside a square photo
+    assert (box[:, THUMB[0] // 2] == 0).all()  # the photo in the middle, full height
+
+
+def test_a_long_file_name_keeps_its_start_and_its_end():
+    name = "IMG_20240614_lawn_front_garden_near_the_hedge_0042.jpg"
+    short = _fit(name, 150, 0.4, middle=True)
+    head, _, tail = short.partition("...")
+    assert short != name and name.startswith(head) and name.endswith(tail)
+    assert head.startswith("IMG_2") and tail.endswith(".jpg")
+    assert _fit("short.jpg", 150, 0.4, middle=True) == "short.jpg"

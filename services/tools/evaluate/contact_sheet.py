@@ -1,15 +1,19 @@
 """The contact sheet of ``biomow evaluate``: what was mown, what was spared, and the cases nearest τ.
 
 Built from :class:`Tile` s, one per frame: :func:`render_tile` draws a thumbnail framed in its
-decision's colour (:mod:`shared.palette`: mow red, spare green) with ρ and ρ/τ under it. Panels
+decision's colour (:mod:`shared.palette`: mow red, spare green), its first caption line naming that
+decision in the same colour with ρ/τ, the file name last (its start kept). Panels
 are rows of tiles; the sheet is a title, the MOW and SPARE panels side by side (each sorted by ρ,
 from the most common frame to the rarest, evenly sampled when there are more than fit) and a
 strip of the frames nearest τ on either side. Something drawn over a frame belongs in
 :func:`render_tile`: where a tile carries its rarity map (issue 21), the map is drawn over the
-thumbnail (:func:`draw_heat`): each cell tinted warmer the rarer it is, from none at the sheet's
-typical cell to the full tint at τ, and the spared cells (ρ ≤ τ) outlined in the spare colour. The
+thumbnail (:func:`draw_heat`): each cell tinted magenta, a colour no flower or leaf has, the more
+the rarer it is, from none at the sheet's typical cell to the full tint at τ, and the spared cells
+(ρ ≤ τ) outlined in the spare colour; a neutral caption line counts them. Only the frame and the
+first line carry a decision's colour, so a card never shows two verdicts in two colours. The
 map's grid covers the whole photo as the network saw it, so thumbnails show the pixels as read for
-it (EXIF orientation ignored, as :mod:`shared.offline` reads photos).
+it (EXIF orientation ignored, as :mod:`shared.offline` reads photos), in their own aspect
+(:func:`fit_thumb`: a square photo is not stretched to the 16:9 box).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import cv2
 import numpy as np
 
 from shared.density.patches import RarityVerdict
-from shared.palette import BORDERLINE, MOW, SPARE, bgr
+from shared.palette import BORDERLINE, MOW, RARE, SPARE, bgr
 
 THUMB = (176, 99)  # width, height of a thumbnail
 BORDER = 3
@@ -31,8 +35,9 @@ HEADER = 34
 GAP = 6
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 WHITE, BLACK, GREY = (255, 255, 255), (20, 20, 20), (90, 90, 90)
-HEAT_COOL, HEAT_WARM = (0, 200, 255), (0, 60, 255)  # BGR: yellow for a cell a little rarer than typical, red-orange at τ
-HEAT_ALPHA = 0.5  # the tint's opacity at τ; a typical cell is not tinted
+MAT = (235, 235, 235)  # the box around a thumbnail whose aspect is not the box's
+HEAT = bgr(RARE)  # magenta: no flower's (a yellow-to-orange tint was the dandelion's own colour)
+HEAT_ALPHA = 0.6  # the tint's opacity at τ; a typical cell is not tinted
 HEAT_FLOOR = 1.1  # the typical ρ/τ used at least, so a sheet of rare photos still has a scale
 
 
@@ -56,15 +61,38 @@ def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.45,
     cv2.putText(img, text, org, FONT, scale, colour, 2 if bold else 1, cv2.LINE_AA)
 
 
-def _fit(text: str, width: int, scale: float = 0.45, keep_end: bool = False) -> str:
-    """``text`` shortened with ... until it fits ``width`` pixels (Hershey fonts are ASCII only)."""
+def _fit(text: str, width: int, scale: float = 0.45, middle: bool = False) -> str:
+    """``text`` shortened with ... until it fits ``width`` pixels (Hershey fonts are ASCII only).
+
+    ``middle``: cut from the middle, keeping the start and the end (a file name's prefix and its
+    number or suffix); else the end goes.
+    """
     thick = 2 if scale >= 0.6 else 1
     if cv2.getTextSize(text, FONT, scale, thick)[0][0] <= width:
         return text
-    cut = (lambda t: "..." + t) if keep_end else (lambda t: t + "...")
-    while text and cv2.getTextSize(cut(text), FONT, scale, thick)[0][0] > width:
-        text = text[1:] if keep_end else text[:-1]
-    return cut(text)
+    keep = len(text)
+    while keep > 0:
+        keep -= 1
+        head = text[: (keep + 1) // 2] if middle else text[:keep]
+        tail = text[len(text) - keep // 2 :] if middle and keep // 2 else ""
+        short = f"{head}...{tail}"
+        if cv2.getTextSize(short, FONT, scale, thick)[0][0] <= width:
+            return short
+    return "..."
+
+
+def fit_thumb(image: np.ndarray, box: tuple[int, int] = THUMB) -> tuple[np.ndarray, tuple[int, int]]:
+    """``image`` resized to fit ``box`` (width, height) in its own aspect, and where it goes in the box.
+
+    Returns:
+        (h, w, 3) uint8 with w ≤ box width, h ≤ box height and one of them equal; (x, y) of its top
+        left corner in the box, centred.
+    """
+    bw, bh = box
+    ih, iw = image.shape[:2]
+    scale = min(bw / iw, bh / ih)
+    w, h = max(1, min(bw, round(iw * scale))), max(1, min(bh, round(ih * scale)))
+    return cv2.resize(image, (w, h), interpolation=cv2.INTER_AREA), ((bw - w) // 2, (bh - h) // 2)
 
 
 def _digits(x: float, significant: int = 4) -> str:
@@ -86,7 +114,7 @@ def _edges(n: int, size: int) -> np.ndarray:
 
 
 def draw_heat(thumb: np.ndarray, verdict: RarityVerdict, typical: float = HEAT_FLOOR) -> np.ndarray:
-    """The rarity map over a thumbnail, in place: rare cells tinted warm, spared cells outlined.
+    """The rarity map over a thumbnail, in place: rare cells tinted magenta, spared cells outlined.
 
     Args:
         thumb: (h, w, 3) uint8 BGR, the whole photo (the grid's rows top → bottom, columns left → right).
@@ -104,9 +132,8 @@ def draw_heat(thumb: np.ndarray, verdict: RarityVerdict, typical: float = HEAT_F
     ys, xs = _edges(gh, h), _edges(gw, w)
     cell_of_y, cell_of_x = np.arange(h) * gh // h, np.arange(w) * gw // w
     pixel_heat = heat[cell_of_y][:, cell_of_x][..., None]  # (h, w, 1), cells as blocks
-    colour = np.asarray(HEAT_COOL, np.float64) * (1 - pixel_heat) + np.asarray(HEAT_WARM, np.float64) * pixel_heat
     alpha = HEAT_ALPHA * pixel_heat
-    thumb[:] = np.round(thumb * (1 - alpha) + colour * alpha).astype(np.uint8)
+    thumb[:] = np.round(thumb * (1 - alpha) + np.asarray(HEAT, np.float64) * alpha).astype(np.uint8)
     spared = np.pad(verdict.spared.astype(bool), 1)
     spare = bgr(SPARE)
     for r, c in np.argwhere(verdict.spared):
@@ -123,30 +150,36 @@ def draw_heat(thumb: np.ndarray, verdict: RarityVerdict, typical: float = HEAT_F
 
 
 def render_tile(tile: Tile, image: np.ndarray | None, typical: float = HEAT_FLOOR) -> np.ndarray:
-    """(H, W, 3) BGR: the thumbnail framed in its decision's colour, ρ and ρ/τ and the file name under it.
+    """(H, W, 3) BGR: the thumbnail framed in its decision's colour, the decision and ρ/τ, ρ, the file name.
 
-    With ``tile.rarity``, the map is drawn over the thumbnail (:func:`draw_heat`, ``typical``:
-    the ρ/τ where its tint starts) and a third line says the map's own decision.
+    The first line names the frame decision in the frame's colour. With ``tile.rarity``, the map
+    is drawn over the thumbnail (:func:`draw_heat`, ``typical``: the ρ/τ where its tint starts)
+    and a neutral line counts the cells it spares: the map's verdict is the outlined cells, not a
+    second colour on the card.
     """
     tw, th = THUMB
     rarity = tile.rarity
     lines = 3 if rarity is not None else 2
+    decided = bgr(MOW if tile.action == "mow" else SPARE)
     cell = np.full((th + 2 * BORDER + lines * LINE + 4, tw + 2 * BORDER, 3), 255, np.uint8)
-    cell[: th + 2 * BORDER] = bgr(MOW if tile.action == "mow" else SPARE)
+    cell[: th + 2 * BORDER] = decided
+    cell[BORDER : BORDER + th, BORDER : BORDER + tw] = MAT
     if image is not None:
-        thumb = cv2.resize(image, THUMB, interpolation=cv2.INTER_AREA)
-        cell[BORDER : BORDER + th, BORDER : BORDER + tw] = draw_heat(thumb, rarity, typical) if rarity is not None else thumb
+        thumb, (x, y) = fit_thumb(image)
+        if rarity is not None:
+            draw_heat(thumb, rarity, typical)
+        cell[BORDER + y : BORDER + y + thumb.shape[0], BORDER + x : BORDER + x + thumb.shape[1]] = thumb
     else:
         cell[BORDER : BORDER + th, BORDER : BORDER + tw] = 200
         _text(cell, "unreadable", (BORDER + 8, BORDER + th // 2))
     y = th + 2 * BORDER + LINE - 3
-    _text(cell, f"rho {_digits(tile.density)}   rho/tau {tile.ratio:.2f}", (2, y))
+    _text(cell, f"{tile.action.upper()}  rho/tau {tile.ratio:.2f}  rho {_digits(tile.density)}", (2, y), 0.4, decided)
     if rarity is not None:
         n = int(rarity.spared.sum())
-        _text(cell, f"map {rarity.action}: {n} of {rarity.spared.size} cells", (2, y + LINE), 0.4,
-              bgr(MOW if rarity.action == "mow" else SPARE))
+        said = f"map: {n} of {rarity.spared.size} cells spared" if n else f"map: none of {rarity.spared.size} cells spared"
+        _text(cell, _fit(said, cell.shape[1] - 4, 0.4), (2, y + LINE), 0.4, BLACK)
         y += LINE
-    _text(cell, _fit(tile.path.name, cell.shape[1] - 4, 0.4, keep_end=True), (2, y + LINE), 0.4, GREY)
+    _text(cell, _fit(tile.path.name, cell.shape[1] - 4, 0.4, middle=True), (2, y + LINE), 0.4, GREY)
     return cell
 
 
@@ -232,12 +265,13 @@ def contact_sheet(
     maps = any(t.rarity is not None for t in tiles)
     head = np.full(((3 if maps else 2) * LINE + 22, body.shape[1], 3), 255, np.uint8)
     _text(head, _fit(title, body.shape[1] - 16, 0.6), (8, LINE + 4), 0.6, BLACK, bold=True)
-    _text(head, _fit("rho: the frame's kNN density against the patrol bank; rho/tau > 1: common, mown (red); "
-                     "<= 1: rare, spared (green). Sorted by rho, high to low.", body.shape[1] - 16), (8, 2 * LINE + 10), 0.45, GREY)
+    _text(head, _fit("Frame and first line: the frame decision. rho: the frame's kNN density against the patrol bank; "
+                     "rho/tau > 1: common, MOW (red); <= 1: rare, SPARE (green). Sorted by rho, high to low.",
+                     body.shape[1] - 16), (8, 2 * LINE + 10), 0.45, GREY)
     if maps:
-        _text(head, _fit(f"Over each photo its rarity map: a cell is tinted warmer the rarer its patch (none at the typical "
-                         f"cell, rho/tau {typical:.2f}; full at tau); spared cells (rho <= tau) outlined green. 'map': the "
-                         "map's own decision.", body.shape[1] - 16), (8, 3 * LINE + 10), 0.45, GREY)
+        _text(head, _fit(f"Over each photo its rarity map: a cell is tinted magenta the more the rarer its patch (none at the "
+                         f"typical cell, rho/tau {typical:.2f}; full at tau); 'map': the cells it spares (rho <= tau), "
+                         "outlined green.", body.shape[1] - 16), (8, 3 * LINE + 10), 0.45, GREY)
     sheet = np.concatenate([head, body], axis=0)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), sheet):
