@@ -47,6 +47,10 @@ class PlannerSettings(BaseModel):
         description="the disc's cut ground is kept in squares of this side; a spot on ground cut this session is dropped "
         "(nothing is left there to spare, and freshly cut grass looks rare to a memory of the patrol's); 0: off",
     )
+    heading_lead: bool = Field(
+        default=True, description="the disc moves where the robot heads: the lead is laid ahead of it only, the slack all "
+        "round (false for a robot that mows in reverse; an offset blade always takes the margin all round)",
+    )
 
     @model_validator(mode="after")
     def _speeds(self) -> PlannerSettings:
@@ -141,16 +145,16 @@ class SpotPlanner:
 
         Args:
             heading: the way the disc moves (radians, the pose's: forward is (cos, sin) in the
-                lawn frame). Given, the disc's way over the next ``lead_m`` is checked, with the
-                slack all round; None: the margin all round. Only for a disc that moves where the
-                robot heads (a centred blade: a pivot turns it on the spot).
+                lawn frame). Given, and with ``heading_lead``, the disc's way over the next
+                ``lead_m`` is checked, with the slack all round; None: the margin all round. Only
+                for a disc that moves where the robot heads (a centred blade: a pivot turns it on the spot).
         """
         self.forget(now)
         if not len(self._lawn):
             return True
         s = self.settings
         dx, dy = self._lawn[:, 0] - x, self._lawn[:, 1] - y
-        if heading is None:
+        if heading is None or not s.heading_lead:
             gap = np.hypot(dx, dy) - self._lawn[:, 2]
             return bool(gap.min() > s.blade_radius_m + s.margin_m)
         fx, fy = np.cos(heading), np.sin(heading)

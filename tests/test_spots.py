@@ -84,6 +84,9 @@ def test_with_the_heading_the_disc_runs_closer_beside_a_spot_than_in_front_of_it
     assert planner.clear_at(*before, now=0.0, heading=0.0)  # moving away from it
     assert not planner.clear_at(*behind, now=0.0, heading=0.0)  # within the lead of 3 cm ahead
     assert not planner.clear_at(*beside, now=0.0)  # no heading: the 4 cm margin all round
+    reverse = SpotPlanner(planner.settings.model_copy(update={"heading_lead": False}))  # a robot that mows in reverse
+    reverse.add_lawn(np.array([[0.0, 0.0, 0.01]]), t=0.0)
+    assert not reverse.clear_at(*beside, now=0.0, heading=0.0)  # the heading is not trusted: the margin all round
 
 
 def test_a_spot_outside_the_swath_lifts_nothing_and_one_in_it_is_a_time_window():

@@ -59,10 +59,6 @@ class SpotSettings(BaseModel):
         description="a spot wider than this is refused with its decision (a cell's spot is a few cm; a 1e30 m one would hold the blade off for good)",
     )
     pose: PoseChecks = Field(default_factory=PoseChecks, description="what a pose must be before it places the disc")
-    heading_lead: bool = Field(
-        default=True, description="the disc moves where the robot heads: the planner's lead is laid ahead of it only, the slack "
-        "all round (false for a robot that mows in reverse; an offset blade always takes the margin all round)",
-    )
 
 
 class SpotGuard:
@@ -140,8 +136,8 @@ class SpotGuard:
             return False
         if placed:
             x, y = self._blade_at(self.pose)
-            ahead = self.settings.heading_lead and self.settings.blade_offset_m == (0.0, 0.0)
-            return self.planner.clear_at(x, y, now, self.pose.heading if ahead else None)
+            centred = self.settings.blade_offset_m == (0.0, 0.0)  # an offset disc swings round a pivot: margin all round
+            return self.planner.clear_at(x, y, now, self.pose.heading if centred else None)
         return True
 
     def next_change_ns(self, now_ns: int) -> int | None:
