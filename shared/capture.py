@@ -24,7 +24,7 @@ test (tests/test_capture_by_travel.py) use the same class.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 __all__ = ["CaptureReason", "TravelRule", "floor_problem", "travel_step_m"]
@@ -84,7 +84,6 @@ class TravelRule:
     floor_s: float
     turn_rad: float = math.radians(5.0)
     travelled_m: float = 0.0  # path length of the polled poses (the camera's odometer)
-    counts: dict[str, int] = field(default_factory=lambda: {"travel": 0, "turn": 0, "floor": 0, "clock": 0})
     _frame_pose: tuple[float, float, float] | None = None
     _frame_t: float | None = None
     _last_pose: tuple[float, float, float] | None = None
@@ -121,7 +120,6 @@ class TravelRule:
 
     def took(self, reason: CaptureReason, pose: tuple[float, float, float] | None, now_s: float) -> None:
         """A frame was taken at ``pose`` and ``now_s`` for ``reason`` (distance and the floor start again)."""
-        self.counts[reason] += 1
         if pose is not None:
             self._frame_pose, self._frame_t = pose, now_s
         else:  # a clock frame: distance and floor start afresh with the next pose

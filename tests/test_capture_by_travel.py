@@ -75,7 +75,7 @@ def drive(capture: str, blade_on: bool = True) -> Coverage:
     blind = np.zeros((rows, cols), bool)  # reached within the blind zone after a turn
     since_turn = 0.0  # travel since the robot last turned on the spot (or started)
     resume: float | None = None  # bound on the travel before the first view the new way (set at the first poll after the turn)
-    frames, dt = 0, 1.0 / FPS / SUB
+    frames, dt, counts = 0, 1.0 / FPS / SUB, {"travel": 0, "turn": 0, "floor": 0, "clock": 0}
     speeds = list(SPEEDS)
     for i in range(round(DRIVE_S * FPS * SUB) + 1):
         t = i * dt
@@ -95,6 +95,7 @@ def drive(capture: str, blade_on: bool = True) -> Coverage:
             if reason is not None:
                 rule.took(reason, pose if capture == "travel" else None, t)
                 frames += 1
+                counts[reason] += 1
                 box = _box(p, VIEW.ahead_m + VIEW.depth_m, rows, cols)
                 sub = _in_view(p, gx[box], gy[box]) & np.isinf(seen[box])
                 seen[box][sub] = t
@@ -105,7 +106,7 @@ def drive(capture: str, blade_on: bool = True) -> Coverage:
     swath = np.isfinite(reach)
     in_time = swath & (seen < reach)
     return Coverage(int(swath.sum()), int((swath & blind).sum()), int(in_time.sum()), int((in_time & ~blind).sum()),
-                    frames, dict(rule.counts), robot.odometer_m)
+                    frames, counts, robot.odometer_m)
 
 
 def _box(p, radius: float, rows: int, cols: int) -> tuple[slice, slice]:

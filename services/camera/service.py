@@ -62,10 +62,11 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
     def detail() -> CameraStats:
         if pacer is None:
             return CameraStats(seq=seq, source=settings.source.type, fps=settings.fps, capture="starting")
-        n = pacer.rule.counts
+        n = pacer.rt.counters  # the heartbeat's counts: each capture is counted once, by Pacer.took
         return CameraStats(seq=seq, source=settings.source.type, fps=settings.fps, capture=pacer.capture,
-                           travelled_m=pacer.rule.travelled_m, frames_by_travel=n["travel"], frames_by_turn=n["turn"],
-                           frames_by_floor=n["floor"], frames_by_clock=n["clock"])
+                           travelled_m=pacer.rule.travelled_m, frames_by_travel=n.get("frames_by_travel"),
+                           frames_by_turn=n.get("frames_by_turn"), frames_by_floor=n.get("frames_by_floor"),
+                           frames_by_clock=n.get("frames_by_clock"))
 
     with Runtime("camera", settings, stop, detail=detail) as rt, make_source(settings.source) as source:
         publish = rt.publisher(rt.keys.frame)
