@@ -173,3 +173,33 @@ def test_a_photo_that_is_not_an_image_exits_2(tmp_path, capsys):
     code, _, err = _run(capsys, "--photo", str(bad), "--out", str(tmp_path / "c.png"),
                         "--image-points", *VIEW_CORNERS, "--ground-points", *VIEW_GROUND)
     assert code == 2 and "cannot read it as an image" in err
+
+
+def _overlapping(boxes) -> list:
+    return [(a, b) for i, a in enumerate(boxes) for b in boxes[i + 1:]
+            if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]]
+
+
+def test_a_label_is_moved_off_one_already_drawn_or_left_out():
+    from services.tools.calibrate.picture import place
+
+    taken: list = []
+    first = place((60, 12), (2, 14), (100, 200, 3), taken)
+    second = place((50, 12), (4, 16), (100, 200, 3), taken)
+    assert first is not None and second is not None and not _overlapping(taken)
+    crowded = [place((60, 12), (2, 50), (60, 200, 3), taken) for _ in range(10)]
+    assert None in crowded and not _overlapping(taken)  # no room left: left out, never drawn over another
+
+
+@pytest.mark.parametrize("ground", [TILTED_GROUND, [(0.9, -0.5), (0.9, 0.5), (0.2, 0.12), (0.2, -0.12)]], ids=["tilted", "wide"])
+def test_the_grids_labels_do_not_overlap(ground):
+    """The photo's top-left corner held both a forward line's label ("0.90 m") and a right line's ("-0.50")."""
+    from services.tools.calibrate.geometry import calibration
+    from services.tools.calibrate.picture import _on_ground, _on_photo
+
+    cal = calibration(np.asarray(TILTED_IMAGE, float), np.asarray(ground, float))
+    for draw in (lambda img, taken: _on_photo(img, cal, 0.1, 0.9, 2, taken),
+                 lambda img, taken: _on_ground(img, cal, 0.1, 0.9, 2, 1500, taken)):
+        taken: list = []
+        draw(np.zeros((720, 1280, 3), np.uint8), taken)
+        assert len(taken) >= 4 and not _overlapping(taken)

@@ -14,7 +14,7 @@ from tests.test_season import TINY
 def result(tmp_path_factory):
     root = tmp_path_factory.mktemp("season")
     (root / "tiny.toml").write_text(TINY)
-    settings = load_season_settings(root / "tiny.toml", weeks=3, seed=3, compare=["mow-all", "rewilding-zone"])
+    settings = load_season_settings(root / "tiny.toml", weeks=3, seed=3, compare=["mow-all", "rewilding-zone", "oracle"])
     return run_season(settings, root / "out")
 
 
@@ -35,10 +35,17 @@ def test_weeks_are_whole_and_shares_are_per_cent(result):
     assert all(float(t).is_integer() for t in richness.get_yticks())
 
 
-def test_the_goal_lines_are_named(result):
+def test_the_goal_lines_are_named_and_the_oracle_is_the_reference(result):
+    """The old fixed lines (≥ 70 % mown, ≤ 5 % jungle every week) are gone: the oracle misses them itself."""
     fig = season_figure(result)
     texts = {t.get_text() for ax in fig.axes for t in ax.texts}
-    assert {"goal: ≥ 70 % every week", "goal: ≤ 5 % every week", "goal: ≥ 95 % over the season"} <= texts
+    assert "goal: ≥ 95 % over the season" in texts
+    assert not any("every week" in t for t in texts)
+    for title in ("mown this week", "jungle (uncut ≥ 6 weeks)"):
+        lines = _panel(fig, title).get_lines()
+        reference = [line for line in lines if line.get_label() == "oracle (reference)"]
+        assert len(reference) == 1 and reference[0].get_linestyle() == "--" and reference[0].get_color() == "black"
+        assert not any(line.get_linestyle() == "--" and line.get_label().startswith("_") for line in lines)  # no axhline
 
 
 def test_a_panel_without_data_says_why(result):

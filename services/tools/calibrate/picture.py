@@ -29,12 +29,41 @@ _GREY = (90, 90, 90)
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 
 
-def _text(img: np.ndarray, text: str, at: tuple[float, float], colour, fs: float) -> None:
-    """``text`` with a dark outline, its bottom-left corner at ``at``, kept inside the image."""
-    (tw, th), _ = cv2.getTextSize(text, _FONT, fs, 1)
-    x = int(min(max(at[0], 2), img.shape[1] - tw - 2))
-    y = int(min(max(at[1], th + 2), img.shape[0] - 3))
+Box = tuple[int, int, int, int]  # x0, y0, x1, y1 of a label, pixels
+
+
+def place(size: tuple[int, int], at: tuple[float, float], shape: tuple[int, ...], taken: list[Box] | None = None) -> Box | None:
+    """Where a label of ``size`` (w, h) goes: its bottom-left at ``at``, kept inside an image of ``shape``.
+
+    With ``taken``, the labels already drawn: a label that would overlap one is moved down by its
+    height, then up, a step at a time (at most three each way); where it fits nowhere it is left
+    out (None). Its box is added to ``taken``. The grid's corner labels ("0.90 m" of a forward
+    line and "-0.50" of a right line) otherwise land on one another.
+    """
+    tw, th = size
+    x = int(min(max(at[0], 2), shape[1] - tw - 2))
+    y0 = int(min(max(at[1], th + 2), shape[0] - 3))
+    step = th + 6
+    for dy in (0, step, -step, 2 * step, -2 * step, 3 * step, -3 * step):
+        y = y0 + dy
+        if y < th + 2 or y > shape[0] - 3:
+            continue
+        box = (x - 2, y - th - 3, x + tw + 2, y + 4)
+        if taken is None or not any(box[0] < b[2] and b[0] < box[2] and box[1] < b[3] and b[1] < box[3] for b in taken):
+            if taken is not None:
+                taken.append(box)
+            return box
+    return None
+
+
+def _text(img: np.ndarray, text: str, at: tuple[float, float], colour, fs: float, taken: list[Box] | None = None) -> None:
+    """``text`` with a dark outline, its bottom-left corner at ``at``, kept inside the image and clear of ``taken`` (:func:`place`)."""
     thick = max(1, round(fs * 2))
+    (tw, th), _ = cv2.getTextSize(text, _FONT, fs, thick + 2)
+    box = place((tw, th), at, img.shape, taken)
+    if box is None:
+        return
+    x, y = box[0] + 2, box[3] - 4
     cv2.putText(img, text, (x, y), _FONT, fs, (0, 0, 0), thick + 2, cv2.LINE_AA)
     cv2.putText(img, text, (x, y), _FONT, fs, colour, thick, cv2.LINE_AA)
 
@@ -60,8 +89,9 @@ def _bounds(cal: Calibration) -> tuple[float, float, float, float]:
     return float(c[:, 0].min()), float(c[:, 0].max()), float(c[:, 1].min()), float(c[:, 1].max())
 
 
-def _on_photo(img: np.ndarray, cal: Calibration, step_m: float, fs: float, t: int) -> None:
-    """Draw the cells, the ground grid and the points over the (scaled) photo ``img`` in place."""
+def _on_photo(img: np.ndarray, cal: Calibration, step_m: float, fs: float, t: int, taken: list[Box] | None = None) -> None:
+    """Draw the cells, the ground grid and the points over the (scaled) photo ``img`` in place; ``taken``: its labels' boxes."""
+    taken = [] if taken is None else taken
     h, w = img.shape[:2]
     px = np.array([w, h], np.float64)
     gh, gw = cal.cell_size.shape[:2]
@@ -87,11 +117,11 @@ def _on_photo(img: np.ndarray, cal: Calibration, step_m: float, fs: float, t: in
             if n % every == 0:
                 if axis == 0:
                     end = seen[np.argmin(seen[:, 0])]
-                    _text(img, f"{value:.2f} m", (end[0] + 4, end[1] - 4), colour, fs)
+                    _text(img, f"{value:.2f} m", (end[0] + 4, end[1] - 4), colour, fs, taken)
                 else:  # where the line leaves through the bottom edge (else the top): clear of the forward labels
                     ends = [e for e in (seen[np.argmax(seen[:, 1])], seen[np.argmin(seen[:, 1])]) if min(e[1], h - e[1]) < 2]
                     if ends:
-                        _text(img, "0" if abs(value) < 1e-9 else f"{value:+.2f}", (ends[0][0] + 4, ends[0][1] - 6), colour, fs)
+                        _text(img, "0" if abs(value) < 1e-9 else f"{value:+.2f}", (ends[0][0] + 4, ends[0][1] - 6), colour, fs, taken)
     for i, (u, v) in enumerate(cal.model.image_points, 1):
         centre = (round(u * w), round(v * h))
         cv2.circle(img, centre, 6 * t, _POINTS, t + 1, cv2.LINE_AA)
@@ -99,8 +129,10 @@ def _on_photo(img: np.ndarray, cal: Calibration, step_m: float, fs: float, t: in
         _text(img, str(i), (centre[0] + 7 * t, centre[1] - 7 * t), _POINTS, fs)
 
 
-def _on_ground(photo: np.ndarray, cal: Calibration, step_m: float, fs: float, t: int, max_w: int) -> np.ndarray:
+def _on_ground(photo: np.ndarray, cal: Calibration, step_m: float, fs: float, t: int, max_w: int,
+               taken: list[Box] | None = None) -> np.ndarray:
     """The (scaled) photo warped onto the ground seen from above, forward up, with the grid, cells and points."""
+    taken = [] if taken is None else taken
     h, w = photo.shape[:2]
     f_lo, f_hi, r_lo, r_hi = _bounds(cal)
     margin = 0.08 * max(f_hi - f_lo, r_hi - r_lo)
@@ -135,12 +167,12 @@ def _on_ground(photo: np.ndarray, cal: Calibration, step_m: float, fs: float, t:
         y = at(np.array([f, r_lo]))[1]
         _line(panel, np.array([0, y]), np.array([pw, y]), _FORWARD, t)
         if n % _label_every(len(forward)) == 0:
-            _text(panel, f"{f:.2f} m", (4, y - 4), _FORWARD, fs)
+            _text(panel, f"{f:.2f} m", (4, y - 4), _FORWARD, fs, taken)
     for n, r in enumerate(right):
         x = at(np.array([f_lo, r]))[0]
         _line(panel, np.array([x, 0]), np.array([x, h]), _RIGHT, 2 * t if abs(r) < 1e-9 else t)
         if n % _label_every(len(right)) == 0:
-            _text(panel, "0" if abs(r) < 1e-9 else f"{r:+.2f}", (x + 4, h - 6), _RIGHT, fs)
+            _text(panel, "0" if abs(r) < 1e-9 else f"{r:+.2f}", (x + 4, h - 6), _RIGHT, fs, taken)
     for i, p in enumerate(at(np.asarray(cal.model.ground_points)), 1):
         centre = (round(p[0]), round(p[1]))
         cv2.circle(panel, centre, 6 * t, _POINTS, t + 1, cv2.LINE_AA)

@@ -106,9 +106,14 @@ def _why(exited: dict[str, int], logs: Path) -> str:
     return "; ".join(parts) + f" (logs in {logs})"
 
 
+def bar_title(options: DemoOptions) -> str:
+    """What the run's progress bar starts as: its total is patrol and mowing frames, so it names both."""
+    return f"{options.patrol} patrol + {options.mow} mowing"
+
+
 def _follow(camera: subprocess.Popen, group: ProcessGroup, watch: Watch, options: DemoOptions, stop: threading.Event) -> None:
     """A progress bar over the decided frames until the camera exits, a service dies, or ``stop``."""
-    with progress_bar(options.frames, "patrol", "frame", off=not options.progress, mininterval=1.0) as bar:
+    with progress_bar(options.frames, bar_title(options), "frame", off=not options.progress, mininterval=1.0) as bar:
         while camera.poll() is None and not stop.is_set():
             done = watch.frames_done
             bar.set_description("mowing" if watch.stage == "mow" else "patrol")  # the density's stage, not the plan

@@ -58,6 +58,12 @@ def _writable(out: Path) -> str | None:
     return None
 
 
+def bar_title(settings) -> str:
+    """The progress bar's start: its total counts weekly sessions, one per strategy and week."""
+    n = len(settings.compare)
+    return f"season: {n} {'strategy' if n == 1 else 'strategies'} × {settings.weeks} weeks"
+
+
 def cli(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from services.tools.season.outputs import summary, write_outputs
@@ -83,7 +89,7 @@ def cli(argv: list[str] | None = None) -> int:
     for stale in args.out.glob("season*.*"):
         stale.unlink()  # a failed run must not leave last run's results to mistake for its own
     total = len(settings.compare) * settings.weeks
-    with progress_bar(total, "season, strategies × weeks", "week", off=args.no_progress, mininterval=0.5) as bar:
+    with progress_bar(total, bar_title(settings), "session", off=args.no_progress, mininterval=0.5) as bar:
 
         def tick(name: str, week: int, frames: int, done: bool) -> None:
             bar.set_description(f"{name} week {week}/{settings.weeks}", refresh=False)

@@ -46,10 +46,13 @@ PANELS = (
 #: Panels whose values are shares, drawn in per cent, with what they are a share of.
 PERCENT = {"plant_cover": "% of the lawn", "flowering_cover": "% of the lawn", "mown_share": "% of the lawn",
            "jungle_share": "% of the lawn", "bare_share": "% of the lawn", "flowers_kept": "% of those passed over"}
-#: The goal's lines: panel → (value, label).
-GOAL_LINES = {"mown_share": (GOAL["min_mown_share"], "goal: ≥ 70 % every week"),
-              "jungle_share": (GOAL["max_jungle_share"], "goal: ≤ 5 % every week"),
-              "flowers_kept": (GOAL["min_flowers_kept"], "goal: ≥ 95 % over the season")}
+#: The goal's lines: panel → (value, label). The share mown and the jungle have none: the oracle
+#: (it spares exactly the plants and mows all else) misses a fixed 70 % / 5 % itself (60-64 % mown,
+#: 18 % jungle on seeds 0-2: the spared plants count as uncut ground), so its own line is the
+#: reference there (:data:`REFERENCE`).
+GOAL_LINES = {"flowers_kept": (GOAL["min_flowers_kept"], "goal: ≥ 95 % over the season")}
+#: The strategy drawn as every panel's reference (black, dashed) when the run compares it.
+REFERENCE = "oracle"
 
 
 def _cell(value: Any) -> Any:
@@ -179,13 +182,14 @@ def season_figure(result: SeasonResult):
         for name in names:
             weeks, values = _series(result, name, metric)
             if values:
-                ax.plot(weeks, [v * scale for v in values], marker="o", markersize=3, label=name, color=colour[name])
+                style = {"color": "black", "ls": "--", "label": f"{name} (reference)"} if name == REFERENCE else \
+                    {"color": colour[name], "label": name}
+                ax.plot(weeks, [v * scale for v in values], marker="o", markersize=3, **style)
                 drawn = True
         if metric in GOAL_LINES:
             value, text = GOAL_LINES[metric]
             ax.axhline(value * scale, color="grey", lw=0.9, ls="--")
-            below = metric == "jungle_share"  # a ceiling: its label under the line, inside the panel
-            ax.annotate(text, xy=(0.01, value * scale), xycoords=("axes fraction", "data"), xytext=(0, -10 if below else 2),
+            ax.annotate(text, xy=(0.01, value * scale), xycoords=("axes fraction", "data"), xytext=(0, 2),
                         textcoords="offset points", fontsize=8, color="dimgrey")
         if not drawn:
             ax.text(0.5, 0.5, "no camera strategy in this run:\nσ_D is the density bank's" if metric == "sigma_d" else "no data",

@@ -27,7 +27,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from shared.backbones import EfficientNetLite0Settings
 from shared.blade_rule import SafetySettings
@@ -218,16 +218,23 @@ class SeasonSettings(_Model):
                 raise ValueError(msg)
         return value
 
-    @model_validator(mode="after")
-    def _known(self) -> SeasonSettings:
-        unknown = [n for n in self.compare if n not in self.strategies]
+    @field_validator("compare")
+    @classmethod
+    def _known(cls, value: list[str], info: ValidationInfo) -> list[str]:
+        """Each name compared is a strategy (the built-in ones and the file's); the error names the field (``compare``)."""
+        known = info.data.get("strategies")
+        if known is None:  # the strategies themselves were refused: that error says why
+            return value
+        unknown = [n for n in value if n not in known]
         if unknown:
-            msg = f"unknown strategies {unknown}; known: {', '.join(sorted(self.strategies))}"
+            names = ", ".join(repr(n) for n in unknown)
+            msg = (f"unknown {'strategy' if len(unknown) == 1 else 'strategies'} {names} (--strategies, or compare in "
+                   f"the settings file); known: {', '.join(sorted(known))}")
             raise ValueError(msg)
-        if len(set(self.compare)) != len(self.compare):
-            msg = f"a strategy is listed twice in {self.compare}"
+        if len(set(value)) != len(value):
+            msg = f"a strategy is listed twice in {value}"
             raise ValueError(msg)
-        return self
+        return value
 
     @property
     def dt_s(self) -> float:
