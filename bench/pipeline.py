@@ -52,6 +52,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -140,6 +141,7 @@ class Result:
     backbone: str
     competitors: int
     window_s: float
+    kind: Literal["driving", "standing", "idle"] = "driving"  # idle: no camera; standing: parked, blade off
     capture: str = "clock"
     speed: float = 0.0
     metres: float = float("nan")
@@ -240,7 +242,8 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
     logs = work / "logs"
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     names = [s for s in SERVICES if camera or s != "camera"]
-    result = Result(label, "plantnet-resnet50" if weights else "efficientnet-lite0", competitors, args.window,
+    kind = "idle" if not camera else "standing" if drive is not None and drive[1] == 0 else "driving"
+    result = Result(label, "plantnet-resnet50" if weights else "efficientnet-lite0", competitors, args.window, kind,
                     code=variant.code, priority=variant.priority, capture=drive[0] if drive else "clock",
                     speed=drive[1] if drive else 0.0)
     with TreeGroup(endpoint, logs, variant.tree, variant.nice) as group:
@@ -254,7 +257,7 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
             wait_for("liveliness of every service", lambda: set(upstream) <= watch.alive, group, logs, 120)
             if camera:
                 group.start("camera", *service_args("camera", work, args, weights, variant.tree, drive))
-                if drive is not None and drive[1] == 0:  # standing: one view, then nothing while the blade is off
+                if kind == "standing":  # one view, then nothing while the blade is off
                     wait_for("the first frame", lambda: watch.counter("camera", "processed") >= 1, group, logs, 120)
                 else:
                     wait_for("mow-stage decision", watch.mowing.is_set, group, logs, 120 + 10 * args.patrol / args.fps)
@@ -289,8 +292,8 @@ def _f(x: float, digits: int = 1) -> str:
 
 
 def markdown(results: list[Result], args: argparse.Namespace, notes: list[str]) -> str:
-    loaded = [r for r in results if not r.label.startswith("idle")]
-    idle = [r for r in results if r.label.startswith(("idle", "standing"))]
+    loaded = [r for r in results if r.kind != "idle"]
+    idle = [r for r in results if r.kind in ("idle", "standing")]
     frame = f"{args.frame[0]}x{args.frame[1]}" if args.frame else "455x256"
     lines = [f"# Pipeline at {args.fps:g} fps, {frame} frames: CPU per frame, RSS, camera→blade latency "
              f"({args.window:g} s windows, {os.cpu_count()} cores)", ""]
@@ -316,7 +319,7 @@ def markdown(results: list[Result], args: argparse.Namespace, notes: list[str]) 
                   f"{idle[0].window_s:.0f} s windows: % of a core per process (RSS MiB in brackets)", "",
                   "| run | code | " + " | ".join(SERVICES) + " | total |", "|" + "---|" * (len(SERVICES) + 3)]
         for r in idle:
-            lines.append(f"| {r.label.split('-')[0]} | {r.code} | " + " | ".join(
+            lines.append(f"| {r.kind} | {r.code} | " + " | ".join(
                 f"{r.core_pct(s):.2f} % ({r.rss_mib[s]:.0f})" if s in r.cpu_s else "—" for s in SERVICES) + f" | {r.core_pct():.2f} % |")
     lines += ["", *notes] if notes else []
     return "\n".join(lines) + "\n"
