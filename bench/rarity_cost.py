@@ -38,7 +38,7 @@ from shared.backbones import load_backbone  # noqa: E402
 from shared.density import DensitySettings, MemoryBank, limit_threads  # noqa: E402
 from shared.density.patches import PatchMemory  # noqa: E402
 from shared.density.settings import PatchSettings  # noqa: E402
-from shared.ground import ViewModel, cell_centres, cell_radii  # noqa: E402
+from shared.ground import ViewModel, spots_of_cells  # noqa: E402
 from shared.lawn import Lawn, Robot  # noqa: E402
 from shared.spots import SpotPlanner  # noqa: E402
 
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     grid = patches.shape[1:3]
     spared = np.zeros(grid, bool)
     spared[5:7, 3:8] = True
-    ahead = np.column_stack([cell_centres(model, grid)[spared], cell_radii(model, grid)[spared]])
+    ahead, _ = spots_of_cells(model, spared)
     planner = SpotPlanner()
 
     def plan(i: int) -> None:  # the robot drives along +x, 0.15 m a frame; the spots (forward, right) land in the lawn frame

@@ -36,7 +36,7 @@ from shared.density import limit_threads  # noqa: E402
 from shared.density.core import DensityCore  # noqa: E402
 from shared.density.settings import DensityCoreSettings, GrassDeviationRule, PatchSettings  # noqa: E402
 from shared.density.store import BankStore  # noqa: E402
-from shared.ground import ViewModel, cell_centres, cell_radii, to_lawn  # noqa: E402
+from shared.ground import ViewModel, spots_of_cells  # noqa: E402
 from shared.lawn import SimSourceSettings  # noqa: E402
 from shared.lawn.cutting import cut_along, stretches  # noqa: E402
 from shared.lawn.lawn import CellState, Lawn  # noqa: E402
@@ -105,8 +105,7 @@ def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frame
                     continue
                 if verdict.rarity is not None and frame_pose is not None and verdict.rarity.spared.any():
                     spared = verdict.rarity.spared
-                    ahead = np.column_stack([cell_centres(model, spared.shape)[spared], cell_radii(model, spared.shape)[spared]])
-                    planner.add_lawn(np.column_stack([to_lawn(ahead[:, :2], frame_pose), ahead[:, 2]]), t)
+                    planner.add_lawn(spots_of_cells(model, spared, frame_pose)[1], t)
             else:
                 if last is not None and mowing:
                     on = planner.clear_at(last.x, last.y, t, last.heading)

@@ -16,6 +16,7 @@ h is (−sin h, cos h); an east-north-up frame (y up, e.g. a ROS ``map``) has it
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 from typing import Annotated, Literal
@@ -25,8 +26,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from shared.config import load_settings
 
-__all__ = ["CameraFile", "CameraModel", "HomographyModel", "LawnAxes", "ViewModel", "cell_centres", "cell_radii", "project", "read_camera_file",
-           "to_lawn"]
+__all__ = ["CameraFile", "CameraModel", "HomographyModel", "LawnAxes", "ViewModel", "cell_centres", "cell_grid", "cell_radii", "project",
+           "read_camera_file", "spots_of_cells", "to_lawn"]
 
 LawnAxes = Literal["y-down", "y-up"]
 
@@ -132,6 +133,38 @@ def cell_radii(model: ViewModel | HomographyModel, grid: tuple[int, int]) -> np.
     centres = cell_centres(model, grid)
     four = [corners[:-1, :-1], corners[:-1, 1:], corners[1:, :-1], corners[1:, 1:]]
     return np.max([np.linalg.norm(c - centres, axis=-1) for c in four], axis=0)
+
+
+@functools.lru_cache(maxsize=16)
+def cell_grid(model: ViewModel | HomographyModel, grid: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(gh, gw, 2) cell centres and (gh, gw) radii (:func:`cell_centres`, :func:`cell_radii`), once per model and grid.
+
+    Every view of a run has the same camera and grid, so the homography is solved once, not per
+    frame. The arrays are shared: read-only.
+    """
+    centres, radii = cell_centres(model, grid), cell_radii(model, grid)
+    centres.flags.writeable = radii.flags.writeable = False
+    return centres, radii
+
+
+def spots_of_cells(model: ViewModel | HomographyModel, spared: np.ndarray, pose: tuple[float, float, float] | None = None,
+                   axes: LawnAxes = "y-down", dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray | None]:
+    """A rarity map's spared cells as spots: the one cells → spots conversion (density, season, benches).
+
+    Args:
+        spared: (gh, gw) bool, the cells spared (row 0 the far edge of the view).
+        pose: (x, y, heading) of the blade centre at capture; None: no lawn spots.
+        dtype: of the spots (the bus carries float32); lawn spots are placed from them as rounded.
+    Returns:
+        (n, 3) forward, right, radius metres relative to the blade, in the spared cells' row-major
+        order, and (n, 3) x, y, radius in the lawn frame at ``pose`` (None without one).
+    """
+    centres, radii = cell_grid(model, spared.shape)
+    ahead = np.column_stack([centres[spared], radii[spared]]).astype(dtype, copy=False).reshape(-1, 3)
+    if pose is None:
+        return ahead, None
+    xy = to_lawn(ahead[:, :2].astype(np.float64), pose, axes)
+    return ahead, np.column_stack([xy, ahead[:, 2]]).astype(dtype, copy=False).reshape(-1, 3)
 
 
 def to_lawn(points: np.ndarray, pose: tuple[float, float, float], axes: LawnAxes = "y-down") -> np.ndarray:

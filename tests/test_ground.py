@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from shared.ground import HomographyModel, ViewModel, cell_centres, cell_radii, to_lawn
+from shared.ground import HomographyModel, ViewModel, cell_centres, cell_grid, cell_radii, spots_of_cells, to_lawn
 from shared.lawn import Lawn, LawnSettings, Pose, ViewSettings, render_view
 
 
@@ -59,3 +59,16 @@ def test_right_of_the_heading_depends_on_the_lawn_frames_handedness(axes, right)
     """Heading 0 points along +x; its right is +y in the sim's y-down frame and −y in an ENU one."""
     got = to_lawn(np.array([[0.0, 1.0]]), (2.0, 3.0, 0.0), axes)[0]
     np.testing.assert_allclose(got, (2.0 + right[0], 3.0 + right[1]))
+
+
+def test_spared_cells_become_spots_through_one_cached_grid():
+    """The one cells → spots conversion: each spared cell's centre and radius, in row-major order, then on the lawn."""
+    model, spared = ViewModel(), np.zeros((14, 14), bool)
+    spared[2, 5] = spared[9, 1] = True
+    ahead, lawn = spots_of_cells(model, spared, (1.0, 2.0, math.pi / 2), dtype=np.float32)
+    centres, radii = cell_centres(model, (14, 14)), cell_radii(model, (14, 14))
+    np.testing.assert_allclose(ahead, [[*centres[2, 5], radii[2, 5]], [*centres[9, 1], radii[9, 1]]], rtol=1e-6)
+    np.testing.assert_allclose(lawn[:, :2], to_lawn(ahead[:, :2].astype(np.float64), (1.0, 2.0, math.pi / 2)), atol=1e-6)
+    assert ahead.dtype == lawn.dtype == np.float32 and spots_of_cells(model, spared)[1] is None
+    assert cell_grid(ViewModel(), (14, 14))[0] is cell_grid(model, (14, 14))[0]  # solved once per camera and grid
+    assert not cell_grid(model, (14, 14))[0].flags.writeable

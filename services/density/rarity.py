@@ -10,22 +10,16 @@ from __future__ import annotations
 import numpy as np
 
 from shared.density.patches import RarityVerdict
-from shared.ground import LawnAxes, ViewModel, HomographyModel, cell_centres, cell_radii, to_lawn
+from shared.ground import HomographyModel, LawnAxes, ViewModel, spots_of_cells
 from shared.messages import Embedding, RarityMap
 from shared.pose import TimedPose
 
 
 def spots_of(rarity: RarityVerdict, camera: ViewModel | HomographyModel, axes: LawnAxes,
              pose: TimedPose | None) -> tuple[np.ndarray, np.ndarray | None]:
-    """The spared cells as spots (n, 3: forward, right, radius) relative to the blade, and in the lawn frame with ``pose``."""
-    spared = rarity.spared
-    grid = spared.shape
-    ahead = np.column_stack([cell_centres(camera, grid)[spared], cell_radii(camera, grid)[spared]]).astype(np.float32)
-    lawn = None
-    if pose is not None:
-        xy = to_lawn(ahead[:, :2].astype(np.float64), (pose.x, pose.y, pose.heading), axes)
-        lawn = np.column_stack([xy, ahead[:, 2]]).astype(np.float32).reshape(-1, 3)
-    return ahead.reshape(-1, 3), lawn
+    """The spared cells as float32 spots (n, 3: forward, right, radius) relative to the blade, and in the lawn frame with ``pose``."""
+    at = None if pose is None else (pose.x, pose.y, pose.heading)
+    return spots_of_cells(camera, rarity.spared, at, axes, dtype=np.float32)
 
 
 def rarity_message(embedding: Embedding, rarity: RarityVerdict, spots: np.ndarray, lawn_spots: np.ndarray | None) -> RarityMap:

@@ -26,7 +26,7 @@ from shared.density import BankTooSmall, EmbeddingRejected, limit_threads
 from shared.density.core import DensityCore
 from shared.density.places import view_point
 from shared.density.store import BankStore
-from shared.ground import ViewModel, cell_centres, cell_radii, to_lawn
+from shared.ground import ViewModel, cell_grid, spots_of_cells, to_lawn
 from shared.lawn import Lawn, Pose, Robot, blade_sweep
 from shared.lawn.cutting import cut_along, stretches
 from shared.lawn.lawn import CellState
@@ -133,7 +133,7 @@ class SpotBlades(SessionCore):
 
     def _cut_cells(self, grid: tuple[int, int], pose: Pose) -> np.ndarray:
         """(gh, gw) bool: the view's cells on ground the disc cut this session."""
-        ground = to_lawn(cell_centres(self._model, grid), pose)
+        ground = to_lawn(cell_grid(self._model, grid)[0], pose)
         return self.planner.cut_ground.holds(ground.reshape(-1, 2)).reshape(grid)
 
     def _plan(self, spared: np.ndarray, pose: Pose, t: float) -> None:
@@ -141,10 +141,9 @@ class SpotBlades(SessionCore):
         self.cells += spared.size
         if not spared.any():
             return
-        grid = spared.shape
-        ahead = np.column_stack([cell_centres(self._model, grid)[spared], cell_radii(self._model, grid)[spared]])
-        if self.strategy.pose:
-            self.planner.add_lawn(np.column_stack([to_lawn(ahead[:, :2], pose), ahead[:, 2]]), t)
+        ahead, lawn = spots_of_cells(self._model, spared, pose if self.strategy.pose else None)
+        if lawn is not None:
+            self.planner.add_lawn(lawn, t)
         else:
             self.planner.add_ahead(ahead, t)
 
