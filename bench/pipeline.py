@@ -52,7 +52,6 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 
@@ -115,8 +114,7 @@ class TreeGroup(ProcessGroup):
         nice = self.nice.get(name, 0)
         prefix = ["nice", "-n", str(nice)] if nice else []
         # cwd puts the tree first on sys.path for `python -m`; the environment points at the bus.
-        proc = subprocess.Popen(
-            [*prefix, sys.executable, "-m", f"services.{name}", *args],
+        proc = subprocess.Popen([*prefix, sys.executable, "-m", f"services.{name}", *args],
             cwd=self.tree, env=service_env(name, self.endpoint, self.robot_id, base={**os.environ, **(env or {})}),
             stdout=out, stderr=subprocess.STDOUT,
         )
@@ -141,7 +139,7 @@ class Result:
     backbone: str
     competitors: int
     window_s: float
-    kind: Literal["driving", "standing", "idle"] = "driving"  # idle: no camera; standing: parked, blade off
+    kind: str = "driving"  # or idle (no camera), standing (parked, blade off)
     capture: str = "clock"
     speed: float = 0.0
     metres: float = float("nan")
@@ -243,9 +241,8 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     names = [s for s in SERVICES if camera or s != "camera"]
     kind = "idle" if not camera else "standing" if drive is not None and drive[1] == 0 else "driving"
-    result = Result(label, "plantnet-resnet50" if weights else "efficientnet-lite0", competitors, args.window, kind,
-                    code=variant.code, priority=variant.priority, capture=drive[0] if drive else "clock",
-                    speed=drive[1] if drive else 0.0)
+    result = Result(label, "plantnet-resnet50" if weights else "efficientnet-lite0", competitors, args.window, kind, code=variant.code,
+                    priority=variant.priority, capture=drive[0] if drive else "clock", speed=drive[1] if drive else 0.0)
     with TreeGroup(endpoint, logs, variant.tree, variant.nice) as group:
         group.start("router")
         session = open_session(BusSettings(connect=[endpoint], open_timeout_s=30))
