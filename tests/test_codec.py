@@ -9,10 +9,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from shared.codec import MAX_PAYLOAD_BYTES, DecodeError, decode, encode, peek_schema
+from shared.ground import HomographyModel, ViewModel
 from shared.ndarray import array_to_wire
 from shared.runtime import PayloadLimits
 from shared.messages import (
-    ActuatorStats, BladeState, CameraStats, Command, Decision, DensityStats, EmbedderStats, Embedding, Frame, FrameRef,
+    ActuatorStats, BladeState, CameraInfo, CameraStats, Command, Decision, DensityStats, EmbedderStats, Embedding, Frame, FrameRef,
     Heartbeat, RecorderStats, Reply, Stats,
 )
 
@@ -58,8 +59,15 @@ heartbeats = st.builds(
     latency_ms=st.dictionaries(st.sampled_from(["p50", "p90", "p99"]), st.floats(0, 1e3)),
 )
 
+camera_infos = st.builds(
+    CameraInfo, robot_id=idents, camera_id=idents, time_ns=u63, width=st.integers(1, 16384), height=st.integers(1, 16384),
+    model=st.sampled_from([None, ViewModel(frame_size=(455, 256)), HomographyModel(
+        image_points=[(0, 0), (1, 0), (1, 1), (0, 1)], ground_points=[(0.6, -0.2), (0.6, 0.2), (0.25, 0.15), (0.25, -0.15)])]),
+    origin=st.text(max_size=50),
+)
 
-@given(st.one_of(frames, embeddings(), decisions, blades, heartbeats))
+
+@given(st.one_of(frames, embeddings(), decisions, blades, heartbeats, camera_infos))
 @settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
 def test_every_message_round_trips(message):
     data = encode(message)
