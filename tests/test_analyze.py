@@ -59,6 +59,14 @@ def analysis(folders, tmp_path_factory):
     return run, out
 
 
+def test_the_analysis_pages_sample_has_the_shape_of_its_output(analysis):
+    """docs/analysis.md's sample (bench/docs_samples.py) prints the lines and fields this run prints: table, ρ_s, backbone."""
+    from bench.docs_samples import block_of, skeleton
+
+    assert skeleton(block_of("docs/analysis.md", "analysis-analyze")) == skeleton(analysis[0].stdout.splitlines()), \
+        "run python bench/docs_samples.py analysis-analyze"
+
+
 def test_sigma_d_orders_near_duplicates_below_varied_frames(analysis):
     _, out = analysis
     rows = {r["dataset"]: r for r in csv.DictReader((out / "analysis.csv").open())}

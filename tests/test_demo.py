@@ -189,6 +189,16 @@ def test_places_png_counts_the_decisions_the_summary_counts(short_demo):
     assert cv2.imread(str(out / "places.png")) is not None
 
 
+@pytest.mark.process
+def test_the_docs_demo_samples_have_the_shape_of_its_output(short_demo):
+    """README's and first-hour's sample summaries (bench/docs_samples.py) print the lines and fields a run prints now."""
+    from bench.docs_samples import SAMPLES, block_of, skeleton
+
+    printed = skeleton(SAMPLES["first-hour-demo"].select(short_demo[1].splitlines()))
+    for name in ("readme-demo", "first-hour-demo"):
+        assert skeleton(block_of(SAMPLES[name].page, name)) == printed, f"{name}: run python bench/docs_samples.py {name}"
+
+
 def test_the_map_title_gives_the_plants_preserved_of_all_and_of_those_driven_over():
     from shared.lawn import format_metrics
 

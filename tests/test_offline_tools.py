@@ -143,3 +143,7 @@ def test_evaluate_spares_the_flowery_frames(lawn_folders, tmp_path):
     assert np.mean(spared) > np.mean(mown) + 10  # spared frames hold clearly more plants
     sheet = cv2.imread(str(out.with_suffix(".png")))
     assert sheet is not None and sheet.shape[1] > 600
+    from bench.docs_samples import SAMPLES, block_of, skeleton
+
+    page = skeleton(block_of("docs/analysis.md", "analysis-evaluate"))  # bench/docs_samples.py wrote it from a real run
+    assert page == skeleton(SAMPLES["analysis-evaluate"].select(run.stdout.splitlines())), "run python bench/docs_samples.py analysis-evaluate"
