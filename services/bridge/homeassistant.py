@@ -84,7 +84,7 @@ def discovery(topics: Topics, services: list[str], controls: bool, version: str)
                value_template="{{ 'ON' if value_json.blade_on else 'OFF' }}", icon="mdi:saw-blade"),
         entity("sensor", "blade_reason", "Blade reason", **state, value_template="{{ value_json.blade_reason }}",
                entity_category="diagnostic"),
-        entity("sensor", "spared_share", "Spared share", **state, unit_of_measurement="%", state_class="measurement",
+        entity("sensor", "spared_share", "Spared share (frame decisions)", **state, unit_of_measurement="%", state_class="measurement",
                value_template="{{ value_json.spared_pct }}", icon="mdi:flower"),
         entity("sensor", "sigma_d", "Lawn diversity σ_D", **state, state_class="measurement",
                value_template="{{ value_json.sigma_d }}", icon="mdi:chart-bell-curve"),
