@@ -9,7 +9,7 @@ import pytest
 
 from services.tools.map.__main__ import cli
 from services.tools.map.plot import place_grids
-from services.tools.map.sources import MapSourceError, from_recording, from_state_dir
+from services.tools.map.sources import RECORDING_COUNTS, STATE_COUNTS, MapSourceError, from_recording, from_state_dir
 from shared.codec import encode
 from shared.density import DensitySettings
 from shared.density.core import DensityCore
@@ -44,6 +44,8 @@ def test_the_map_of_a_state_dir_is_what_density_stats_reports(tmp_path):
     state, expected = _state_dir(tmp_path)
     pm = from_state_dir(state)
     assert pm.places == expected and len(pm.places) == 20 and pm.cell_m == 0.5
+    mown, spared = pm.decisions()
+    assert pm.caption() == f"20 places of 0.5 m; {mown} mow / {spared} spare {STATE_COUNTS}"  # says it counts frame decisions
     grids, extent = place_grids(pm)
     assert grids["visits"].shape == (4, 5) and np.nansum(grids["visits"]) == 40
     assert extent == (0.0, 2.5, 2.0, 0.0)
@@ -82,6 +84,7 @@ def test_the_map_of_a_recording_joins_decisions_and_embeddings_to_poses(tmp_path
     pm = from_recording(path, PlaceSettings(cell_m=0.5, view_ahead_m=0.3))
     assert sum(p.visits for p in pm.places) == 30
     assert sum(p.mown for p in pm.places) == 14 and sum(p.spared for p in pm.places) == 6
+    assert pm.decisions() == (14, 6) and pm.caption().endswith(f"14 mow / 6 spare {RECORDING_COUNTS}")  # the published ones
     assert {p.y for p in pm.places} == {1.25}
     assert min(p.x for p in pm.places) == 0.25  # first view at 0.1 + 0.3 = 0.4 m
     assert any(p.local_sigma_d is not None for p in pm.places)
