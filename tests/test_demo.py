@@ -88,6 +88,10 @@ def test_with_spots_the_spare_share_is_said_beside_the_frame_rules_in_the_unit_o
     assert "aiming at 20.0 % of the patrol's views" in text
     assert "149 mow, 151 spare (50.3 % of the mowing frames hold spare spots; the frame rule alone spared 52 of 300, 17.3 %)" in text
     assert "spots in 151 of 300 views, 12.9 % of the ground they saw spared" in text
+    far = _density(patrol=150, mown=290, spared=10, rarity=rarity, patrol_bank=46, n=75)
+    (said,) = warnings(DemoMetrics.of(LawnReport(**asdict(LAWN), frames=450), Observed(seen.decisions, {}, far), 1.0), DemoOptions())
+    assert said.startswith("3.3 % of the mowing frames were spared by the frame rule alone, the rule aims at 20.0 %")
+    assert not warnings(DemoMetrics.of(LawnReport(**asdict(LAWN), frames=450), seen, 1.0), DemoOptions())  # 17.3 %: near its aim
 
 
 def test_metrics_without_a_density_answer_or_actuator_heartbeat(tmp_path):

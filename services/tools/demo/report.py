@@ -146,12 +146,14 @@ def warnings(m: DemoMetrics, options: DemoOptions) -> list[str]:
             f"(one per place seen) and needs k + 1 = {(m.k or 0) + 1}; patrol longer (--patrol, default 150) or lower --k"
         ]
     out = []
-    d = m.decisions
-    frame_level = m.rarity is None  # with the rarity map a frame's spare is its spots, not the frame bank's share
-    if frame_level and m.tau_rule == "spare-share" and m.tau_share and m.spared_share is not None and d.mow + d.spare >= 20:
-        if not 0.5 <= m.spared_share / m.tau_share <= 2:
+    # τ's aim is a share of frames: compare it with the frame rule's own spares (with spots, not the frames holding spots)
+    d = m.decisions if m.rarity is None else m.frame_decisions
+    by = "" if m.rarity is None else " by the frame rule alone"
+    share = d.spare / (d.mow + d.spare) if d is not None and d.mow + d.spare else None
+    if m.tau_rule == "spare-share" and m.tau_share and share is not None and d.mow + d.spare >= 20:
+        if not 0.5 <= share / m.tau_share <= 2:
             out.append(
-                f"{_pct(m.spared_share)} of the mowing frames were spared, the rule aims at {_pct(m.tau_share)}: τ is set so that "
+                f"{_pct(share)} of the mowing frames were spared{by}, the rule aims at {_pct(m.tau_share)}: τ is set so that "
                 f"share of the patrol bank's {m.patrol_bank} points would be spared, and the mowing frames saw other places "
                 f"(the bank held {m.bank_end} at the end); a longer patrol (--patrol, default 150) sets τ on more of the lawn"
             )
