@@ -76,3 +76,6 @@ def test_a_real_cameras_model_comes_from_the_file_biomow_calibrate_saves(tmp_pat
     (tmp_path / "bad.toml").write_text('[camera]\ntype = "homography"\n')
     with pytest.raises(ConfigError, match="image_points"):
         read_camera_file(tmp_path / "bad.toml")
+    for wrong, words in (("bad.toml", "image_points"), ("nope.toml", "does not exist")):  # refused before the camera opens
+        with pytest.raises(ValueError, match=words):
+            CameraSettings(source={"type": "folder", "path": tmp_path}, model_file=tmp_path / wrong)

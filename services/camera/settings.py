@@ -15,10 +15,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from services.camera.sources import SourceSettings, SyntheticSettings
 from shared.capture import travel_step_m
+from shared.ground import read_camera_file
 from shared.keys import IDENT
 from shared.pose import PoseChecks
 from shared.runtime import ServiceSettings
@@ -75,6 +76,13 @@ class CameraSettings(ServiceSettings):
             raise ValueError("capture = 'travel' polls the pose at fps, its ceiling, so fps = 0 (as fast as the source gives) "
                              "would spin; set fps > 0 (e.g. 10) or capture = 'clock'")
         return self
+
+    @field_validator("model_file")
+    @classmethod
+    def _model_file_holds_a_model(cls, path: Path | None) -> Path | None:
+        if path is not None:
+            read_camera_file(path)  # checked before anything opens: a missing or bad file names itself and its key
+        return path
 
     @model_validator(mode="after")
     def _simulated_sources_know_their_model(self) -> CameraSettings:
