@@ -40,6 +40,24 @@ def test_tap_prints_messages_from_the_bus(router, client):
     assert [line.split("seq=")[1].split()[0] for line in lines] == ["0", "1", "2"]
 
 
+def test_tap_hz_prints_a_rate_line_per_key(router, client):
+    """README's ``biomow tap '**' --hz``: every key of the robot, its rate once a second."""
+    out = io.StringIO()
+    args = parse_args(["**", "--hz", "--connect", router.endpoint, "--timeout", "30"])
+    stop = threading.Event()
+    tap = threading.Thread(target=main, args=(args, stop, out))
+    tap.start()
+    pub = wait_matched(client.declare_publisher("biomow/mower/camera/frame"))
+    deadline = time.monotonic() + 20
+    while "biomow/mower/camera/frame: " not in out.getvalue() and time.monotonic() < deadline:
+        pub.put(encode(FRAME))
+        time.sleep(0.05)  # a camera's pace, not a wait for the tap
+    stop.set()
+    tap.join(20)
+    line = next(line for line in out.getvalue().splitlines() if line.startswith("biomow/mower/camera/frame: "))
+    assert " Hz  min " in line and " ms  std " in line and "n=" in line
+
+
 def test_rate_table():
     table = RateTable()
     for i in range(11):
