@@ -32,7 +32,8 @@ def info(model, size=(1280, 720)) -> CameraInfo:
     (None, info(CALIBRATED), "camera model homography from camera 'front' on camera/model (a test), 1280x720 frames"),
     (None, info(CALIBRATED, (640, 480)), "camera model refused: the camera model is for 1280x720 frames, the camera sends 640x480"),
     (ViewModel(), None, "camera model view from the density's [camera] setting, not checked"),
-    (ViewModel(), info(CALIBRATED, (640, 480)), "camera model view from the density's [camera] setting, 640x480 frames"),
+    (ViewModel(), info(CALIBRATED, (640, 480)), "camera model view from the density's [camera] setting, 640x480 frames; "
+                                                "it overrides the camera's own homography model (a test)"),
     (CALIBRATED, info(ViewModel(), (455, 256)), "camera model refused: the camera model is for 1280x720 frames, the camera sends 455x256"),
 ], ids=["unheard", "uncalibrated", "the-cameras", "the-cameras-for-another-size", "settings-unchecked", "settings-win",
         "settings-for-another-size"])

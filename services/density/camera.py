@@ -52,7 +52,9 @@ class CameraChoice:
         if problem is not None:
             return None, (f"refused: {problem} (from {origin}); calibrate at the size the camera sends "
                           "or set the camera's width and height to the model's")
-        return model, f"{origin}, {info.width}x{info.height} frames"
+        overrides = self.configured is not None and info.model is not None and info.model != self.configured
+        return model, f"{origin}, {info.width}x{info.height} frames" + (
+            f"; it overrides the camera's own {info.model.type} model ({info.origin})" if overrides else "")
 
     def describe(self) -> str:
         """One line for the log and ``density/stats``: which model, or why none."""
