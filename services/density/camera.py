@@ -59,4 +59,5 @@ class CameraChoice:
     def describe(self) -> str:
         """One line for the log and ``density/stats``: which model, or why none."""
         model, what = self.current()
-        return f"camera model {what}" if model is None else f"camera model {model.type} from {what}"
+        line = f"camera model {what}" if model is None else f"camera model {model.type} from {what}"
+        return line[:600]  # DensityStats.camera_model's bound: a camera's long origin must not break the stats
