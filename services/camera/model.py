@@ -53,4 +53,4 @@ class CameraDescription:
                 self._log.warning("no camera model (%s): the density cannot place spots", self.origin)
         self._size, self._next_s = (width, height), now_s + PERIOD_S
         self._publish(CameraInfo(robot_id=self.settings.robot_id, camera_id=self.settings.camera_id, time_ns=time.time_ns(),
-                                 width=width, height=height, model=self.model, origin=self.origin))
+                                 width=width, height=height, model=self.model, origin=self.origin[:300]))
