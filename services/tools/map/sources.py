@@ -63,7 +63,7 @@ class PlaceMap:
 
 
 #: What a state directory's place table counts: the frame decision, before the rarity map's spots.
-STATE_COUNTS = "frame decisions (ρ vs τ, the density's place table: a frame spared only for its spots counts as mown)"
+STATE_COUNTS = "frame decisions (ρ vs τ; a frame spared only for its spots counts as mown)"
 #: What a recording's decisions count: each frame's published decision, the one the blade followed.
 RECORDING_COUNTS = "decisions as published (a frame with spare spots is a spare, as the demo's summary counts)"
 
