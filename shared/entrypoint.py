@@ -255,8 +255,9 @@ def run_tool(
     refused: tuple[type[Exception], ...] = (),
     failed: tuple[type[Exception], ...] = (),
     log_level: str | None = "INFO",
+    stop_signals: bool = True,
 ) -> int:
-    """Run a flag-driven tool (web, foxglove, tap, replay): check its command line, then ``main`` until a signal.
+    """Run a flag-driven tool (web, foxglove, tap, replay, calibrate): check its command line, then ``main`` until a signal.
 
     ``check()`` parses and validates before anything opens; logging and the stop signals are set
     up only after it. A ``refused`` error (a value that cannot work) ends it with exit code 2, a
@@ -265,13 +266,16 @@ def run_tool(
 
     Args:
         log_level: for :func:`setup_logging`; None leaves logging as Python starts it.
+        stop_signals: SIGTERM and SIGINT set ``main``'s stop event; False for a tool that runs to its
+            end at once (calibrate), which Ctrl-C interrupts as Python does.
     """
     try:
         checked = check()
         if log_level is not None:
             setup_logging(log_level)
         stop = threading.Event()
-        install_stop_signals(stop)
+        if stop_signals:
+            install_stop_signals(stop)
         code = main(checked, stop)
     except refused as exc:
         print(f"biomow {name}: {exc}", file=sys.stderr)

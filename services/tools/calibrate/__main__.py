@@ -6,13 +6,12 @@ See DESCRIPTION below and docs/robot-guide.md ("Calibrate the camera to the grou
 from __future__ import annotations
 
 import argparse
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from shared.entrypoint import UsageError, exit_now, output_file, tool_parser
+from shared.entrypoint import UsageError, exit_now, output_file, run_tool, tool_parser
 
 DESCRIPTION = """\
 Map the mower camera's image onto the ground: four marks on the ground (pegs, bottle caps) at
@@ -141,11 +140,6 @@ def plan(args: argparse.Namespace) -> Job:
     return Job(photo=photo, source=f"{what}, {points}", image=image, ground=ground, notes=tuple(notes))
 
 
-def _fail(message: str) -> int:
-    print(f"biomow calibrate: {message}", file=sys.stderr)
-    return 2
-
-
 def main(job: Job, out: Path, grid_m: float, save: Path | None = None) -> str:
     """Check ``job``'s points, write the picture to ``out`` (and the model file to ``save``); returns what to print.
 
@@ -176,25 +170,30 @@ def main(job: Job, out: Path, grid_m: float, save: Path | None = None) -> str:
     ]
     picture = draw_calibration(job.photo, cal, grid_m, caption)
     if not cv2.imwrite(str(out), picture):
-        raise OSError(f"OpenCV could not write {out}")
+        raise OSError(f"cannot write {out}: OpenCV could not write it")
     if save is not None:
-        save.write_text(model_file(cal, job.source))
+        try:
+            save.write_text(model_file(cal, job.source))
+        except OSError as exc:
+            raise OSError(f"cannot write {save}: {exc.strerror or exc}") from None
         notes.append(f"wrote the camera model to {save}: set model_file = \"{save}\" in the camera's settings")
     return report(cal, job.source, str(out), notes)
 
 
 def cli(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    try:
+
+    def check() -> tuple[Job, Path, Path | None]:
         out = output_file(args.out, (".png", ".jpg", ".jpeg"))
         save = None if args.save is None else output_file(args.save, (".toml",), "--save")
-        text = main(plan(args), out, args.grid_cm / 100, save)
-    except ValueError as exc:  # UsageError, PointsError, ConfigError
-        return _fail(str(exc))
-    except OSError as exc:
-        return _fail(f"cannot write {args.out}: {exc.strerror or exc}")
-    print(text)
-    return 0
+        return plan(args), out, save
+
+    def run(checked: tuple[Job, Path, Path | None], _stop: object) -> None:
+        job, out, save = checked
+        print(main(job, out, args.grid_cm / 100, save))
+
+    # UsageError, PointsError, ConfigError (ValueError) and a file it cannot write (OSError): exit 2, one line
+    return run_tool("calibrate", check, run, refused=(ValueError, OSError), log_level=None, stop_signals=False)
 
 
 if __name__ == "__main__":
