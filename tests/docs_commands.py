@@ -133,7 +133,7 @@ def doc_commands() -> list[Command]:
     return found
 
 
-class _Parsed(Exception):
+class _Parsed(BaseException):  # not an Exception: no command's error handling may swallow it
     def __init__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace | None) -> None:
         super().__init__(parser.prog)
         self.parser, self.namespace = parser, namespace
@@ -188,7 +188,7 @@ def parsers(name: str) -> Iterator[tuple[str, argparse.ArgumentParser]]:
         except _Parsed as caught:
             parser = caught.parser
         else:
-            return
+            raise AssertionError(f"biomow {name} never reached its parser")
     todo = [(f"biomow {name}" + (" openmower" if argv else ""), parser)]
     while todo:
         label, p = todo.pop()
