@@ -224,6 +224,9 @@ def help_commands() -> list[Command]:
                     found.append(Command(f"{label} --help", example, frozenset({MENTION} if bare else ())))
             service = any("--print-config" in action.option_strings for action in parser._actions)
             for action in parser._actions:
+                for span in re.findall(r"`(biomow [^`]+)`", action.help or ""):
+                    bare = form_of(shlex.split(span)) == span
+                    found.append(Command(f"{label} --help ({action.dest})", span, frozenset({MENTION} if bare else ())))
                 for sets in re.findall(r"e\.g\. ((?:--set \S+?=\S+?(?:,| or,?| |$)+)+)", action.help or ""):
                     pairs = re.findall(r"--set (\S+?=[^\s,]+)", sets)
                     found.append(Command(f"{label} --help ({action.dest})", " ".join([label, *(f"--set {p}" for p in pairs)]),
