@@ -36,7 +36,7 @@ from shared.density import limit_threads  # noqa: E402
 from shared.density.core import DensityCore  # noqa: E402
 from shared.density.settings import DensityCoreSettings, GrassDeviationRule, PatchSettings  # noqa: E402
 from shared.density.store import BankStore  # noqa: E402
-from shared.ground import ViewModel, spots_of_cells  # noqa: E402
+from shared.ground import ViewModel, cell_grid, spots_of_cells, to_lawn  # noqa: E402
 from shared.lawn import SimSourceSettings  # noqa: E402
 from shared.lawn.cutting import cut_along, stretches  # noqa: E402
 from shared.lawn.lawn import CellState, Lawn  # noqa: E402
@@ -85,8 +85,12 @@ def oracle(lawn: Lawn, events: list[tuple], patrol_poses: int, width: float) -> 
 
 
 def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frames: int, model: ViewModel, width: float,
-           planner_settings: PlannerSettings) -> tuple[float, float]:
-    """One τ rule over the recording: the density core's rarity map → spots → planner → cut."""
+           planner_settings: PlannerSettings, learn_cut: bool = False) -> tuple[float, float]:
+    """One τ rule over the recording: the density core's rarity map → spots → planner → cut.
+
+    ``learn_cut``: the memory also learns the view's cells on ground the disc cut, as the season's
+    spot strategy lets it (the live density does not know where the disc cut).
+    """
     base = DensityCoreSettings(patches=patches)
     settings = base.model_copy(update={"patrol": base.patrol.model_copy(update={"switch_after_n": patrol_frames, "min_interval_s": 0.0})})
     planner = SpotPlanner(planner_settings)
@@ -98,7 +102,11 @@ def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frame
             if kind == "embedding":
                 t = item.frame.seq / 10.0
                 grid = np.asarray(item.patches, np.float32)
-                verdict = core.accept(np.asarray(item.vector), item.backbone, item.weights_hash, len(item.vector), patches=grid)
+                cut = None
+                if learn_cut and mowing and frame_pose is not None:
+                    ground = to_lawn(cell_grid(model, grid.shape[:2])[0], frame_pose)
+                    cut = planner.cut_ground.holds(ground.reshape(-1, 2)).reshape(grid.shape[:2])
+                verdict = core.accept(np.asarray(item.vector), item.backbone, item.weights_hash, len(item.vector), patches=grid, cut=cut)
                 if core.patrol_done() and core.stage == "patrol":
                     core.start_mowing()
                     mowing = True
@@ -122,6 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, required=True, help="the demo's --seed (the lawn is drawn again from it)")
     parser.add_argument("--z", default="5,6,7,8", help="grass-deviation z values, comma-separated")
     parser.add_argument("--patrol", type=int, default=150, help="the demo's --patrol")
+    parser.add_argument("--learn-cut", action="store_true", help="the memory also learns cells on ground the disc cut (as the season does)")
     parser.add_argument("--out", type=Path, required=True, help="OUT.json and OUT.png")
     args = parser.parse_args(argv)
     limit_threads(1)
@@ -135,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"oracle: plants {points['oracle'][0]:.1%}, grass {points['oracle'][1]:.1%}", flush=True)
     for z in (float(x) for x in args.z.split(",")):
         points[f"z {z:g}"] = replay(Lawn.generate(lawn_settings), events, PatchSettings(tau=GrassDeviationRule(z=z)),
-                                    args.patrol, model, width, planner)
+                                    args.patrol, model, width, planner, args.learn_cut)
         print(f"z {z:g}: plants {points[f'z {z:g}'][0]:.1%}, grass {points[f'z {z:g}'][1]:.1%}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps({"seed": args.seed, "demo": str(args.demo), "points": points}, indent=1))
