@@ -75,6 +75,13 @@ class RarityStats(BaseModel):
     judged: int = Field(ge=0, description="views judged by the map while mowing")
     spotted: int = Field(ge=0, description="of them, views with at least min_cells spared cells")
     spared_cell_share: float | None = Field(default=None, description="share of the judged ground (cells) spared")
+    session_share: float | None = Field(
+        default=None, description="share of the ground judged this session spared (since the session's first view or the "
+        "aim's last change); None before a view is judged")
+    session_cells: int = Field(default=0, ge=0, description="cells judged this session, what session_share is a share of")
+    aim_share: float | None = Field(
+        default=None, description="the share τ aims to spare (spare-share: an operator's tau-share or the settings'); None: "
+        "another rule (grass-deviation) aims at no share")
 
 
 class DensityStats(Detail):

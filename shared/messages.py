@@ -346,7 +346,7 @@ class Stats(Message):
     """Reply of a ``<service>/stats`` queryable: the heartbeat plus service-specific detail."""
 
     SCHEMA: ClassVar[str] = "biomow.Stats"
-    VERSION: ClassVar[int] = 5  # 3: the density's place map; 4: the router's stats; 5: the density's camera model
+    VERSION: ClassVar[int] = 6  # 3: the density's place map; 4: the router's stats; 5: the density's camera model; 6: its map's session share
     heartbeat: Heartbeat
     detail: ServiceStats | None = Field(default=None, description="None for a service without one")
 

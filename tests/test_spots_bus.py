@@ -93,8 +93,11 @@ def test_the_density_publishes_a_rarity_map_with_its_spots_before_each_decision(
         np.testing.assert_allclose(rarity.lawn_spots[mine, 0], 2.0 + forward, atol=1e-5)  # heading 0: ahead is +x
         grass = maps.wait_where(lambda m: m.frame.seq == 21)
         assert not grass.spared[2:5, 6:9].all() and grass.action in ("mow", "spare")
-        said = density_stats(client).detail.camera_model
+        detail = density_stats(client).detail
+        said = detail.camera_model
         assert said.startswith("camera model view from camera 'front' on camera/model") and "455x256" in said
+        ground = detail.rarity  # the share of the ground spared this session, beside the aim (issue 33 item 5)
+        assert (ground.aim_share, ground.session_cells) == (0.05, 3 * 196) and 0 < ground.session_share < 1
     finally:
         service.shutdown()
 

@@ -9,6 +9,10 @@ the bank's journal replays exactly as before and the memory replays what it took
 It follows the same stages: patrol views fill it, the end of the patrol calibrates it (with the
 bank), a new session (a frame more than ``session_gap_s`` after the last) sets τ again on the
 memory as it is now, an operator's spare share sets τ at once, a reset starts it over.
+
+What it spared is counted twice: since the memory began, and in this session (from the
+session's first view, or from the last change of the aim), the share the gardener's spare share
+is held to (:attr:`RarityCore.session_share`).
 """
 
 from __future__ import annotations
@@ -38,6 +42,7 @@ class RarityCore:
         self.last_t: float | None = None
         self.tau_share: float | None = None
         self.counts = {"judged": 0, "spared": 0, "spared_cells": 0, "cells": 0}
+        self.session = {"spared_cells": 0, "cells": 0}  # this session's ground, since its start or the aim's change
 
     @property
     def calibrated(self) -> bool:
@@ -51,6 +56,7 @@ class RarityCore:
             self.last_t = meta.get("last_t")
             self.tau_share = meta.get("tau_share")
             self.counts.update({k: int(v) for k, v in meta.get("counts", {}).items() if k in self.counts})
+            self.session.update({k: int(v) for k, v in meta.get("session", {}).items() if k in self.session})
             self.store.snapshot(self.memory, self._metadata())  # the journal replayed is folded in
             log.info("resumed patch memory: %d patches, %d patrol views, τ=%s", self.memory.size, self.memory.patrol_views, self.memory.tau)
         return found.problems
@@ -74,11 +80,13 @@ class RarityCore:
     def judge(self, patches: np.ndarray, t: float | None, cut: np.ndarray | None = None) -> RarityVerdict:
         """The view's rarity map; the memory then learns the view's grass (journalled); ``cut``: cells on cut ground."""
         assert self.memory is not None
-        if t is not None and self.last_t is not None and t - self.last_t > self.session_gap_s and self.each_session:
-            old = self.memory.tau
-            self.memory.recalibrate(self._rule())
-            self.store.snapshot(self.memory, self._metadata() | {"last_t": t})
-            log.info("new session: patch τ recalibrated %.4g → %.4g", old or float("nan"), self.memory.tau)
+        if t is not None and self.last_t is not None and t - self.last_t > self.session_gap_s:
+            self.session = dict.fromkeys(self.session, 0)
+            if self.each_session:
+                old = self.memory.tau
+                self.memory.recalibrate(self._rule())
+                self.store.snapshot(self.memory, self._metadata() | {"last_t": t})
+                log.info("new session: patch τ recalibrated %.4g → %.4g", old or float("nan"), self.memory.tau)
         if t is not None:
             self.last_t = t
         verdict = self.memory.judge(patches)
@@ -88,12 +96,14 @@ class RarityCore:
         c = self.counts
         c["judged"] += 1
         c["spared"] += verdict.action == "spare"
-        c["spared_cells"] += int(verdict.spared.sum())
-        c["cells"] += verdict.spared.size
+        for tally in (c, self.session):
+            tally["spared_cells"] += int(verdict.spared.sum())
+            tally["cells"] += verdict.spared.size
         return verdict
 
     def set_spare_share(self, share: float) -> float | None:
         self.tau_share = share
+        self.session = dict.fromkeys(self.session, 0)  # held to the new aim from here
         tau = None
         if self.calibrated:
             assert self.memory is not None
@@ -110,6 +120,7 @@ class RarityCore:
         self.store.discard()
         self.memory, self.last_t, self.tau_share = None, None, None
         self.counts = dict.fromkeys(self.counts, 0)
+        self.session = dict.fromkeys(self.session, 0)
 
     def close(self) -> None:
         self.store.close()
@@ -119,12 +130,19 @@ class RarityCore:
         m, c = self.memory, self.counts
         rule = self._rule() or self.settings.tau
         return RarityStats(tau=m.tau if m is not None else None, tau_rule=rule.rule, memory=m.size if m is not None else 0,
-                           judged=c["judged"], spotted=c["spared"], spared_cell_share=self.spared_cell_share)
+                           judged=c["judged"], spotted=c["spared"], spared_cell_share=self.spared_cell_share,
+                           session_share=self.session_share, session_cells=self.session["cells"],
+                           aim_share=rule.share if isinstance(rule, SpareShareRule) else None)
 
     @property
     def spared_cell_share(self) -> float | None:
         """Share of the judged ground (cells) spared so far."""
-        return self.counts["spared_cells"] / self.counts["cells"] if self.counts["cells"] else None
+        return _share(self.counts)
+
+    @property
+    def session_share(self) -> float | None:
+        """Share of the ground judged this session (since its first view or the aim's last change) that was spared."""
+        return _share(self.session)
 
     def _memory_for(self, patches: np.ndarray) -> PatchMemory:
         if self.memory is None:
@@ -141,4 +159,8 @@ class RarityCore:
         return SpareShareRule(share=self.tau_share) if self.tau_share is not None else None
 
     def _metadata(self) -> dict:
-        return {"last_t": self.last_t, "tau_share": self.tau_share, "counts": dict(self.counts)}
+        return {"last_t": self.last_t, "tau_share": self.tau_share, "counts": dict(self.counts), "session": dict(self.session)}
+
+
+def _share(counts: dict[str, int]) -> float | None:
+    return counts["spared_cells"] / counts["cells"] if counts["cells"] else None

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from shared.details import RarityStats
 from shared.messages import BladeState, Decision, Frame, Heartbeat, Pose, RarityMap
 
 #: how far either side of τ the overlay's heat map reaches, in natural log units of ρ/τ: a cell
@@ -50,6 +51,19 @@ def rarity_row(m: RarityMap, age: float, stale: float, held: list[int]) -> dict[
     rows_, cols = m.density.shape
     return {"seq": m.frame.seq, "camera_id": m.frame.camera_id, "rows": rows_, "cols": cols, "tau": m.tau, "action": m.action,
             "spared_cells": int(m.spared.sum()), "frame_held": m.frame.seq in held, "age_s": age, "live": age <= stale}
+
+
+def ground_row(r: RarityStats | None) -> dict[str, Any] | None:
+    """The rarity map's share of the ground spared this session beside the share it aims at; None without a rarity map.
+
+    ``aim_share`` is None unless τ is a spare share (an operator's tau-share or the settings'); ``off_by`` is
+    the session's share less the aim, in points of the share (0.06: six points more spared than aimed at).
+    """
+    if r is None:
+        return None
+    off = None if r.session_share is None or r.aim_share is None else r.session_share - r.aim_share
+    return {"session_share": r.session_share, "session_cells": r.session_cells, "aim_share": r.aim_share,
+            "off_by": off, "tau_rule": r.tau_rule, "share_since_start": r.spared_cell_share}
 
 
 def rarity_grid(m: RarityMap, clip: float = RARITY_CLIP) -> dict[str, Any]:

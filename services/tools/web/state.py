@@ -433,7 +433,7 @@ class BusState(Lifecycle):
             out["stage"] = {"stage": s.stage, "patrol": s.patrol, "patrol_n": self.patrol_n, "bank": s.n, "sigma_d": s.sigma_d,
                             "tau": s.tau, "tau_rule": s.tau_rule, "tau_share": s.tau_share, "k": s.k, "metric": s.metric,
                             "mown": s.mown, "spared": s.spared, "cell_m": s.cell_m, "place_count": len(s.places),
-                            "places_version": places_version,
+                            "places_version": places_version, "ground": rows.ground_row(s.rarity),
                             "age_s": density.age(now), "live": density.age(now) <= max(stale, 3 * self.stats_period_s)}
             if places:
                 out["stage"]["places"] = [f.model_dump(mode="json") for f in s.places]
