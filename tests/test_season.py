@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,16 +15,21 @@ from services.tools.season.__main__ import cli
 from services.tools.season.session import drive_blind, week_robot
 from services.tools.season.settings import (
     BUILT_IN,
+    DEFAULT_COMPARISON,
     DensityStrategy,
     MowAllStrategy,
+    OracleStrategy,
     RewildingZoneStrategy,
     SeasonSettings,
+    SpotsStrategy,
     load_season_settings,
 )
 from services.tools.season.strategies import CameraBlades, Zone
-from shared.config import ConfigError
+from shared.config import ConfigError, load_settings
 from shared.density.settings import DensityCoreSettings, PatrolSettings
 from shared.lawn import CellState, Lawn, LawnSettings
+
+REPO = Path(__file__).resolve().parents[1]
 
 # A 1.5 × 1 m lawn at 200 px/m, 60 frames a week, patrols of 20 frames: seconds per strategy.
 TINY = """\
@@ -56,7 +62,7 @@ def _season(tiny, out, *extra) -> int:
 def test_a_tiny_season_end_to_end_writes_every_file_and_repeats_for_a_seed(tiny, tmp_path, capsys):
     a, b = tmp_path / "a", tmp_path / "b"
     assert _season(tiny, a) == 0
-    names = ["mow-all", "rewilding-zone", "paper", "biomow"]
+    names = ["mow-all", "rewilding-zone", "paper", "biomow", "oracle"]  # the default comparison
     for name in ["season.csv", "season.json", "season.png", *(f"season-map-{n}.png" for n in names)]:
         assert (a / name).stat().st_size > 0, name
     for name in ("paper", "biomow"):  # the camera strategies' place maps (the sim gives them the true pose)
@@ -71,7 +77,7 @@ def test_a_tiny_season_end_to_end_writes_every_file_and_repeats_for_a_seed(tiny,
         assert (r["sigma_d"] != "") == camera
         assert 0 <= float(r["mown_share"]) <= 1 and 0 <= float(r["shannon"])
     doc = json.loads((a / "season.json").read_text())
-    assert len(doc["rows"]) == 8 and doc["settings"]["seed"] == 3 and doc["settings"]["weeks"] == 2
+    assert len(doc["rows"]) == 10 and doc["settings"]["seed"] == 3 and doc["settings"]["weeks"] == 2
     assert {c["strategy"] for c in doc["goal"]["checks"]} == set(names)
     assert "biomow" in capsys.readouterr().out
     one_process = tmp_path / "one.toml"
@@ -93,10 +99,11 @@ def test_strategies_pick_a_subset_in_their_order(tiny, tmp_path):
     [
         (["--strategies", "mow-all,lawnmower-man"], ["lawnmower-man", "known", "biomow", "mow-all", "paper", "rewilding-zone"]),
         (["--strategies", ","], ["names none", "biomow"]),
+        (["--strategies", "mow-all,biomow-spots"], ["'biomow-spots' is now 'biomow'", "'biomow-frame'"]),
         (["--weeks", "0"], ["--weeks", "at least 1"]),
         (["--weeks", "-3"], ["--weeks", "at least 1"]),
     ],
-    ids=["unknown-strategy", "no-strategy", "zero-weeks", "negative-weeks"],
+    ids=["unknown-strategy", "no-strategy", "renamed-strategy", "zero-weeks", "negative-weeks"],
 )
 def test_bad_arguments_exit_2_and_say_why(tmp_path, capsys, args, words):
     assert cli(["--out", str(tmp_path / "out"), "--no-progress", *args]) == 2
@@ -120,8 +127,9 @@ def test_an_unwritable_out_exits_2(tmp_path, capsys):
         ("framez = 10", ["framez"]),
         ("[strategies.mine]\nshare = 0.2", ["strategies.mine", "type"]),
         ("[strategies.paper.core.density]\nk = 0", ["strategies.paper.core.density.k"]),
+        ("[strategies.biomow-spots-nopose.core.patrol]\nswitch_after_n = 20", ["biomow-spots-nopose", "now 'biomow-nopose'"]),
     ],
-    ids=["not-toml", "unknown-field", "strategy-without-type", "bad-value"],
+    ids=["not-toml", "unknown-field", "strategy-without-type", "bad-value", "renamed-strategy"],
 )
 def test_a_bad_config_exits_2_and_names_the_field(tmp_path, capsys, text, words):
     path = tmp_path / "bad.toml"
@@ -144,7 +152,18 @@ def test_the_density_core_defaults_are_the_density_services():
     service = DensityServiceSettings()
     fields = set(DensityCoreSettings.model_fields)
     assert service.model_dump(include=fields) == DensityCoreSettings().model_dump()
-    assert BUILT_IN["biomow"] == DensityStrategy(core=DensityCoreSettings())
+    assert BUILT_IN["biomow-frame"] == DensityStrategy(core=DensityCoreSettings())
+
+
+def test_biomow_is_the_spot_strategy_biomow_up_ships_and_the_default_comparison_holds_the_oracle():
+    shipped = load_settings(DensityServiceSettings, REPO / "configs" / "density.toml")
+    biomow = BUILT_IN["biomow"]
+    assert isinstance(biomow, SpotsStrategy) and biomow.pose
+    assert biomow.core.model_dump() == shipped.model_dump(include=set(DensityCoreSettings.model_fields))
+    assert isinstance(BUILT_IN["biomow-nopose"], SpotsStrategy) and not BUILT_IN["biomow-nopose"].pose
+    compare = SeasonSettings().compare
+    assert compare == list(DEFAULT_COMPARISON) and "biomow" in compare
+    assert isinstance(BUILT_IN["oracle"], OracleStrategy) and "oracle" in compare
 
 
 def test_paper_is_the_authors_settings():

@@ -18,9 +18,9 @@ thumb_px = 64
 width_m = 1.5
 height_m = 1.0
 resolution = 200
-[strategies.biomow-spots.core.patrol]
+[strategies.biomow.core.patrol]
 switch_after_n = 20
-[strategies.biomow-spots-nopose.core.patrol]
+[strategies.biomow-nopose.core.patrol]
 switch_after_n = 20
 """
 
@@ -44,7 +44,7 @@ def test_a_tiny_season_with_spots_and_the_oracle_writes_their_rows(tmp_path):
     config = tmp_path / "tiny.toml"
     config.write_text(TINY)
     out = tmp_path / "out"
-    names = ["oracle", "biomow-spots", "biomow-spots-nopose"]
+    names = ["oracle", "biomow", "biomow-nopose"]
     assert cli(["--weeks", "2", "--out", str(out), "--config", str(config), "--seed", "3", "--no-progress",
                 "--strategies", ",".join(names)]) == 0
     with (out / "season.csv").open() as f:
@@ -53,5 +53,8 @@ def test_a_tiny_season_with_spots_and_the_oracle_writes_their_rows(tmp_path):
     for r in rows:
         assert 0 <= float(r["tall_grass_share"]) <= float(r["jungle_share"]) + 1e-9
         assert (r["sigma_d"] != "") == (r["strategy"] != "oracle")
+        spots = r["strategy"] != "oracle"  # the rarity map's share of the ground spared each week; grass-deviation aims at none
+        assert (r["ground_spared_share"] != "") == spots and r["ground_aim_share"] == ""
+        assert not spots or 0 <= float(r["ground_spared_share"]) <= 1
     for name in names[1:]:  # the rarity map's memory is kept between weeks beside the bank
         assert any((out / "state" / name / "patches").iterdir()), name

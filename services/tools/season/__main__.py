@@ -17,17 +17,19 @@ Judge mowing strategies over a season: one mowing session per week per strategy,
 the same simulated lawn (6 x 4 m by default) with the same robot drive each week; between
 sessions the lawn grows, flowers, sets seed and overgrows (shared.lawn.dynamics). Camera
 strategies run the services' code in this process: the rendered view -> JPEG -> EfficientNet-Lite0
--> the density core (its bank kept between weeks in DIR/state/<strategy>) -> the blade rule with
-the spare hold -> the cut.
+-> the density core (its bank kept between weeks in DIR/state/<strategy>) -> the blade rule -> the cut.
 
 Built-in strategies: mow-all (blades always on), rewilding-zone (a fixed 10 % strip never mown),
 paper (the authors' settings: one patrol, tau = patrol mean, their evolving bank, k = 10, cosine),
-biomow (the density service's defaults). A TOML --config may change them or add more
+biomow (what biomow up ships: the blade lifts over the rarity map's spare spots, placed with the
+pose), biomow-nopose (the same as time holds, without a pose), biomow-frame (the per-frame
+decision with its spare hold), biomow-v1, oracle (the ground truth: off exactly while the disc
+would touch a plant in flower), oracle-10cm. A TOML --config may change them or add more
 (see docs/season.md).
 
 Writes to DIR: season.csv (one row per strategy x week), season.json (the rows, the settings, the
 goal check, timings), season.png (a panel per metric) and season-map-<strategy>.png (the lawn
-after each week). The default comparison (4 strategies x 12 weeks) takes about 8 min on two
+after each week). The default comparison (5 strategies x 12 weeks) takes about half an hour on two
 cores, the two camera strategies side by side (jobs = 2); strategies without a camera take seconds."""
 
 

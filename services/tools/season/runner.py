@@ -56,6 +56,8 @@ class WeekRow:
     flowers_kept: float | None  # of the flowering plants passed over, share not cut
     blade_on_share: float
     spared_share: float | None  # share of mow-stage decisions that were spare (camera strategies)
+    ground_spared_share: float | None  # spots: the rarity map's share of the ground it judged that it spared
+    ground_aim_share: float | None  # spots: the share its τ aims at (spare-share only)
     sigma_d: float | None  # σ_D of the strategy's bank after the session (camera strategies)
     tau: float | None
     bank_size: int | None
@@ -63,7 +65,8 @@ class WeekRow:
 
     CSV_COLUMNS = (
         "strategy", "week", "richness", "shannon", "flowering_cover", "plant_cover", "mown_share",
-        "jungle_share", "tall_grass_share", "bare_share", "flowers_kept", "blade_on_share", "spared_share", "sigma_d", "tau", "bank_size",
+        "jungle_share", "tall_grass_share", "bare_share", "flowers_kept", "blade_on_share", "spared_share",
+        "ground_spared_share", "ground_aim_share", "sigma_d", "tau", "bank_size",
     )
 
     @classmethod
@@ -74,6 +77,7 @@ class WeekRow:
             tall_grass_share=m.tall_grass_share, bare_share=m.bare_share,
             flowers_kept=m.flowers_kept,
             blade_on_share=s.blade_on_share, spared_share=s.counts.spared_share if s.counts else None,
+            ground_spared_share=s.ground_spared_share, ground_aim_share=s.ground_aim_share,
             sigma_d=s.sigma_d, tau=s.tau, bank_size=s.bank_size, cover_by_kind=dict(m.cover_by_kind),
         )
 

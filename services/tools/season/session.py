@@ -41,6 +41,8 @@ class SessionReport:
     sigma_d: float | None = None
     tau: float | None = None
     bank_size: int | None = None
+    ground_spared_share: float | None = None  # the rarity map's share of the ground it judged this session that it spared
+    ground_aim_share: float | None = None  # the share its τ aims at (spare-share); None: another rule
 
 
 def week_robot(season: SeasonSettings, week: int, lawn: Lawn) -> Robot:

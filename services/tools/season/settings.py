@@ -5,14 +5,17 @@ A strategy is chosen by a ``type`` tag (STYLE §5):
 * ``mow-all`` — a conventional robot mower: blades on wherever it drives;
 * ``rewilding-zone`` — Husqvarna's Rewilding Mode: a fixed share of the lawn (10 %) is never
   mown, the rest always;
-* ``density`` — the camera pipeline: the density core (:class:`DensityCoreSettings`) decides mow
-  or spare per frame and the blade rule with its spare hold follows.
+* ``density`` — the camera pipeline per frame: the density core (:class:`DensityCoreSettings`)
+  decides mow or spare per frame and the blade rule with its spare hold follows;
+* ``spots`` — the camera pipeline with the rarity map: the blade lifts over the spare spots only;
+* ``oracle`` — the ground truth: off exactly while the disc would touch a plant in flower.
 
-Four strategies are built in (:data:`BUILT_IN`): ``mow-all``, ``rewilding-zone``, ``paper`` (the
-authors' settings: one patrol, τ = patrol mean, their evolving bank, k = 10, cosine as in their
-code) and ``biomow`` (``DensityCoreSettings()``: what the density service ships). A TOML file
-may tweak a built-in (its table is merged over the built-in's settings) or add strategies of its
-own::
+Built in (:data:`BUILT_IN`): ``mow-all``, ``rewilding-zone``, ``paper`` (the authors' settings:
+one patrol, τ = patrol mean, their evolving bank, k = 10, cosine as in their code), ``biomow``
+(what ``biomow up`` ships: spots, with the pose), ``biomow-nopose`` (spots as time holds),
+``biomow-frame`` (the per-frame decision of ``DensityCoreSettings()``), ``biomow-v1``, ``oracle``
+and ``oracle-10cm``. A TOML file may tweak a built-in (its table is merged over the built-in's
+settings) or add strategies of its own::
 
     weeks = 12
     [strategies.paper.core.patrol]
@@ -42,6 +45,7 @@ __all__ = [
     "DensityStrategy",
     "MowAllStrategy",
     "OracleStrategy",
+    "RENAMED",
     "RewildingZoneStrategy",
     "SeasonSettings",
     "SpotsStrategy",
@@ -164,15 +168,18 @@ BUILT_IN: dict[str, Strategy] = {
     "mow-all": MowAllStrategy(),
     "rewilding-zone": RewildingZoneStrategy(),
     "paper": PAPER,
-    "biomow": DensityStrategy(),
+    "biomow": SpotsStrategy(),
+    "biomow-nopose": SpotsStrategy(pose=False),
+    "biomow-frame": DensityStrategy(),
     "biomow-v1": BIOMOW_V1,
     "oracle": OracleStrategy(),
     "oracle-10cm": OracleStrategy(blade_width_m=0.1),
-    "biomow-spots": SpotsStrategy(),
-    "biomow-spots-nopose": SpotsStrategy(pose=False),
 }
 
-DEFAULT_COMPARISON = ("mow-all", "rewilding-zone", "paper", "biomow")
+#: Names given up (issue 33: ``biomow`` is what ``biomow up`` ships, the spots) → what they are called now.
+RENAMED = {"biomow-spots": "biomow", "biomow-spots-nopose": "biomow-nopose"}
+
+DEFAULT_COMPARISON = ("mow-all", "rewilding-zone", "paper", "biomow", "oracle")
 
 
 class SeasonSettings(_Model):
@@ -226,6 +233,8 @@ class SeasonSettings(_Model):
         if known is None:  # the strategies themselves were refused: that error says why
             return value
         unknown = [n for n in value if n not in known]
+        if renamed := [n for n in unknown if n in RENAMED]:
+            raise ValueError(_renamed(renamed))
         if unknown:
             names = ", ".join(repr(n) for n in unknown)
             msg = (f"unknown {'strategy' if len(unknown) == 1 else 'strategies'} {names} (--strategies, or compare in "
@@ -254,6 +263,12 @@ class SeasonSettings(_Model):
         return any(isinstance(self.strategies[n], (DensityStrategy, SpotsStrategy)) for n in self.compare)
 
 
+def _renamed(names: list[str]) -> str:
+    """Why an old strategy name is refused, and what to write instead."""
+    now = "; ".join(f"{n!r} is now {RENAMED[n]!r}" for n in names)
+    return f"{now} (since issue 33 'biomow' is the spot strategy that biomow up ships; the per-frame one is 'biomow-frame')"
+
+
 def _merge_strategies(given: Any) -> dict[str, Any]:
     """The file's ``[strategies]`` over the built-ins: a built-in's table is merged, unless it changes ``type``."""
     if not isinstance(given, dict):
@@ -262,6 +277,8 @@ def _merge_strategies(given: Any) -> dict[str, Any]:
     for name, table in given.items():
         if not isinstance(table, dict):
             raise ConfigError(f"strategies.{name} must be a table, got {table!r}")
+        if name in RENAMED and "type" not in table:  # a tweak of a built-in that has a new name
+            raise ConfigError(f"[strategies.{name}]: {_renamed([name])}")
         base = merged.get(name)
         if base is not None and table.get("type", base["type"]) == base["type"]:
             merged[name] = deep_merge(base, table)

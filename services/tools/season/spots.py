@@ -83,7 +83,6 @@ class SpotBlades(SessionCore):
         self.rule: BladeRule | None = None
         self.planner = SpotPlanner(strategy.planner)
         self.counts = CameraCounts()
-        self.spared_cells = self.cells = 0
 
     def __enter__(self) -> SpotBlades:
         limit_threads(self._threads)
@@ -137,8 +136,6 @@ class SpotBlades(SessionCore):
         return self.planner.cut_ground.holds(ground.reshape(-1, 2)).reshape(grid)
 
     def _plan(self, spared: np.ndarray, pose: Pose, t: float) -> None:
-        self.spared_cells += int(spared.sum())
-        self.cells += spared.size
         if not spared.any():
             return
         ahead, lawn = spots_of_cells(self._model, spared, pose if self.strategy.pose else None)
@@ -195,8 +192,11 @@ def drive_spots(
         if progress is not None:
             progress(seqs[-1] + 1)
     sigma, tau, n = blades.stats()
+    assert blades.core is not None
+    ground = blades.core.stats().rarity  # this session's share of the judged ground spared, beside the aim
     blades.counts.blade_on = round(on_len / switch)
     return SessionReport(
         frames=season.frames, blade_on_share=on_len / total if total else 0.0, wall_s=time.perf_counter() - t0,
         embed_s=embed_s, counts=blades.counts, sigma_d=sigma, tau=tau, bank_size=n,
+        ground_spared_share=ground.session_share if ground else None, ground_aim_share=ground.aim_share if ground else None,
     )
