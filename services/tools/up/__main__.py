@@ -54,6 +54,18 @@ def environment(run_dir: Path, configs: Path, endpoint: str, robot_id: str, cred
     return env
 
 
+def rust_log_note(environ: dict[str, str]) -> str | None:
+    """What a ``RUST_LOG`` the programs inherit does to their logs; None when it is not set.
+
+    The router's log then carries every line that filter lets through, uncapped (the user asked for
+    them: :mod:`services.router.refusals`); supervisord still keeps each log to 3 x 5 MB.
+    """
+    if not environ.get("RUST_LOG"):
+        return None
+    return (f"RUST_LOG={environ['RUST_LOG']} is set: zenoh logs all it lets through in every program, the router's "
+            "uncapped (each log still 3 x 5 MB at most); unset it for the quiet default")
+
+
 def supervisord_conf(run_dir: Path, bridge: bool) -> Path:
     """deploy/supervisord.conf, with the bridge's program appended (into ``run_dir``) when it runs too."""
     conf = REPO / "deploy" / "supervisord.conf"
@@ -110,6 +122,8 @@ def cli(argv=None) -> int:
     bus = f"secure bus (mutual TLS + access control, credentials in {credentials})" if credentials else "INSECURE bus (plain TCP, loopback)"
     programs = (*START_ORDER, "bridge") if args.bridge else START_ORDER
     print(f"biomow up: {', '.join(programs)} under supervisord on {args.endpoint}, {bus}; logs in {run_dir}; Ctrl-C stops all")
+    if note := rust_log_note(os.environ):
+        print(f"biomow up: {note}", file=sys.stderr)
     proc = subprocess.Popen([supervisord, "-n", "-c", str(supervisord_conf(run_dir, args.bridge))], env=env)
 
     def forward(signum: int, _frame: object) -> None:

@@ -24,7 +24,7 @@ from typing import Any
 
 import zenoh
 
-from services.tools.web import rows
+from services.tools.web import refusals, rows
 from services.tools.web.rows import Timed
 from shared.bus import BusError, BusSettings, open_session
 from shared.codec import DecodeError, decode, encode
@@ -129,6 +129,7 @@ class BusState(Lifecycle):
         self._chart: deque[tuple[float, float | None, float | None, str, str]] = deque(maxlen=history)
         self._bus_error: str | None = None
         self._connected = False
+        self._refusals: list[dict[str, Any]] | None = None  # the router's, explained (services.tools.web.refusals)
 
     # -- lifecycle ---------------------------------------------------------------------
     def start(self) -> BusState:
@@ -290,6 +291,8 @@ class BusState(Lifecycle):
                 self._beats[message.service] = Timed(message, t)
 
     def _ask_stats(self, session: zenoh.Session) -> None:
+        if refusals.refused(self._beats.get("router")):  # a normal run has none: asked only once there are some
+            self._refusals = refusals.ask_router(session, self.keys, self.robot_id, timeout=min(1.0, self.stats_period_s * 2))
         try:
             replies = list(session.get(self.keys.density_stats, timeout=min(1.0, self.stats_period_s * 2)))
         except zenoh.ZError:
@@ -421,6 +424,7 @@ class BusState(Lifecycle):
             "stage": None,
             "services": {},
             "chart": [],
+            "refusals": self._refusals,
         }
         for name, timed, row in (("frame", frame, rows.frame_row), ("decision", decision, rows.decision_row),
                                   ("blade", blade, rows.blade_row), ("pose", pose, rows.pose_row)):
