@@ -127,6 +127,9 @@ def test_page_in_chromium_against_real_services(router, bus, client, density, br
             page.click("#end-patrol")
             page.wait_for_function("document.getElementById('control-msg').textContent.includes('mowing')", timeout=10_000)
             page.wait_for_selector("#stage[data-stage=mow]", timeout=10_000)
+            page.wait_for_selector("#end-patrol:disabled", timeout=5_000)  # mowing: no patrol left to end (issue 35)
+            assert "mowing already" in page.get_attribute("#end-patrol", "title")
+            assert not page.is_disabled("#reset")
 
             # the place map: the density placed its views at the camera's poses, the robot drawn on it
             feed(client, 16, start=12, pause_s=0.08)
