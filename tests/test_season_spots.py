@@ -58,3 +58,15 @@ def test_a_tiny_season_with_spots_and_the_oracle_writes_their_rows(tmp_path):
         assert not spots or 0 <= float(r["ground_spared_share"]) <= 1
     for name in names[1:]:  # the rarity map's memory is kept between weeks beside the bank
         assert any((out / "state" / name / "patches").iterdir()), name
+
+
+def test_the_spots_overgrowth_rule_cuts_ground_spared_since_last_week_and_keeps_its_ledger(tmp_path):
+    import json
+
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY + "[strategies.biomow.overgrowth]\nmax_spared_days = 3\nflower_ratio = 0\n")
+    out = tmp_path / "out"
+    assert cli(["--weeks", "2", "--out", str(out), "--config", str(config), "--seed", "1", "--no-progress",
+                "--strategies", "biomow"]) == 0  # seed 1: this tiny lawn's map spares some ground in week 1
+    ledger = json.loads((out / "state" / "biomow" / "ground-overgrowth.json").read_text())
+    assert ledger["dropped"] > 0  # week 2 cut ground spared since week 1, 7 days > 3

@@ -37,6 +37,7 @@ from shared.blade_rule import SafetySettings
 from shared.config import ConfigError, deep_merge, format_validation_error, read_file
 from shared.density.settings import DensityCoreSettings, DensitySettings, PatchSettings, PatrolMeanRule
 from shared.lawn import DynamicsSettings, LawnSettings, RobotSettings, ViewSettings
+from shared.spot_overgrowth import SpotOvergrowthSettings
 from shared.spots import PlannerSettings
 
 __all__ = [
@@ -131,6 +132,10 @@ class SpotsStrategy(_Model):
     )
     pose: bool = True
     switch_m: float = Field(default=0.03, gt=0, le=0.5, description="travel between two checks of the planner")
+    overgrowth: SpotOvergrowthSettings = Field(
+        default_factory=SpotOvergrowthSettings,
+        description="ground spared for weeks, no flower on it now, is cut once (with a pose; off by default: not yet judged)",
+    )
 
     @model_validator(mode="after")
     def _has_patches(self) -> SpotsStrategy:

@@ -13,6 +13,7 @@ Both cut each frame's step in stretches of ``switch_m`` (3 cm), the blade on or 
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -24,6 +25,7 @@ from shared.backbones import Backbone
 from shared.blade_rule import NS, BladeRule
 from shared.density import BankTooSmall, EmbeddingRejected, limit_threads
 from shared.density.core import DensityCore
+from shared.density.patches import RarityVerdict
 from shared.density.places import view_point
 from shared.density.store import BankStore
 from shared.ground import ViewModel, cell_grid, spots_of_cells, to_lawn
@@ -31,6 +33,7 @@ from shared.lawn import Lawn, Pose, Robot, blade_sweep
 from shared.lawn.cutting import cut_along, stretches
 from shared.lawn.lawn import CellState
 from shared.messages import Decision, FrameRef
+from shared.spot_overgrowth import SpotOvergrowth
 from shared.spots import SpotPlanner
 
 from services.tools.season.session import Progress, SessionReport, drive_chunk, look
@@ -82,6 +85,7 @@ class SpotBlades(SessionCore):
         self.core: DensityCore | None = None
         self.rule: BladeRule | None = None
         self.planner = SpotPlanner(strategy.planner)
+        self.overgrowth = SpotOvergrowth(strategy.overgrowth)  # its ledger kept beside the bank, in ground-overgrowth.json
         self.counts = CameraCounts()
 
     def __enter__(self) -> SpotBlades:
@@ -94,7 +98,16 @@ class SpotBlades(SessionCore):
         self.rule = BladeRule(safety)
         for service in safety.watch:
             self.rule.liveliness(service, True)
+        ledger = self.state_dir / "ground-overgrowth.json"
+        if self.overgrowth.on and ledger.is_file():
+            self.overgrowth.load(json.loads(ledger.read_text()))
         return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.overgrowth.on and self._store is not None:  # the ground the disc cut this session stops its clock
+            self.overgrowth.cut(self.planner.cut_ground.holds)
+            (self.state_dir / "ground-overgrowth.json").write_text(json.dumps(self.overgrowth.to_json()))
+        super().__exit__(*exc)
 
 
     def decide(self, seq: int, vector: np.ndarray, patches: np.ndarray, pose: Pose, t_s: float) -> None:
@@ -115,7 +128,7 @@ class SpotBlades(SessionCore):
             return
         spotted = verdict.rarity is not None
         if spotted:
-            self._plan(verdict.rarity.spared, pose, now / NS)
+            self._plan(verdict.rarity, pose, now / NS, t_s)
         frame = FrameRef(robot_id="season", camera_id="sim", seq=seq, capture_ns=now, capture_mono_ns=now)
         rule.decision(Decision(frame=frame, stage=verdict.stage, density=verdict.density, tau=verdict.tau,
                                action=verdict.action, reason=verdict.reason), now, spotted=spotted)
@@ -135,11 +148,14 @@ class SpotBlades(SessionCore):
         ground = to_lawn(cell_grid(self._model, grid)[0], pose)
         return self.planner.cut_ground.holds(ground.reshape(-1, 2)).reshape(grid)
 
-    def _plan(self, spared: np.ndarray, pose: Pose, t: float) -> None:
+    def _plan(self, rarity: RarityVerdict, pose: Pose, t: float, season_t: float) -> None:
+        spared = rarity.spared
         if not spared.any():
             return
         ahead, lawn = spots_of_cells(self._model, spared, pose if self.strategy.pose else None)
         if lawn is not None:
+            if self.overgrowth.on:
+                lawn = lawn[self.overgrowth.keep(lawn[:, :2], rarity.density[spared] / rarity.tau, season_t)]
             self.planner.add_lawn(lawn, t)
         else:
             self.planner.add_ahead(ahead, t)
