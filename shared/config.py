@@ -31,6 +31,22 @@ class ConfigError(ValueError):
 SERVICE_KEYS = frozenset({"robot_id", "bus", "heartbeat_hz", "stall_s", "log_level", "max_payload_bytes"})
 
 
+def folder_problem(folder: Path) -> str | None:
+    """None when ``folder`` can be created and written to, else why not (the OS's words).
+
+    For the checks before anything opens (a settings model's ``preflight``, a tool's ``--out``):
+    creates the folder, as the program would a moment later.
+    """
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".biomow-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        return f"{folder} is not a writable folder: {exc.strerror or exc}"
+    return None
+
+
 def read_file(path: str | Path) -> dict[str, Any]:
     """Parse a TOML or JSON settings file into a dict."""
     p = Path(path)

@@ -59,6 +59,14 @@ def test_the_actuator_refuses_a_gpio_chip_that_is_not_there():
     assert line.startswith("biomow actuator: relay.chip: GPIO chip /dev/no-gpiochip does not exist")
 
 
+@pytest.mark.parametrize("service, key", [("recorder", "directory"), ("density", "state_dir")])
+def test_a_folder_that_cannot_be_written_is_refused_before_awaiting_a_router(tmp_path, service, key):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    line = refused(biomow(service, "--set", "bus.connect=[\"tcp/127.0.0.1:9\"]", "--set", f"{key}={blocker / 'below'}"))
+    assert line.startswith(f"biomow {service}: {key}: {blocker / 'below'} is not a writable folder") and f"--set {key}=" in line
+
+
 def test_the_embedder_refuses_a_weights_file_that_is_not_there(tmp_path):
     line = refused(biomow("embedder", "--set", "backbone.type=plantnet-resnet50", "--set", f"backbone.weights={tmp_path / 'none.tar'}"))
     assert line.startswith("biomow embedder: backbone.weights: ") and "does not exist" in line

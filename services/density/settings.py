@@ -6,6 +6,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from shared.config import folder_problem
 from shared.density.settings import DensityCoreSettings
 from shared.ground import CameraModel, LawnAxes
 from shared.pose import PoseChecks
@@ -40,6 +41,12 @@ class DensityServiceSettings(ServiceSettings, DensityCoreSettings):
     """The density core's settings (shared with the season simulation) plus the service's own."""
 
     state_dir: Path = Field(default=Path("state/density"), description="bank snapshot + journal live here")
+
+    def preflight(self) -> None:
+        """The bank's folder can be made and written (:func:`shared.entrypoint.preflight`: before the router is awaited)."""
+        if problem := folder_problem(self.state_dir):
+            raise ValueError(f"state_dir: {problem}; give a folder this user may write, e.g. --set state_dir=/var/lib/biomow/density")
+
     queue_size: int = Field(default=64, ge=1, le=100_000)
     threads: int = Field(default=1, ge=1, le=64, description="BLAS/OpenMP threads (1 avoids oversubscribing a small board)")
     capture: CaptureTimeSettings = Field(default_factory=CaptureTimeSettings)

@@ -7,6 +7,7 @@ from pathlib import Path
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from shared.config import folder_problem
 from shared.inbox import Overflow
 from shared.keys import IDENT, Keys
 from shared.recording import Compression
@@ -46,6 +47,12 @@ class RecorderSettings(ServiceSettings):
         description="key expression to record; relative keys are under biomow/<robot_id>/; default: biomow/<robot_id>/**",
     )
     directory: Path = Field(default=Path("recordings"), description="where the .mcap files go (created if missing)")
+
+    def preflight(self) -> None:
+        """The folder can be made and written (:func:`shared.entrypoint.preflight`: before the router is awaited)."""
+        if problem := folder_problem(self.directory):
+            raise ValueError(f"directory: {problem}; give a folder this user may write, e.g. --set directory=/var/lib/biomow/recordings")
+
     prefix: str = Field(default="biomow", pattern=IDENT, description="file name prefix")
     compression: Compression = Field(default="lz4", description="per-chunk compression; JPEG frames gain little from zstd")
     chunk_bytes: int = Field(default=1024 * 1024, ge=1024, le=256 * 1024**2, description="a chunk is written once it holds this much")

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from shared.config import ConfigError
+from shared.config import ConfigError, folder_problem
 from shared.entrypoint import exit_now, progress_bar, tool_parser
 from shared.logs import setup_logging
 
@@ -50,14 +50,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def _writable(out: Path) -> str | None:
     """None when ``out`` can be created and written to, else why not."""
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".season-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        return f"--out {out} is not a writable folder: {exc.strerror or exc}"
-    return None
+    problem = folder_problem(out)
+    return f"--out {problem}" if problem else None
 
 
 def bar_title(settings) -> str:
