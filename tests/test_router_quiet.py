@@ -142,3 +142,14 @@ def test_up_says_when_an_inherited_rust_log_opens_zenohs_log():
     assert rust_log_note({}) is None and rust_log_note({"RUST_LOG": ""}) is None
     note = rust_log_note({"RUST_LOG": "trace"})
     assert note.startswith("RUST_LOG=trace is set") and "3 x 5 MB" in note and "unset it" in note
+
+
+def test_the_router_writes_zenohs_warnings_without_terminal_colours():
+    """zenoh colours its log even into a pipe; router.log is a file: the warning is kept, its escape codes not."""
+    from tests.test_router import PipedTap
+
+    warning = ("\x1b[2m2026-12-24T01:10:58.766382Z\x1b[0m \x1b[33m WARN\x1b[0m net-0 ThreadId(03) "
+               "\x1b[2mzenoh::net::routing::dispatcher::queries\x1b[0m\x1b[2m:\x1b[0m Didn't receive final reply: Timeout(1s)!")
+    out = PipedTap().run([warning])
+    assert out == ("2026-12-24T01:10:58.766382Z  WARN net-0 ThreadId(03) zenoh::net::routing::dispatcher::queries: "
+                   "Didn't receive final reply: Timeout(1s)!\n")

@@ -80,6 +80,7 @@ CACHE_ORDER = (
 _PASSING_LEVELS = ("WARN", "ERROR")
 
 _ANSI = re.compile(r"\x1b\[[0-9;]*m")
+_ANSI_BYTES = re.compile(rb"\x1b\[[0-9;]*m")  # zenoh colours its log even into a pipe
 #: ``<time> <LEVEL> [<thread name>] [ThreadId(N)] <target>: <message>``
 _HEAD = re.compile(r"^\S+\s+(?P<level>TRACE|DEBUG|INFO|WARN|ERROR)\s+(?P<where>.*?)\s*(?P<target>[A-Za-z_]\w*(?:::\w+)*): (?P<msg>.*)$")
 _THREAD = re.compile(r"ThreadId\(\d+\)")
@@ -333,7 +334,7 @@ class RefusalTap:
             lines = lines[:room]
         if lines:
             self._passed += len(lines)
-            self._write(b"".join(line + b"\n" for line in lines))
+            self._write(b"".join(_ANSI_BYTES.sub(b"", line) + b"\n" for line in lines))  # a log file, not a terminal
 
     def _maybe_summarise(self) -> None:
         now = time.monotonic()
