@@ -153,3 +153,12 @@ def test_the_router_writes_zenohs_warnings_without_terminal_colours():
     out = PipedTap().run([warning])
     assert out == ("2026-12-24T01:10:58.766382Z  WARN net-0 ThreadId(03) zenoh::net::routing::dispatcher::queries: "
                    "Didn't receive final reply: Timeout(1s)!\n")
+
+
+def test_supervisords_own_log_is_bounded_as_its_programs_are():
+    from supervisor.datatypes import byte_size
+
+    conf = configparser.RawConfigParser()
+    conf.read(REPO / "deploy" / "supervisord.conf")
+    main = conf["supervisord"]
+    assert 0 < byte_size(main["logfile_maxbytes"]) * (1 + int(main["logfile_backups"])) <= 20 * 1024**2
