@@ -67,6 +67,11 @@ def test_a_folder_that_cannot_be_written_is_refused_before_awaiting_a_router(tmp
     assert line.startswith(f"biomow {service}: {key}: {blocker / 'below'} is not a writable folder") and f"--set {key}=" in line
 
 
+def test_the_router_refuses_credentials_that_are_not_there(tmp_path):
+    line = refused(biomow("router", "--credentials", str(tmp_path / "none")))
+    assert line == f"biomow router: credentials: {tmp_path / 'none'} holds no identities.json; create it with `biomow certs init {tmp_path / 'none'}`"
+
+
 def test_the_embedder_refuses_a_weights_file_that_is_not_there(tmp_path):
     line = refused(biomow("embedder", "--set", "backbone.type=plantnet-resnet50", "--set", f"backbone.weights={tmp_path / 'none.tar'}"))
     assert line.startswith("biomow embedder: backbone.weights: ") and "does not exist" in line

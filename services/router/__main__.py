@@ -50,6 +50,14 @@ class RouterSettings(ServiceSettings):
         "in the router and every client, no 16 MiB pool per process (loopback TCP carries a frame for the same CPU)",
     )
 
+    def preflight(self) -> None:
+        """The credentials hold this router's identity and the access control (:func:`shared.entrypoint.preflight`)."""
+        if self.credentials is not None:
+            try:
+                resolve_bus(self)  # reads the registry and the certificates
+            except ValueError as exc:  # CredentialsError: names what is missing and how to make it
+                raise ValueError(f"credentials: {exc}") from None
+
     @model_validator(mode="after")
     def _identity_needs_credentials(self) -> RouterSettings:
         if self.identity is not None and self.credentials is None:
