@@ -159,8 +159,6 @@ def test_zenoh_log_lines_are_read_as_refusals(line, expected):
 
 def test_a_refused_client_is_counted_once_per_put_and_an_allowed_one_not_at_all(creds, tmp_path):
     """N refused puts count N (cached and uncached, as zenoh logs them); an allowed service's session adds no refusal."""
-    import signal
-
     from shared.keys import Keys
     from shared.messages import Heartbeat
     from shared.security import service_bus
@@ -213,11 +211,19 @@ def test_a_refused_client_is_counted_once_per_put_and_an_allowed_one_not_at_all(
             assert len(decisions.raw) == 5, "no forged decision reached the subscriber"
         finally:
             operator.close()
-        proc.signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
-        output = proc.output()
+        output = stopped_quietly(proc)
+
+
+def stopped_quietly(proc) -> str:
+    """Stop a router process with SIGTERM and return its output, checked: a clean exit, no access-control or trace line."""
+    import signal
+
+    proc.signal(signal.SIGTERM)
+    assert proc.wait(timeout=10) == 0
+    output = proc.output()
     assert "is authorized" not in output and "access_control" not in output, output[-2000:]
     assert not any(level in output for level in (" TRACE ", " DEBUG ")), output[-2000:]
+    return output
 
 
 ACL_TARGET = "zenoh::net::routing::interceptor::access_control"

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import configparser
 import json
-import signal
 
 import pytest
 
@@ -16,6 +15,7 @@ from shared.details import RouterRefusal
 from shared.keys import Keys
 from shared.messages import Heartbeat
 from tests.harness import REPO, Collector, service_process, wait_matched, wait_until
+from tests.test_router import PipedTap, stopped_quietly
 
 KEYS = Keys()
 
@@ -81,11 +81,7 @@ def test_the_cameras_frames_and_the_operators_watching_are_no_refusal(creds, tmp
         finally:
             watching.undeclare()
             operator.close()
-        proc.signal(signal.SIGTERM)
-        assert proc.wait(timeout=10) == 0
-        output = proc.output()
-    assert "is authorized" not in output and "access_control" not in output, output[-2000:]
-    assert not any(level in output for level in (" TRACE ", " DEBUG ")), output[-2000:]
+        output = stopped_quietly(proc)
     assert "mower.camera" not in output and "mower.operator" not in output
 
 
@@ -146,8 +142,6 @@ def test_up_says_when_an_inherited_rust_log_opens_zenohs_log():
 
 def test_the_router_writes_zenohs_warnings_without_terminal_colours():
     """zenoh colours its log even into a pipe; router.log is a file: the warning is kept, its escape codes not."""
-    from tests.test_router import PipedTap
-
     warning = ("\x1b[2m2026-12-24T01:10:58.766382Z\x1b[0m \x1b[33m WARN\x1b[0m net-0 ThreadId(03) "
                "\x1b[2mzenoh::net::routing::dispatcher::queries\x1b[0m\x1b[2m:\x1b[0m Didn't receive final reply: Timeout(1s)!")
     out = PipedTap().run([warning])
