@@ -44,7 +44,9 @@ def rig(bus, client, tmp_path):
             assert relay_state(log) is True
 
         def expect_off(self, reason: str, within: float):
-            t0, since_ns = time.monotonic(), time.time_ns()
+            # an OFF after the last ON: the actuator may answer the trigger before this line runs (a busy machine)
+            t0 = time.monotonic()
+            since_ns = max((s.time_ns for s in list(states.messages) if s.on), default=time.time_ns())
             states.wait_where(lambda s: not s.on and s.reason == reason and s.time_ns > since_ns, timeout=within + MARGIN)
             assert relay_state(log) is False
             return time.monotonic() - t0

@@ -18,6 +18,7 @@ is held to (:attr:`RarityCore.session_share`).
 from __future__ import annotations
 
 import logging
+from collections import deque
 
 import numpy as np
 
@@ -26,6 +27,7 @@ from shared.details import RarityStats
 from .errors import BankTooSmall
 from .patch_store import PatchStore
 from .patches import PatchMemory, RarityVerdict
+from .rules import tau_from_rule
 from .settings import PatchSettings, SpareShareRule
 
 log = logging.getLogger("biomow.density")
@@ -43,6 +45,7 @@ class RarityCore:
         self.tau_share: float | None = None
         self.counts = {"judged": 0, "spared": 0, "spared_cells": 0, "cells": 0}
         self.session = {"spared_cells": 0, "cells": 0}  # this session's ground, since its start or the aim's change
+        self.recent: deque[np.ndarray] = deque(maxlen=max(settings.share_window, 1))  # (cells,) maps the share's τ follows
 
     @property
     def calibrated(self) -> bool:
@@ -82,6 +85,7 @@ class RarityCore:
         assert self.memory is not None
         if t is not None and self.last_t is not None and t - self.last_t > self.session_gap_s:
             self.session = dict.fromkeys(self.session, 0)
+            self.recent.clear()  # last session's ground has grown since
             if self.each_session:
                 old = self.memory.tau
                 self.memory.recalibrate(self._rule())
@@ -90,6 +94,7 @@ class RarityCore:
         if t is not None:
             self.last_t = t
         verdict = self.memory.judge(patches)
+        self._follow_the_share(verdict)
         slots, cells = self.memory.learn(patches, verdict, cut)
         if len(slots):
             self.store.learned(slots, np.asarray(patches, np.float32).reshape(self.memory.cells, self.memory.dim)[cells])
@@ -108,6 +113,8 @@ class RarityCore:
         if self.calibrated:
             assert self.memory is not None
             tau = self.memory.recalibrate(SpareShareRule(share=share))
+            if len(self.recent) == self.settings.share_window > 0:  # the ground being mown is known: its quantile at once
+                tau = self.memory.tau = tau_from_rule(SpareShareRule(share=share), np.concatenate(self.recent))
         if self.memory is not None:
             self.store.snapshot(self.memory, self._metadata())
         return tau
@@ -119,6 +126,7 @@ class RarityCore:
     def reset(self) -> None:
         self.store.discard()
         self.memory, self.last_t, self.tau_share = None, None, None
+        self.recent.clear()
         self.counts = dict.fromkeys(self.counts, 0)
         self.session = dict.fromkeys(self.session, 0)
 
@@ -157,6 +165,21 @@ class RarityCore:
 
     def _rule(self) -> SpareShareRule | None:
         return SpareShareRule(share=self.tau_share) if self.tau_share is not None else None
+
+    def _follow_the_share(self, verdict: RarityVerdict) -> None:
+        """With τ by a spare share, τ becomes that share's quantile of the last ``share_window`` views' cells (issue 33 item 5).
+
+        The share is of the ground being mown, so it is read there, not on the patrol: a lawn looks
+        rarer once cut, and a τ set on the patrol spared a third more than the aim in a first session.
+        The view just judged was decided with the τ before it.
+        """
+        rule = self._rule() or self.settings.tau
+        if not isinstance(rule, SpareShareRule) or self.settings.share_window == 0:
+            return
+        assert self.memory is not None
+        self.recent.append(verdict.density.ravel())
+        if len(self.recent) == self.settings.share_window:
+            self.memory.tau = tau_from_rule(rule, np.concatenate(self.recent))
 
     def _metadata(self) -> dict:
         return {"last_t": self.last_t, "tau_share": self.tau_share, "counts": dict(self.counts), "session": dict(self.session)}

@@ -290,6 +290,12 @@ class PatchSettings(_Frozen):
         patrol_views: patrol views kept for calibration (a seeded reservoir beyond).
         min_patrol_views: fewest patrol views to calibrate on.
         calibration_views: patrol views kept to set τ again each session.
+        share_window: with τ by ``spare-share`` (the settings' or an operator's): the views whose
+            cells set τ while mowing — τ follows the share's quantile of the last ``share_window``
+            views' ground, once that many were judged (0: τ stays the patrol's or the session's).
+            The patrol's cells are not the ground being mown (the lawn looks rarer once cut,
+            docs/real-photos.md), so a τ set on them spared 21–22 % for an aim of 15 % in a first
+            session (docs/season.md); 60 views are ~9 m of the demo's drive.
         by_position: judge each cell against grass seen at the same place in the view: its
             typical log ρ (the calibration views' median there) is taken off before τ. A CNN
             sees the view's border cells with padding in their field, so border grass and
@@ -322,6 +328,7 @@ class PatchSettings(_Frozen):
     patrol_views: int = Field(300, ge=1, le=5000)
     min_patrol_views: int = Field(10, ge=2)
     calibration_views: int = Field(60, ge=1)
+    share_window: int = Field(60, ge=0, le=2000)
     by_position: bool = True
     neighbours: int = Field(0, ge=0, le=50)
     update: PatchUpdateSettings = PatchUpdateSettings()
