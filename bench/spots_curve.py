@@ -25,6 +25,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from pydantic import TypeAdapter
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
@@ -34,7 +35,7 @@ from services.tools.season.spots import oracle_stretch  # noqa: E402
 from shared.codec import decode  # noqa: E402
 from shared.density import limit_threads  # noqa: E402
 from shared.density.core import DensityCore  # noqa: E402
-from shared.density.settings import DensityCoreSettings, GrassDeviationRule, PatchSettings  # noqa: E402
+from shared.density.settings import DensityCoreSettings, GrassDeviationRule, PatchSettings, TauRule  # noqa: E402
 from shared.density.store import BankStore  # noqa: E402
 from shared.ground import ViewModel, cell_grid, spots_of_cells, to_lawn  # noqa: E402
 from shared.lawn import SimSourceSettings  # noqa: E402
@@ -124,12 +125,19 @@ def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frame
     return score(lawn)
 
 
+def _label(rule: TauRule) -> str:
+    """``capped-deviation z 2 share 0.2``: a rule's name and its numbers, for the points and the plot."""
+    return " ".join([rule.rule] + [f"{k} {v:g}" for k, v in rule.model_dump().items() if k != "rule"])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("demo", type=Path, help="a biomow demo --out folder (its recording)")
     parser.add_argument("--seed", type=int, required=True, help="the demo's --seed (the lawn is drawn again from it)")
     parser.add_argument("--z", default="5,6,7,8", help="grass-deviation z values, comma-separated")
     parser.add_argument("--patrol", type=int, default=150, help="the demo's --patrol")
+    parser.add_argument("--rule", action="append", default=[], metavar="JSON",
+                        help='another τ rule, e.g. \'{"rule": "capped-deviation", "z": 2, "share": 0.2}\' (repeatable; --z "" for none)')
     parser.add_argument("--learn-cut", action="store_true", help="the memory also learns cells on ground the disc cut (as the season does)")
     parser.add_argument("--out", type=Path, required=True, help="OUT.json and OUT.png")
     args = parser.parse_args(argv)
@@ -142,10 +150,12 @@ def main(argv: list[str] | None = None) -> int:
     planner = PlannerSettings(**DEMO_PLANNER)  # the demo's: the sim's exact pose, lock-step
     points = {"oracle": oracle(Lawn.generate(lawn_settings), events, patrol_poses, width)}
     print(f"oracle: plants {points['oracle'][0]:.1%}, grass {points['oracle'][1]:.1%}", flush=True)
-    for z in (float(x) for x in args.z.split(",")):
-        points[f"z {z:g}"] = replay(Lawn.generate(lawn_settings), events, PatchSettings(tau=GrassDeviationRule(z=z)),
-                                    args.patrol, model, width, planner, args.learn_cut)
-        print(f"z {z:g}: plants {points[f'z {z:g}'][0]:.1%}, grass {points[f'z {z:g}'][1]:.1%}", flush=True)
+    rules = {f"z {z:g}": GrassDeviationRule(z=z) for z in (float(x) for x in args.z.split(",") if x)}
+    rules |= {_label(r): r for r in (TypeAdapter(TauRule).validate_json(text) for text in args.rule)}
+    for label, rule in rules.items():
+        points[label] = replay(Lawn.generate(lawn_settings), events, PatchSettings(tau=rule), args.patrol, model, width,
+                               planner, args.learn_cut)
+        print(f"{label}: plants {points[label][0]:.1%}, grass {points[label][1]:.1%}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps({"seed": args.seed, "demo": str(args.demo), "points": points}, indent=1))
     import matplotlib
@@ -155,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
 
     fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
     curve = [(k, p) for k, p in points.items() if k != "oracle"]
-    ax.plot([p[1] * 100 for _, p in curve], [p[0] * 100 for _, p in curve], "o-", color="#1b7f3b", label="spots, grass-deviation z")
+    ax.plot([p[1] * 100 for _, p in curve], [p[0] * 100 for _, p in curve], "o-", color="#1b7f3b", label="spots, a point per τ rule")
     for k, p in curve:
         ax.annotate(k, (p[1] * 100, p[0] * 100), textcoords="offset points", xytext=(5, -10), fontsize=8)
     o = points["oracle"]

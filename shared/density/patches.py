@@ -264,10 +264,14 @@ class PatchMemory:
 
     def recalibrate(self, rule: TauRule | None = None) -> float:
         """τ by ``rule`` (default: the settings') over the calibration views' maps against the memory as it is now."""
+        self.tau = self.tau_for(rule)
+        return self.tau
+
+    def tau_for(self, rule: TauRule | None = None) -> float:
+        """What :meth:`recalibrate` would set τ to by ``rule``, without setting it (the ``by_position`` offsets are set again)."""
         rule = rule or self.settings.tau
         if isinstance(rule, FixedRule):
-            self.tau = float(rule.value)
-            return self.tau
+            return float(rule.value)
         if not len(self._calibration):
             raise NotCalibrated("the patch memory has no calibration views; end the patrol first")
         self._offset = np.zeros(self.grid, np.float64)
@@ -277,8 +281,7 @@ class PatchMemory:
             typical = np.median(log_maps, axis=0)
             self._offset = typical - float(np.median(typical))
             maps = np.exp(log_maps - self._offset)
-        self.tau = tau_from_rule(rule, maps, min_cells=self.settings.min_cells)  # maps: (v, gh, gw)
-        return self.tau
+        return tau_from_rule(rule, maps, min_cells=self.settings.min_cells)  # maps: (v, gh, gw)
 
     # -- mowing -------------------------------------------------------------------------
     def judge(self, patches: object) -> RarityVerdict:

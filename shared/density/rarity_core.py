@@ -28,7 +28,7 @@ from .errors import BankTooSmall
 from .patch_store import PatchStore
 from .patches import PatchMemory, RarityVerdict
 from .rules import tau_from_rule
-from .settings import PatchSettings, SpareShareRule
+from .settings import CappedDeviationRule, GrassDeviationRule, PatchSettings, SpareShareRule
 
 log = logging.getLogger("biomow.density")
 
@@ -46,6 +46,7 @@ class RarityCore:
         self.counts = {"judged": 0, "spared": 0, "spared_cells": 0, "cells": 0}
         self.session = {"spared_cells": 0, "cells": 0}  # this session's ground, since its start or the aim's change
         self.recent: deque[np.ndarray] = deque(maxlen=max(settings.share_window, 1))  # (cells,) maps the share's τ follows
+        self.floor: float | None = None  # capped-deviation's floor, the grass-deviation τ of the session's calibration
 
     @property
     def calibrated(self) -> bool:
@@ -76,6 +77,7 @@ class RarityCore:
         if self.memory is None:
             raise BankTooSmall("no patrol view carried patches; the embedder must publish them (patches = true)")
         tau = self.memory.calibrate(self._rule())
+        self._set_floor()
         self.store.snapshot(self.memory, self._metadata())
         log.info("patch memory calibrated: %d patches, τ=%.4g", self.memory.size, tau)
         return tau
@@ -89,6 +91,7 @@ class RarityCore:
             if self.each_session:
                 old = self.memory.tau
                 self.memory.recalibrate(self._rule())
+                self._set_floor()
                 self.store.snapshot(self.memory, self._metadata() | {"last_t": t})
                 log.info("new session: patch τ recalibrated %.4g → %.4g", old or float("nan"), self.memory.tau)
         if t is not None:
@@ -127,6 +130,7 @@ class RarityCore:
         self.store.discard()
         self.memory, self.last_t, self.tau_share = None, None, None
         self.recent.clear()
+        self.floor = None
         self.counts = dict.fromkeys(self.counts, 0)
         self.session = dict.fromkeys(self.session, 0)
 
@@ -166,6 +170,12 @@ class RarityCore:
     def _rule(self) -> SpareShareRule | None:
         return SpareShareRule(share=self.tau_share) if self.tau_share is not None else None
 
+    def _set_floor(self) -> None:
+        """capped-deviation's floor, set where τ is: the grass-deviation τ at its z on the calibration views."""
+        rule = self._rule() or self.settings.tau
+        assert self.memory is not None
+        self.floor = self.memory.tau_for(GrassDeviationRule(z=rule.z)) if isinstance(rule, CappedDeviationRule) else None
+
     def _follow_the_share(self, verdict: RarityVerdict) -> None:
         """With τ by a spare share, τ becomes that share's quantile of the last ``share_window`` views' cells (issue 33 item 5).
 
@@ -174,12 +184,19 @@ class RarityCore:
         The view just judged was decided with the τ before it.
         """
         rule = self._rule() or self.settings.tau
-        if not isinstance(rule, SpareShareRule) or self.settings.share_window == 0:
+        if not isinstance(rule, (SpareShareRule, CappedDeviationRule)) or self.settings.share_window == 0:
             return
         assert self.memory is not None
         self.recent.append(verdict.density.ravel())
-        if len(self.recent) == self.settings.share_window:
-            self.memory.tau = tau_from_rule(rule, np.concatenate(self.recent))
+        if len(self.recent) < self.settings.share_window:
+            return
+        tau = tau_from_rule(SpareShareRule(share=rule.share), np.concatenate(self.recent))
+        if isinstance(rule, CappedDeviationRule):
+            if self.floor is None:  # after a restart: the floor is not kept, read it again
+                self._set_floor()
+            assert self.floor is not None
+            tau = min(self.floor, tau)
+        self.memory.tau = tau
 
     def _metadata(self) -> dict:
         return {"last_t": self.last_t, "tau_share": self.tau_share, "counts": dict(self.counts), "session": dict(self.session)}

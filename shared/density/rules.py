@@ -8,7 +8,9 @@ from shared.actions import Action
 
 from .errors import BankTooSmall
 from .search import CHUNK_ELEMENTS
-from .settings import FixedRule, GrassDeviationRule, PatrolMeanRule, SpareShareRule, TauRule, ViewDeviationRule
+from .settings import (
+    CappedDeviationRule, FixedRule, GrassDeviationRule, PatrolMeanRule, SpareShareRule, TauRule, ViewDeviationRule,
+)
 
 __all__ = ["Action", "action_for", "density_from_distances", "tau_from_rule", "view_statistic"]
 
@@ -81,6 +83,8 @@ def tau_from_rule(rule: TauRule, patrol_densities: np.ndarray | None, min_cells:
       the densities above the median: a robust z-score whose spread is read on the grass's side
       only, since flowers lie below; while flowers cover well under half (tested to a third) the
       median and σ are the grass's, so the share spared follows the flowers (it may be none).
+    * ``capped-deviation``: the lower of the ``grass-deviation`` τ at z and the ``spare-share``
+      τ at share: spared only when both unlike the grass and among the rarest share.
     * ``view-deviation``: the same over the views' statistic (:func:`view_statistic`: each
       view's ``min_cells``-th smallest log ρ), so z is in the lawn's view-to-view deviations.
 
@@ -111,6 +115,9 @@ def tau_from_rule(rule: TauRule, patrol_densities: np.ndarray | None, min_cells:
         return float(np.quantile(rho, rule.share, method="inverted_cdf"))
     if isinstance(rule, GrassDeviationRule):
         return _robust_below(np.log(np.maximum(rho, np.finfo(np.float64).tiny)), rule.z)
+    if isinstance(rule, CappedDeviationRule):
+        floor = _robust_below(np.log(np.maximum(rho, np.finfo(np.float64).tiny)), rule.z)
+        return min(floor, float(np.quantile(rho, rule.share, method="inverted_cdf")))
     msg = f"unknown τ rule {rule!r}"
     raise TypeError(msg)
 

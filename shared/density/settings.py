@@ -42,6 +42,7 @@ __all__ = [
     "IvfIndexSettings",
     "Metric",
     "NormBounds",
+    "CappedDeviationRule",
     "GrassDeviationRule",
     "PatrolMeanRule",
     "PcaIndexSettings",
@@ -113,8 +114,24 @@ class ViewDeviationRule(_Frozen):
     z: float = Field(gt=0, le=20, allow_inf_nan=False)
 
 
+class CappedDeviationRule(_Frozen):
+    """τ = the lower of the grass-deviation τ at ``z`` (a floor of deviation) and the ``share`` quantile (a ceiling on the ground spared).
+
+    A cell is spared only when it is both ``z`` robust deviations below the patrol's typical cell
+    and among the rarest ``share`` of the ground. While mowing the share is read on the last
+    ``share_window`` views, as for ``spare-share``, so the ceiling holds on the ground being mown
+    however far it drifts from the patrol's look (cut grass looks rarer than the patrol's), while
+    the floor keeps a lawn with no plants from sparing its commonest grass.
+    """
+
+    rule: Literal["capped-deviation"] = "capped-deviation"
+    z: float = Field(gt=0, le=20, allow_inf_nan=False)
+    share: float = Field(gt=0, lt=1)
+
+
 TauRule = Annotated[
-    PatrolMeanRule | FixedRule | SpareShareRule | GrassDeviationRule | ViewDeviationRule, Field(discriminator="rule")
+    PatrolMeanRule | FixedRule | SpareShareRule | GrassDeviationRule | ViewDeviationRule | CappedDeviationRule,
+    Field(discriminator="rule"),
 ]
 
 
