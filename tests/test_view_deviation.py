@@ -56,6 +56,21 @@ def test_the_rule_is_a_setting_and_a_demo_option(tmp_path):
         ViewDeviationRule(z=0)
     options = parse_options(["--spot-rule", "view-deviation", "--spot-z", "1.5"])
     assert options.spot_rule == "view-deviation" and options.spot_z == 1.5
-    assert DemoOptions().spot_rule == "grass-deviation"
+    assert DemoOptions().spot_rule is None  # the density's own rule, the one it ships
     overrides = service_overrides(options.model_copy(update={"out": tmp_path}))
     assert any('"rule": "view-deviation", "z": 1.5' in arg for arg in overrides["density"])
+
+
+@pytest.mark.parametrize("argv, tau", [
+    ([], None),  # the density's own: what biomow up ships
+    (["--spot-share", "0.15"], {"rule": "spare-share", "share": 0.15}),  # as before issue 31
+    (["--spot-z", "3"], PatchSettings().tau.model_dump() | {"z": 3.0}),  # the shipped rule at another z
+    (["--spot-rule", "grass-deviation"], {"rule": "grass-deviation", "z": 6.0}),
+    (["--spot-rule", "capped-deviation", "--spot-share", "0.2"], {"rule": "capped-deviation", "z": 2.0, "share": 0.2}),
+], ids=["shipped", "share-alone", "z-alone", "old-rule", "capped-share"])
+def test_the_demos_spot_options_name_a_rule_or_leave_the_shipped_one(argv, tau):
+    from services.tools.demo.plan import spot_rule
+
+    assert spot_rule(parse_options(argv)) == tau
+    if tau is not None:
+        PatchSettings(tau=tau)  # a rule the density takes

@@ -13,7 +13,7 @@ TauRule = Literal["patrol-mean", "spare-share"]
 #: how the blade spares: over the rarity map's spots only (issue 21), or the whole frame for a hold.
 Method = Literal["spots", "frame"]
 #: the rarity map's z-rule: z in the grass cells' deviations, or in the views' (issue 31, docs/spots.md).
-SpotRule = Literal["grass-deviation", "view-deviation"]
+SpotRule = Literal["capped-deviation", "grass-deviation", "view-deviation", "spare-share"]
 
 DESCRIPTION = """\
 Replay the paper's mock-up lawn experiment in software: patrol, then mow a simulated 6 x 4 m
@@ -45,8 +45,8 @@ class DemoOptions(BaseModel):
     tau_rule: TauRule = "spare-share"
     spare_share: float = Field(0.2, gt=0, lt=1)
     method: Method = "spots"
-    spot_rule: SpotRule = "grass-deviation"
-    spot_z: float = Field(6.0, gt=0, le=20)
+    spot_rule: SpotRule | None = None  # None: the rule the density ships (PatchSettings' tau)
+    spot_z: float | None = Field(None, gt=0, le=20)
     spot_share: float | None = Field(None, gt=0, lt=1)
     seed: int = 0
     photos: Path | None = None
@@ -89,14 +89,17 @@ def parse_options(argv: list[str] | None = None) -> DemoOptions:
     parser.add_argument("--method", default="spots", choices=get_args(Method),
                         help="spots (default): the blade lifts only over the rarity map's spare spots; frame: a spared frame "
                         "holds the blade off until its ground has passed (the method before issue 21)")
-    parser.add_argument("--spot-rule", default="grass-deviation", choices=get_args(SpotRule),
-                        help="with --method spots: grass-deviation (default): --spot-z in deviations of the grass cells' log "
-                        "density; view-deviation: in deviations of the patrol views' rarest cells (docs/spots.md, issue 31)")
-    parser.add_argument("--spot-z", type=float, default=6.0,
+    parser.add_argument("--spot-rule", default=None, choices=get_args(SpotRule),
+                        help="with --method spots: the rarity map's τ rule (default: the one the density ships, capped-deviation: "
+                        "--spot-z deviations below the grass and at most --spot-share of the ground; grass-deviation: --spot-z "
+                        "alone; view-deviation: --spot-z in the patrol views' deviations; spare-share: --spot-share of the ground; "
+                        "docs/spots.md, docs/real-photos.md)")
+    parser.add_argument("--spot-z", type=float, default=None,
                         help="with --method spots: how unlike the lawn's grass a cell must be to be spared, in robust deviations "
-                        "of its log density (default 6; lower spares more)")
+                        "of its log density (default: the rule's, 2 for capped-deviation; lower spares more)")
     parser.add_argument("--spot-share", type=float, default=None,
-                        help="with --method spots: set τ to spare this share of the patrol's ground (cells) instead of --spot-z")
+                        help="with --method spots: the share of the ground spared at most (capped-deviation, default 0.15) or "
+                        "spared (spare-share; --spot-share alone picks spare-share, as before)")
     parser.add_argument("--seed", type=int, default=0, help="lawn and robot seed (default 0)")
     parser.add_argument("--photos", type=Path, default=None,
                         help="compose the lawn from your own photos: files whose path contains 'grass' tile the ground, "

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+from shared.density.settings import PatchSettings
 from shared.lawn import SimSourceSettings
 
 from services.tools.demo.options import DemoOptions
@@ -22,6 +23,26 @@ DEMO_PLANNER = {"latency_s": 0.0, "relay_s": 0.0, "slack_m": 0.01, "step_m": SUB
 #: pose checks' speed and turn limits, and the relay's limits in time, do not apply to it: they are for real time.
 LOCKSTEP_POSE = {"max_speed_mps": None, "max_turn_deg_s": None}
 LOCKSTEP_RELAY = ["--set", "safety.min_off_s=0", "--set", "safety.max_on_per_min=10000"]
+
+
+#: --spot-z where the rule needs a z and none is given: the shipped rule's, and each other rule's measured one (docs/spots.md)
+SPOT_Z = {"capped-deviation": 2.0, "grass-deviation": 6.0, "view-deviation": 1.5}
+
+
+def spot_rule(options: DemoOptions) -> dict | None:
+    """The rarity map's τ from --spot-rule/--spot-z/--spot-share; None: none given, the density's own (the shipped rule)."""
+    rule, z, share = options.spot_rule, options.spot_z, options.spot_share
+    if rule is None and z is None and share is None:
+        return None
+    shipped = PatchSettings().tau
+    if rule is None:  # --spot-share alone spares that share (as before); --spot-z tunes the shipped rule
+        rule = "spare-share" if z is None else shipped.rule
+    if rule == "spare-share":
+        return {"rule": rule, "share": share if share is not None else 0.15}
+    tau = {"rule": rule, "z": z if z is not None else SPOT_Z[rule]}
+    if rule == "capped-deviation":
+        tau["share"] = share if share is not None else getattr(shipped, "share", 0.15)
+    return tau
 
 
 def sim_source(options: DemoOptions) -> SimSourceSettings:
@@ -51,9 +72,8 @@ def service_overrides(options: DemoOptions) -> dict[str, list[str]]:
     hold_s = (source.spare_hold_frames() + 1) / options.fps
     tau = {"rule": "patrol-mean"} if options.tau_rule == "patrol-mean" else {"rule": "spare-share", "share": options.spare_share}
     spots = options.method == "spots"
-    spot_tau = ({"rule": "spare-share", "share": options.spot_share} if options.spot_share is not None
-                else {"rule": options.spot_rule, "z": options.spot_z})
-    patches = {"tau": spot_tau}
+    spot_tau = spot_rule(options)
+    patches = {} if spot_tau is None else {"tau": spot_tau}
     return {
         "router": [],
         "actuator": ["--set", f"safety.spare_hold_s={hold_s:.3f}", "--set", "safety.deadman_s=1.0",
