@@ -21,7 +21,7 @@ Protocol (the issue's: a patrol of ~50 grass photos and 6 dandelions, then held-
   MAD-based σ of log ρ; each flower photo's rarest cell is (median − log ρ_min) / σ deviations below
   it (reported: median and p10 over the flower photos, with the same for the grass photos' rarest
   cells and where τ sits). The frame's ρ gets the same measure;
-* the map's τ at other z (``--map-z``, frozen): what the shipped z = 6 gives up on these photos.
+* the map's τ by grass-deviation at other z (``--map-z``, frozen), beside the shipped rule.
 
 Run: ``python bench/real_photos.py [--mirror /work/.mirror] [--out out/real-photos] [--folds 5]
 [--seed 0] [--map-z 3 4 5] [--plot docs/real-photos-rho.png]`` (5.5 min cold on two shared cores:
@@ -258,7 +258,7 @@ def run(mirror: Path, out: Path, folds: int, seed: int, plot: Path | None, map_z
                 pooled["cell_below"] += [(float(d), p.source.key, p.role) for d, p in zip(cm["rarest_below"], photos_of)]
             result[mode] = res
         result["map_z"] = {}
-        for z in map_z:  # the map's τ at other z (frozen): what the shipped z = 6 gives up on these photos
+        for z in map_z:  # the map's τ by grass-deviation at other z (frozen), beside the shipped rule
             rows, seconds, _ = evaluate(patrol_dir, frames_dir, out / "folds" / f"f{fold.index}" / f"frozen-z{z:g}.csv", cache,
                                         False, ("patches.tau.rule=grass-deviation", f"patches.tau.z={z:g}"))
             timings.append(seconds)
@@ -394,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plot", type=Path, default=None, help="draw the σ-below histograms to this PNG")
     parser.add_argument("--map-z", type=float, nargs="*", default=[3.0, 4.0, 5.0],
-                        help="also run the frozen map with τ by grass-deviation at these z (the shipped z = 6 runs anyway)")
+                        help="also run the frozen map with τ by grass-deviation at these z (the shipped rule runs anyway)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                         help="a density setting for every run, e.g. --set density.learn_margin=1.5 (default: the shipped ones)")
     parser.add_argument("--rebuild-only", action="store_true", help="rebuild the photos and stop")

@@ -26,6 +26,7 @@ from services.tools.evaluate.patch_cache import cache_file, patches_of
 from shared.backbones import EfficientNetLite0Settings, load_backbone
 from shared.density import DensitySettings, MemoryBank, NotCalibrated
 from shared.density.patches import PatchMemory
+from shared.density.settings import CappedDeviationRule, GrassDeviationRule, PatchSettings
 from shared.lawn import Lawn, LawnSettings, PlantSettings, Robot, RobotSettings, ViewSettings, render_view, view_truth
 from tests.harness import REPO
 
@@ -235,9 +236,14 @@ def names(folder) -> list[str]:
     return sorted(p.name for p in folder.iterdir())
 
 
+#: the map's mechanism at a strict τ: the shipped capped-deviation (z 2) also spares some of this synthetic grass
+STRICT = PatchSettings(tau=GrassDeviationRule(z=6))
+STRICT_SET = ("--set", "patches.tau.rule=grass-deviation", "--set", "patches.tau.z=6")
+
+
 def test_a_photo_with_a_distinct_patch_gets_that_patch_spared(views, lite0, tmp_path):
     patrol = patches_of(views / "patrol", names(views / "patrol"), lite0, tmp_path)
-    memory = patch_memory(patrol)
+    memory = patch_memory(patrol, STRICT)
     assert patrol.shape == (60, 14, 14, lite0.patch_dim) and memory.tau is not None
     photos = names(views / "spot")
     maps = dict(zip(photos, judge_maps(memory, patches_of(views / "spot", photos, lite0, tmp_path), "frozen")))
@@ -252,7 +258,7 @@ def test_sequential_maps_learn_the_grass_and_frozen_ones_do_not():
     rng = np.random.default_rng(0)
     patrol = rng.normal(size=(12, 4, 4, 8)).astype(np.float32)
     views = rng.normal(size=(5, 4, 4, 8)).astype(np.float32)
-    frozen, sequential = patch_memory(patrol), patch_memory(patrol)
+    frozen, sequential = patch_memory(patrol, STRICT), patch_memory(patrol, STRICT)
     before = frozen.state().memory
     a, b = judge_maps(frozen, views, "frozen"), judge_maps(sequential, views, "sequential")
     np.testing.assert_array_equal(frozen.state().memory, before)
@@ -278,7 +284,7 @@ def test_patches_are_cached_and_a_cache_of_another_kind_is_computed_again(views,
 
 def test_evaluate_writes_the_rarity_maps_verdict_beside_the_frames(views, tmp_path):
     out = tmp_path / "spot.csv"
-    run, rows = evaluate(views, "spot", out)
+    run, rows = evaluate(views, "spot", out, *STRICT_SET)
     assert list(rows[0]) == COLUMNS + MAP_COLUMNS and len(rows) == 7
     by_name = {r["path"].rsplit("/", 1)[1]: r for r in rows}
     spot = by_name.pop("6_spot.jpg")
@@ -310,3 +316,11 @@ def test_evaluate_takes_the_maps_settings_from_the_files_patches_table(views, tm
                           str(views / "spot"), "--out", str(tmp_path / "bad.csv"), "--set", "patches.kk=5"],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "patches.kk: unknown key; did you mean patches.k?" in bad.stderr
+
+
+def test_the_summary_names_the_shipped_rule_and_its_numbers():
+    from services.tools.evaluate.__main__ import _rule_of
+
+    assert PatchSettings().tau == CappedDeviationRule(z=2, share=0.15)
+    assert _rule_of(PatchSettings().tau) == "capped-deviation z=2, at most 15 %"
+    assert _rule_of(GrassDeviationRule(z=6)) == "grass-deviation z=6"

@@ -298,16 +298,21 @@ class PatchSettings(_Frozen):
             ``coreset`` (PatchCore's k-center greedy: covers every look once).
         leave_out: share of the patrol's own rarest patches kept out of the memory.
         smooth: σ, in cells, of the Gaussian over the log-density map (0: none).
-        tau: how τ is set at the end of patrol (and each session): by default ``grass-deviation``,
-            cells 6 robust deviations below the grass's typical log ρ (docs/spots.md);
-            ``spare-share`` is the share of the ground (cells); ``view-deviation`` reads z in the
-            patrol views' deviations (z = 1.5 on real photos; loses seed 1's plants on the
-            simulator, whose patrol views mostly hold a plant: docs/spots.md, issue 31).
+        tau: how τ is set at the end of patrol (and each session): by default ``capped-deviation``
+            z 2, share 0.15 — a cell is spared when 2 robust deviations below the grass's typical
+            log ρ and among the rarest 15 % of the ground being mown (the last ``share_window``
+            views). Chosen by measurement on both (issue 31, docs/spots.md): on the real photos
+            (bench/real_photos.py) 99 % of the flower photos spared and 79 % of the grass photos
+            mown frozen, 93 % / 87 % sequential; on the demo's seeds 0–2 (bench/spots_curve.py)
+            97.8–99.3 % of the plants kept and 47–52 % of the grass mown. The old default,
+            ``grass-deviation`` z 6, was chosen on the simulator and spares 14 % of the flower
+            photos; ``spare-share`` is a share of the ground (cells); ``view-deviation`` reads z in
+            the patrol views' deviations (loses seed 1's plants on the simulator).
         min_cells: the frame's decision is ``spare`` when at least this many cells are.
         patrol_views: patrol views kept for calibration (a seeded reservoir beyond).
         min_patrol_views: fewest patrol views to calibrate on.
         calibration_views: patrol views kept to set τ again each session.
-        share_window: with τ by ``spare-share`` (the settings' or an operator's): the views whose
+        share_window: with τ by a share (``spare-share``, ``capped-deviation``, an operator's): the views whose
             cells set τ while mowing — τ follows the share's quantile of the last ``share_window``
             views' ground, once that many were judged (0: τ stays the patrol's or the session's).
             The patrol's cells are not the ground being mown (the lawn looks rarer once cut,
@@ -340,7 +345,7 @@ class PatchSettings(_Frozen):
     sampling: Literal["random", "coreset"] = "random"
     leave_out: float = Field(0.1, ge=0, lt=0.5)
     smooth: float = Field(1.0, ge=0, le=5)
-    tau: TauRule = GrassDeviationRule(z=6.0)
+    tau: TauRule = CappedDeviationRule(z=2.0, share=0.15)
     min_cells: int = Field(2, ge=1)
     patrol_views: int = Field(300, ge=1, le=5000)
     min_patrol_views: int = Field(10, ge=2)

@@ -108,8 +108,9 @@ def check_counts(patrol_n: int, frames_n: int, k: int, args: argparse.Namespace)
 
 
 def _rule_of(rule) -> str:
-    """A τ rule in a few words: ``spare-share 20 %``, ``grass-deviation z=6``, ``fixed 0.3``, ``patrol-mean``."""
+    """A τ rule in a few words: ``spare-share 20 %``, ``capped-deviation z=2, at most 15 %``, ``fixed 0.3``, ``patrol-mean``."""
     extra = {"spare-share": lambda r: f" {100 * r.share:g} %", "grass-deviation": lambda r: f" z={r.z:g}",
+             "view-deviation": lambda r: f" z={r.z:g}", "capped-deviation": lambda r: f" z={r.z:g}, at most {100 * r.share:g} %",
              "fixed": lambda r: f" {r.value:g}"}.get(rule.rule)
     return rule.rule + (extra(rule) if extra else "")
 
