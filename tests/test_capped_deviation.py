@@ -5,13 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shared.density.core import DensityCore
 from shared.density.rules import tau_from_rule
-from shared.density.settings import (
-    CappedDeviationRule, DensityCoreSettings, DensitySettings, GrassDeviationRule, PatchSettings, PatrolSettings, SpareShareRule,
-)
-from shared.density.store import BankStore
-from tests.test_rarity_share import view
+from shared.density.settings import CappedDeviationRule, GrassDeviationRule, SpareShareRule
+from tests.test_rarity_share import mowing_shares
 
 
 def test_the_lower_of_the_floor_and_the_share_is_tau():
@@ -27,24 +23,9 @@ def test_the_lower_of_the_floor_and_the_share_is_tau():
     assert tau_from_rule(CappedDeviationRule(z=2, share=0.2), many_rare) == tau_from_rule(SpareShareRule(share=0.2), many_rare)
 
 
-def _mowing(tmp_path, shift: float, rule) -> list[float]:
-    """Share of each mowing view's cells spared, the mowing views' cells all ``shift`` off the patrol's look."""
-    patches = PatchSettings(memory=600, min_patrol_views=10, tau=rule, share_window=10)
-    settings = DensityCoreSettings(patrol=PatrolSettings(switch_after_n=20), recalibrate="never", patches=patches,
-                                   density=DensitySettings(k=5, update="none"))
-    rng = np.random.default_rng(2)
-    with BankStore(tmp_path) as store:
-        core = DensityCore(settings, store)
-        for i in range(20):
-            core.accept(rng.normal(5, 1, 4).astype(np.float32), "bb", "h", 4, t=float(i), patches=view(rng))
-        core.start_mowing()
-        return [core.accept(rng.normal(5, 1, 4).astype(np.float32), "bb", "h", 4, t=100.0 + i,
-                            patches=view(rng) + shift).rarity.spared.mean() for i in range(40)]
-
-
 @pytest.mark.parametrize("rule", [GrassDeviationRule(z=2), CappedDeviationRule(z=2, share=0.1)], ids=["floor-alone", "capped"])
 def test_ground_that_drifts_from_the_patrols_look_is_spared_at_most_the_share_once_capped(tmp_path, rule):
-    spared = float(np.mean(_mowing(tmp_path, 0.6, rule)[10:]))
+    spared = float(np.mean(mowing_shares(tmp_path, rule, 10, 0.6, seed=2)[10:]))
     if isinstance(rule, CappedDeviationRule):
         assert spared == pytest.approx(0.1, abs=0.03)
     else:
@@ -53,5 +34,5 @@ def test_ground_that_drifts_from_the_patrols_look_is_spared_at_most_the_share_on
 
 def test_a_lawn_like_its_patrol_spares_by_the_floor_not_the_share(tmp_path):
     """No plant, no drift: the ceiling is no quota, the floor keeps the commonest grass mown."""
-    spared = float(np.mean(_mowing(tmp_path, 0.0, CappedDeviationRule(z=2, share=0.3))[10:]))
+    spared = float(np.mean(mowing_shares(tmp_path, CappedDeviationRule(z=2, share=0.3), 10, 0.0, seed=2)[10:]))
     assert spared < 0.1

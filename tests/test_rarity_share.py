@@ -85,24 +85,25 @@ def test_the_page_shows_the_sessions_share_beside_the_aim(tmp_path):
     assert ground_row(None) is None  # no rarity map (patches off)
 
 
-@pytest.mark.parametrize("window", [0, 10], ids=["tau-of-the-patrol", "tau-follows-the-ground"])
-def test_a_spare_share_holds_on_ground_that_looks_rarer_than_the_patrols_once_tau_follows_it(tmp_path, window):
-    """Cut grass looks rarer than the patrol's: τ set on the patrol spares far more than the aim, τ read on the ground mown spares the aim."""
-    patches = PatchSettings(memory=600, min_patrol_views=10, tau=SpareShareRule(share=0.1), share_window=window)
+def mowing_shares(tmp_path, rule, window: int, shift: float, seed: int = 1) -> list[float]:
+    """Share of each of 40 mowing views' cells spared, every cell ``shift`` off the patrol's look (cut grass looks rarer)."""
+    patches = PatchSettings(memory=600, min_patrol_views=10, tau=rule, share_window=window)
     settings = DensityCoreSettings(patrol=PatrolSettings(switch_after_n=20), recalibrate="never", patches=patches,
                                    density=DensitySettings(k=5, update="none"))
-    rng = np.random.default_rng(1)
+    rng = np.random.default_rng(seed)
     with BankStore(tmp_path) as store:
         core = DensityCore(settings, store)
         for i in range(20):
             core.accept(rng.normal(5, 1, 4).astype(np.float32), "bb", "h", 4, t=float(i), patches=view(rng))
         core.start_mowing()
-        spared = []
-        for i in range(40):
-            drifted = view(rng) + 0.6  # every cell a little off the patrol's look
-            v = core.accept(rng.normal(5, 1, 4).astype(np.float32), "bb", "h", 4, t=100.0 + i, patches=drifted)
-            spared.append(v.rarity.spared.mean())
-    after = float(np.mean(spared[10:]))  # once the window is full
+        return [core.accept(rng.normal(5, 1, 4).astype(np.float32), "bb", "h", 4, t=100.0 + i,
+                            patches=view(rng) + shift).rarity.spared.mean() for i in range(40)]
+
+
+@pytest.mark.parametrize("window", [0, 10], ids=["tau-of-the-patrol", "tau-follows-the-ground"])
+def test_a_spare_share_holds_on_ground_that_looks_rarer_than_the_patrols_once_tau_follows_it(tmp_path, window):
+    """Cut grass looks rarer than the patrol's: τ set on the patrol spares far more than the aim, τ read on the ground mown spares the aim."""
+    after = float(np.mean(mowing_shares(tmp_path, SpareShareRule(share=0.1), window, 0.6)[10:]))  # once the window is full
     if window:
         assert after == pytest.approx(0.1, abs=0.03)
     else:
