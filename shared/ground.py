@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from shared.config import load_settings
 
@@ -91,14 +91,26 @@ class HomographyModel(_Camera):
             raise ValueError("give exactly four (a, b) pairs of finite numbers")
         return points
 
+    @model_validator(mode="after")
+    def _spans_a_plane(self) -> HomographyModel:
+        # checked where the model is made (a settings file, a camera/model message), not first when a cell is placed
+        if _area(self.image_points) < 1e-4 or _area(self.ground_points) < 1e-6:
+            raise ValueError("the four image points, or the four ground points, lie on a line: no plane maps through them")
+        return self
+
     def homography(self) -> np.ndarray:
         import cv2  # only where a homography is solved: the messages import this module
 
         src = np.asarray(self.image_points, np.float32)
         dst = np.asarray(self.ground_points, np.float32)
-        if abs(cv2.contourArea(src)) < 1e-4 or abs(cv2.contourArea(dst)) < 1e-6:
-            raise ValueError("the four image points, or the four ground points, lie on a line: no plane maps through them")
         return cv2.getPerspectiveTransform(src, dst).astype(np.float64)
+
+
+def _area(points: tuple[tuple[float, float], ...]) -> float:
+    """|area| of the quadrilateral through ``points`` in order (the shoelace formula, as cv2.contourArea)."""
+    p = np.asarray(points, np.float64)
+    x, y = p[:, 0], p[:, 1]
+    return abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))) / 2
 
 
 CameraModel = Annotated[ViewModel | HomographyModel, Field(discriminator="type")]

@@ -80,3 +80,21 @@ def test_a_real_cameras_model_comes_from_the_file_biomow_calibrate_saves(tmp_pat
     for wrong, words in (("bad.toml", "image_points"), ("nope.toml", "does not exist")):  # refused before the camera opens
         with pytest.raises(ValueError, match=words):
             CameraSettings(source={"type": "folder", "path": tmp_path}, model_file=tmp_path / wrong)
+
+
+def test_a_camera_model_on_a_line_is_refused_on_the_bus_not_when_a_cell_is_placed():
+    """A stranger's (or a broken camera's) degenerate homography is invalid input: refused at decode, counted, the density keeps running."""
+    import msgpack
+
+    from shared.codec import DecodeError, decode, encode
+    from shared.ground import ViewModel
+    from shared.messages import CameraInfo
+
+    ok = CameraInfo(robot_id="mower", camera_id="usb", time_ns=1, width=640, height=360,
+                    model=ViewModel(ahead_m=0.2, width_m=0.32, depth_m=0.18), origin="test")
+    d = msgpack.unpackb(encode(ok), raw=False)
+    d["body"]["model"] = {"type": "homography", "image_points": [[0, 0], [1, 0], [1, 1], [0, 1]],
+                          "ground_points": [[0.5, 0.1]] * 4}
+    with pytest.raises(DecodeError, match="lie on a line") as refused:
+        decode(msgpack.packb(d), CameraInfo)
+    assert refused.value.reason == "invalid"
