@@ -164,10 +164,16 @@ def main(argv: list[str] | None = None) -> int:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
-    curve = [(k, p) for k, p in points.items() if k != "oracle"]
-    ax.plot([p[1] * 100 for _, p in curve], [p[0] * 100 for _, p in curve], "o-", color="#1b7f3b", label="spots, a point per τ rule")
-    for k, p in curve:
-        ax.annotate(k, (p[1] * 100, p[0] * 100), textcoords="offset points", xytext=(5, -10), fontsize=8)
+    curve = [(k, p) for k, p in points.items() if k.startswith("z ")]  # one rule as its z moves: a line
+    others = [(k, p) for k, p in points.items() if k != "oracle" and not k.startswith("z ")]  # other rules: points alone
+    if curve:
+        ax.plot([p[1] * 100 for _, p in curve], [p[0] * 100 for _, p in curve], "o-", color="#1b7f3b",
+                label="spots, grass-deviation at z")
+    if others:
+        ax.plot([p[1] * 100 for _, p in others], [p[0] * 100 for _, p in others], "s", color="#1f5fbf", label="spots, other τ rules")
+    for k, p in curve + others:
+        ax.annotate(k, (p[1] * 100, p[0] * 100), textcoords="offset points", xytext=(5, 4), fontsize=8)
+    ax.margins(0.12)
     o = points["oracle"]
     ax.plot([o[1] * 100], [o[0] * 100], "*", ms=14, color="#333333", label="oracle (truth, one 0.2 m disc)")
     ax.axhline(95, color="#999999", lw=0.8, ls="--")
