@@ -294,3 +294,30 @@ def test_a_spare_keeps_the_blades_off_for_the_hold(tmp_path):
 def test_a_camera_strategy_cannot_decide_before_it_is_opened(tmp_path):
     with pytest.raises(RuntimeError, match="open"):
         _camera(tmp_path).decide(0, np.ones(32, np.float32))
+
+
+def test_a_season_on_a_lawn_composed_from_photos(tiny, tmp_path):
+    """--photos composes the season's lawn as the demo's: its plants are the photos' kinds, and a camera strategy mows it."""
+    from tests.test_lawn import write_photos
+
+    photos, out = tmp_path / "photos", tmp_path / "out"
+    photos.mkdir()
+    write_photos(photos)
+    assert cli(["--weeks", "1", "--out", str(out), "--config", str(tiny), "--photos", str(photos),
+                "--strategies", "biomow,oracle", "--no-progress"]) == 0
+    doc = json.loads((out / "season.json").read_text())
+    assert doc["settings"]["lawn"]["photos_dir"] == str(photos.resolve())
+    kinds = set(doc["start"]["cover_by_kind"])
+    assert kinds and kinds <= {"daisy", "poppy", "bluebell"}, kinds  # none of the drawn lawn's kinds
+    assert [r["strategy"] for r in doc["rows"]] == ["biomow", "oracle"]
+
+
+@pytest.mark.parametrize("make, words", [(None, "no such folder"), ("not a jpeg", "no image OpenCV can read")], ids=["missing", "unreadable"])
+def test_photos_that_cannot_compose_a_lawn_are_refused_before_the_season(tmp_path, capsys, make, words):
+    photos = tmp_path / "photos"
+    if make is not None:
+        photos.mkdir()
+        (photos / "grass_01.jpg").write_text(make)
+    assert cli(["--weeks", "1", "--out", str(tmp_path / "out"), "--photos", str(photos), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"--photos {photos}: " in err and words in err and not (tmp_path / "out").exists()

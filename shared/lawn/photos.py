@@ -21,7 +21,7 @@ import numpy as np
 
 from shared.imagefiles import IMAGE_SUFFIXES
 
-__all__ = ["IMAGE_SUFFIXES", "PhotoError", "PhotoSet", "find_photos", "paste_photo_patches", "tile_grass"]
+__all__ = ["IMAGE_SUFFIXES", "PhotoError", "PhotoSet", "find_photos", "paste_photo_patches", "photo_folder_problem", "tile_grass"]
 
 
 
@@ -58,6 +58,25 @@ def find_photos(folder: Path) -> PhotoSet:
         else:
             plants.append((p, _kind_name(rel)))
     return PhotoSet(tuple(grass), tuple(plants))
+
+
+def photo_folder_problem(folder: Path) -> str | None:
+    """Why ``folder`` cannot compose a lawn (no folder, no images, a file OpenCV cannot read), or None.
+
+    Checked before any process starts (``biomow demo --photos``, ``biomow season --photos``): only
+    the headers are read, which is cheap and what composing the lawn would stop on.
+    """
+    if not folder.is_dir():
+        return f"no such folder (looked at {folder.resolve()})"
+    try:
+        photos = find_photos(folder)
+    except PhotoError as exc:
+        return str(exc)
+    unreadable = [p for p in [*photos.grass, *(p for p, _ in photos.plants)] if not cv2.haveImageReader(str(p))]
+    if unreadable:
+        return (f"{len(unreadable)} file(s) are no image OpenCV can read, e.g. {unreadable[0]}; "
+                "remove or re-save them as JPEG/PNG")
+    return None
 
 
 def _read(path: Path) -> np.ndarray:

@@ -127,17 +127,7 @@ def check_paths(options: DemoOptions) -> None:
     if options.out.exists() and not options.out.is_dir():
         raise UsageError(f"--out {options.out} is a file; the demo writes a folder of results")
     if options.photos is not None:
-        if not options.photos.is_dir():
-            raise UsageError(f"--photos {options.photos}: no such folder (looked at {options.photos.resolve()})")
-        from shared.lawn.photos import PhotoError, find_photos
+        from shared.lawn.photos import photo_folder_problem
 
-        try:
-            photos = find_photos(options.photos)
-        except PhotoError as exc:
-            raise UsageError(f"--photos {options.photos}: {exc}") from None
-        import cv2
-
-        unreadable = [p for p in [*photos.grass, *(p for p, _ in photos.plants)] if not cv2.haveImageReader(str(p))]
-        if unreadable:  # the header only: cheap, and what the camera would stop on
-            raise UsageError(f"--photos {options.photos}: {len(unreadable)} file(s) are no image OpenCV can read, "
-                             f"e.g. {unreadable[0]}; remove or re-save them as JPEG/PNG")
+        if (problem := photo_folder_problem(options.photos)) is not None:
+            raise UsageError(f"--photos {options.photos}: {problem}")

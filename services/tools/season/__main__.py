@@ -44,6 +44,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument("--seed", type=int, default=None, help="seed of the lawn, the robot drives and the dynamics (default 0)")
     parser.add_argument("--config", type=Path, default=None, help="season settings, TOML or JSON (strategies, lawn, session length, ...)")
+    parser.add_argument(
+        "--photos", type=Path, default=None, metavar="DIR",
+        help="compose the lawn from photos, as biomow demo --photos does: files whose path contains 'grass' tile the "
+        "ground, every other image is a plant of its folder's kind (docs/lawn-simulator.md; bench/photo_lawn.py lays out "
+        "the real photos this way)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (none either when stderr is not a terminal)")
     return parser.parse_args(argv)
 
@@ -73,8 +79,15 @@ def cli(argv: list[str] | None = None) -> int:
     if compare is not None and not compare:
         print(f"biomow season: --strategies names none; known: {', '.join(BUILT_IN)}", file=sys.stderr)
         return 2
+    if args.photos is not None:
+        from shared.lawn.photos import photo_folder_problem
+
+        if (problem := photo_folder_problem(args.photos)) is not None:
+            print(f"biomow season: --photos {args.photos}: {problem}", file=sys.stderr)
+            return 2
     try:
-        settings = load_season_settings(args.config, weeks=args.weeks, seed=args.seed, compare=compare)
+        settings = load_season_settings(args.config, weeks=args.weeks, seed=args.seed, compare=compare,
+                                        photos=args.photos.resolve() if args.photos is not None else None)
     except ConfigError as exc:
         print(f"biomow season: {exc}", file=sys.stderr)
         return 2

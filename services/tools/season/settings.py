@@ -293,9 +293,10 @@ def _merge_strategies(given: Any) -> dict[str, Any]:
 
 
 def load_season_settings(
-    config: Path | None = None, *, weeks: int | None = None, seed: int | None = None, compare: list[str] | None = None
+    config: Path | None = None, *, weeks: int | None = None, seed: int | None = None, compare: list[str] | None = None,
+    photos: Path | None = None,
 ) -> SeasonSettings:
-    """Defaults ← ``config`` (TOML or JSON) ← the command line's ``--weeks``, ``--seed``, ``--strategies``.
+    """Defaults ← ``config`` (TOML or JSON) ← the command line's ``--weeks``, ``--seed``, ``--strategies``, ``--photos``.
 
     Raises:
         ConfigError: an unreadable file or an invalid value, naming the field and what it takes.
@@ -304,6 +305,8 @@ def load_season_settings(
     if "strategies" in data:
         data["strategies"] = _merge_strategies(data["strategies"])
     data.update({k: v for k, v in {"weeks": weeks, "seed": seed, "compare": compare}.items() if v is not None})
+    if photos is not None:  # the lawn's photos_dir, over the file's own lawn settings
+        data["lawn"] = {**data.get("lawn", {}), "photos_dir": photos}
     try:
         return SeasonSettings.model_validate(data)
     except ValueError as exc:  # pydantic's ValidationError is a ValueError
