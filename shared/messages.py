@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -288,8 +288,14 @@ class Heartbeat(Message):
 #: how far from the lawn's origin a pose may lie; beyond it a pose is a fault, not a place (metres).
 POSE_LIMIT_M = 100_000.0
 
-#: where a pose comes from: the simulator's truth, wheel odometry, a localiser (RTK, SLAM), a recording.
-PoseSource = Literal["truth", "odometry", "localisation", "recording"]
+#: where a pose comes from: the simulator's truth, wheel odometry, a localiser (RTK, SLAM), a recording, or the
+#: camera's own visual odometry on the ground it sees (issue 32).
+PoseSource = Literal["truth", "odometry", "localisation", "recording", "visual"]
+
+#: the largest variance a pose may carry (m², rad²): beyond it a pose says nothing about where the robot is.
+POSE_VARIANCE_LIMIT = 1e8
+
+PoseVariance = Annotated[float, Field(ge=0, le=POSE_VARIANCE_LIMIT, allow_inf_nan=False)]
 
 
 class Pose(Message):
@@ -298,11 +304,19 @@ class Pose(Message):
     x, y in metres and heading in radians (0 = +x, counter-clockwise), at ``time_ns`` /
     ``mono_ns`` — the clocks a Frame's capture times use, so the density service joins a frame to
     the pose of its capture time. Published by whatever localises the robot (the sim camera source
-    publishes its true pose, or drifting odometry); nothing downstream needs it to work.
+    publishes its true pose, or drifting odometry; a camera its visual odometry); nothing
+    downstream needs it to work.
+
+    ``covariance`` (v2) is the variance of x, y (m²) and heading (rad²) as the localiser knows
+    it — for a dead-reckoned pose (visual, odometry) it grows from the patrol's start, so what
+    a spot's placement needs is its growth over the spot's way to the disc (shared.pose); None:
+    the localiser does not say. ``quality`` (v2), 0…1, is how far the localiser trusts its
+    latest step (visual: the image registration's figure: low texture, blur, a bump, a lift
+    bring it down); None: not said. A v1 pose decodes with both None.
     """
 
     SCHEMA: ClassVar[str] = "biomow.Pose"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2  # 2: source visual, covariance and quality
     robot_id: str = Field(pattern=IDENT)
     seq: int = Field(ge=0)
     time_ns: int = Field(ge=0, description="wall clock (time.time_ns) of the pose, for records")
@@ -311,6 +325,10 @@ class Pose(Message):
     y: float = Field(ge=-POSE_LIMIT_M, le=POSE_LIMIT_M, allow_inf_nan=False, description="metres, lawn frame")
     heading: float = Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False, description="radians, 0 = +x, CCW")
     source: PoseSource = "truth"
+    covariance: tuple[PoseVariance, PoseVariance, PoseVariance] | None = Field(
+        default=None, description="variances of x, y (m²) and heading (rad²); None: not given",
+    )
+    quality: float | None = Field(default=None, ge=0, le=1, allow_inf_nan=False, description="the localiser's trust in its latest step, 0-1")
 
 
 class MowerState(Message):
