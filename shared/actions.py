@@ -12,5 +12,5 @@ Action = Literal["mow", "spare"]
 #: why the blade is in its state; every reason the actuator's rule or loop can give is listed.
 BladeReason = Literal[
     "decision", "deadman", "stale", "patrol", "startup", "shutdown", "fault", "liveliness", "heartbeat",
-    "malformed", "spare", "holdoff", "chatter", "watchdog", "mower", "spot",
+    "malformed", "spare", "holdoff", "chatter", "watchdog", "mower", "spot", "ground",
 ]

@@ -8,6 +8,12 @@ the verdicts and the relay: OFF→ON waits a minimum off time after every OFF, w
 relay off (the rule, a spot, a fault, the watchdog), and the ONs a minute are bounded; ON→OFF is
 never held back.
 
+With ``ground`` (issue 34) and the caller's word that the ground rule is in force (a trusted
+pose, the latest decision's view on the lawn: :mod:`shared.ground_cover`), the deadman is
+``ground.deadman_s`` and a decision may keep the blade on until its frame is
+``max_age_s + ground.deadman_s`` old; it must still have been no older than ``max_age_s`` when it
+arrived. Without that word, the limits are today's.
+
 All times are CLOCK_MONOTONIC nanoseconds, passed in by the caller, so the rule can be tested
 without waiting.
 """
@@ -21,6 +27,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from shared.ground_cover import GroundSettings
 from shared.keys import check_ident
 from shared.messages import BladeReason, Decision, MowerState
 
@@ -83,6 +90,7 @@ class BladeRule:
 
     settings: SafetySettings
     startup_reason: BladeReason = "startup"
+    ground: GroundSettings | None = None  # the ground rule's limits (the actuator's spots.ground); None: never in force
     _decision: Decision | None = None
     _decision_rx_ns: int | None = None
     _malformed: bool = False
@@ -120,9 +128,13 @@ class BladeRule:
         self._mower, self._mower_rx_ns = state, now_ns
 
     # -- output ------------------------------------------------------------------------
-    def verdict(self, now_ns: int) -> BladeVerdict:
-        """What the relay must be at ``now_ns`` (before :class:`RelayHold`)."""
-        wanted = self._evaluate(now_ns)
+    def verdict(self, now_ns: int, on_ground: bool = False) -> BladeVerdict:
+        """What the relay must be at ``now_ns`` (before :class:`RelayHold`).
+
+        ``on_ground``: the ground rule is in force (see the module doc); the caller also checks the
+        disc is on covered ground. Ignored without ``ground``.
+        """
+        wanted = self._evaluate(now_ns, on_ground and self.ground is not None)
         if wanted.on and self._last_spare_ns is not None and now_ns - self._last_spare_ns < self.settings.spare_hold_s * NS:
             wanted = BladeVerdict(False, "spare")
         return wanted
@@ -139,6 +151,9 @@ class BladeRule:
         if self._decision is not None and self._decision_rx_ns is not None:
             captured = self._decision.frame.capture_mono_ns
             limits += [_first_past(self._decision_rx_ns, s.deadman_s), captured, _first_past(captured, s.max_age_s)]
+            if self.ground is not None:
+                limits += [_first_past(self._decision_rx_ns, self.ground.deadman_s),
+                           _first_past(captured, s.max_age_s + self.ground.deadman_s)]
         if self._last_spare_ns is not None:
             limits.append(_first_not_within(self._last_spare_ns, s.spare_hold_s))
         if s.mower_state == "require" and self._mower_rx_ns is not None:
@@ -150,8 +165,9 @@ class BladeRule:
         seen = [self._heartbeat_ns[service] for service in self.settings.watch if service in self._heartbeat_ns]
         return _first_past(min(seen), self.settings.heartbeat_timeout_s) if seen else None
 
-    def _evaluate(self, now_ns: int) -> BladeVerdict:
+    def _evaluate(self, now_ns: int, on_ground: bool = False) -> BladeVerdict:
         s = self.settings
+        deadman_s, max_age_s = (self.ground.deadman_s, s.max_age_s + self.ground.deadman_s) if on_ground else (s.deadman_s, s.max_age_s)
         for service in s.watch:
             if not self._alive.get(service, False):
                 return BladeVerdict(False, "liveliness")
@@ -163,12 +179,12 @@ class BladeRule:
         d = self._decision
         if d is None or self._decision_rx_ns is None:
             return BladeVerdict(False, self.startup_reason)
-        if now_ns - self._decision_rx_ns > s.deadman_s * NS:
+        if now_ns - self._decision_rx_ns > deadman_s * NS:
             return BladeVerdict(False, "deadman")
         age_ns = now_ns - d.frame.capture_mono_ns
         # A capture time in the future cannot come from this board's clock (e.g. a replayed
         # recording from a longer-running boot): as untrustworthy as an old one.
-        if age_ns > s.max_age_s * NS or age_ns < 0:
+        if age_ns > max_age_s * NS or age_ns < 0 or self._decision_rx_ns - d.frame.capture_mono_ns > s.max_age_s * NS:
             return BladeVerdict(False, "stale")
         if s.mower_state == "require" and not self._mower_allows(now_ns):
             return BladeVerdict(False, "mower")

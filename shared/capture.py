@@ -11,7 +11,9 @@ settings ask for, and otherwise only as often as the actuator's deadman needs:
 - **turn**: the robot drives again in a heading ``turn_rad`` or more away from the last
   frame's, after turning on the spot: the ground ahead is new, so one frame at once;
 - **floor**: no frame for ``floor_s`` while the blade may be on, so a fresh decision always
-  reaches the actuator before its deadman or maximum age runs out (:func:`floor_problem`).
+  reaches the actuator before its deadman or maximum age runs out (:func:`floor_problem`); while
+  the actuator judges by ground (issue 34, ``shared.ground_cover``) the caller passes the longer
+  floor that its ground deadman allows.
 
 A standing or turning-on-the-spot mower therefore sends only the floor, and with the blade off
 nothing. The caller polls at the camera's ceiling rate and takes at most one frame a poll, so
@@ -88,13 +90,15 @@ class TravelRule:
     _frame_t: float | None = None
     _last_pose: tuple[float, float, float] | None = None
 
-    def due(self, pose: tuple[float, float, float] | None, now_s: float, blade_may_be_on: bool) -> CaptureReason | None:
+    def due(self, pose: tuple[float, float, float] | None, now_s: float, blade_may_be_on: bool,
+            floor_s: float | None = None) -> CaptureReason | None:
         """Whether to take a frame now, and why.
 
         Args:
             pose: (x, y, heading) of the blade centre, metres and radians; None: no pose (the clock decides).
             now_s: the caller's monotonic clock, seconds.
             blade_may_be_on: the blade is on, or its state is unknown (the floor applies).
+            floor_s: the floor for this poll (the ground rule's); None: :attr:`floor_s`.
         Returns:
             The reason a frame is due, or None.
         """
@@ -108,7 +112,7 @@ class TravelRule:
             return "travel"
         if moved >= RESUME_SHARE * self.step_m and abs(_wrap(pose[2] - self._frame_pose[2])) >= self.turn_rad:
             return "turn"
-        if blade_may_be_on and now_s - self._frame_t >= self.floor_s:
+        if blade_may_be_on and now_s - self._frame_t >= (self.floor_s if floor_s is None else floor_s):
             return "floor"
         return None
 

@@ -22,10 +22,11 @@ MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
 #: older versions whose bodies the current model still reads, its new fields taking their
 #: defaults: a v1 Embedding (no view, no patches) is a centre-crop embedding without patches, a v1
 #: Decision one about the whole frame, a v1 BladeState one judged at no pose, a v1 Pose one without covariance or quality — so recordings and
-#: services from before issue 21 keep working. Encoding writes the current one.
+#: services from before issue 21 keep working; a v2 Decision has no view, a v2 BladeState was not judged by ground (issue 34).
+#: Encoding writes the current one.
 OLDER_VERSIONS: dict[tuple[str, int], type[Message]] = {
     (Embedding.SCHEMA, 1): Embedding, (Decision.SCHEMA, 1): Decision, (BladeState.SCHEMA, 1): BladeState,
-    (Pose.SCHEMA, 1): Pose,
+    (Pose.SCHEMA, 1): Pose, (Decision.SCHEMA, 2): Decision, (BladeState.SCHEMA, 2): BladeState,
 }
 
 REGISTRY: dict[tuple[str, int], type[Message]] = {(m.SCHEMA, m.VERSION): m for m in ALL_MESSAGES} | OLDER_VERSIONS

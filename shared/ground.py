@@ -27,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from shared.config import load_settings
 
 __all__ = ["CameraFile", "CameraModel", "HomographyModel", "LawnAxes", "ViewModel", "cell_centres", "cell_grid", "cell_radii", "project",
-           "read_camera_file", "spots_of_cells", "to_lawn"]
+           "read_camera_file", "spots_of_cells", "to_lawn", "view_on_lawn"]
 
 LawnAxes = Literal["y-down", "y-up"]
 
@@ -177,6 +177,15 @@ def spots_of_cells(model: ViewModel | HomographyModel, spared: np.ndarray, pose:
         return ahead, None
     xy = to_lawn(ahead[:, :2].astype(np.float64), pose, axes)
     return ahead, np.column_stack([xy, ahead[:, 2]]).astype(dtype, copy=False).reshape(-1, 3)
+
+
+def view_on_lawn(model: ViewModel | HomographyModel, pose: tuple[float, float, float], axes: LawnAxes = "y-down") -> np.ndarray:
+    """(4, 2) float32 lawn-frame corners of the ground the whole view shows, at ``pose`` (far left, far right, near right, near left).
+
+    The actuator's ground rule (issue 34) lets the disc run only on ground such views covered.
+    """
+    corners = _apply(model.homography(), np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]))
+    return to_lawn(corners, pose, axes).astype(np.float32)
 
 
 def to_lawn(points: np.ndarray, pose: tuple[float, float, float], axes: LawnAxes = "y-down") -> np.ndarray:

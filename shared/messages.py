@@ -184,7 +184,7 @@ class Decision(Message):
     """Mow or spare for one frame, with the density and threshold behind it (ARCHITECTURE §4)."""
 
     SCHEMA: ClassVar[str] = "biomow.Decision"
-    VERSION: ClassVar[int] = 2  # 2: spots (a v1 body reads as a frame-level decision)
+    VERSION: ClassVar[int] = 3  # 2: spots (a v1 body reads as a frame-level decision); 3: view
     frame: FrameRef
     stage: Stage
     density: float | None = Field(default=None, description="kNN density ρ; None during patrol")
@@ -197,6 +197,11 @@ class Decision(Message):
         "from the blade at capture): a spare means spare these and mow the rest; None: the whole frame",
     )
     lawn_spots: NdArray | None = Field(default=None, description="the same spots in the lawn frame (x, y, radius), when a pose was joined")
+    view: NdArray | None = Field(
+        default=None,
+        description="the ground the view shows in the lawn frame (4 x 2 float32 corners, in order round it), with lawn "
+        "spots: the actuator's ground rule lets the disc run on ground such views covered (issue 34)",
+    )
 
     @model_validator(mode="after")
     def _finite(self) -> Decision:
@@ -205,6 +210,10 @@ class Decision(Message):
             if value is not None and math.isnan(value):
                 raise ValueError(f"{name} is NaN")
         _check_spots(self.spots, self.lawn_spots)
+        if self.view is not None and (self.lawn_spots is None or self.view.shape != (4, 2) or self.view.dtype != np.float32
+                                      or not np.all(np.isfinite(self.view))):
+            raise ValueError(f"view must be finite float32 of shape (4, 2) beside lawn_spots, got {self.view.dtype}{list(self.view.shape)}"
+                             + ("" if self.lawn_spots is not None else " without lawn_spots"))
         return self
 
 
@@ -228,7 +237,7 @@ class BladeState(Message):
     """The relay's actual state, published on every change and at ≥ 1 Hz."""
 
     SCHEMA: ClassVar[str] = "biomow.BladeState"
-    VERSION: ClassVar[int] = 2  # 2: pose_seq
+    VERSION: ClassVar[int] = 3  # 2: pose_seq; 3: ground
     robot_id: str = Field(pattern=IDENT)
     on: bool
     reason: BladeReason
@@ -236,6 +245,11 @@ class BladeState(Message):
     frame: FrameRef | None = None
     latency_ms: float | None = Field(default=None, allow_inf_nan=False)
     pose_seq: int | None = Field(default=None, ge=0, description="the latest pose the blade was judged at (spare spots)")
+    ground: bool = Field(
+        default=False,
+        description="judged by the ground rule (a trusted pose, views on the lawn: issue 34); the camera may then take "
+        "its floor frames at ground_floor_hz instead of floor_hz",
+    )
 
 
 class RarityMap(Message):

@@ -124,11 +124,12 @@ def test_every_reason_the_actuator_can_give_is_in_the_blade_state_contract():
 
     import shared.blade_rule as rule_module
     import services.actuator.service as service
+    import services.actuator.spots as spots
     from shared.messages import BladeReason
 
     contract = set(typing.get_args(BladeReason))
     given: set[str] = set()
-    for module in (rule_module, service):
+    for module in (rule_module, service, spots):
         tree = ast.parse(Path(module.__file__).read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.Call) and getattr(node.func, "id", getattr(node.func, "attr", None)) in {"BladeVerdict", "force_off"}:

@@ -23,7 +23,7 @@ import zenoh
 from services.actuator.relays import Relay, make_relay
 from shared.blade_rule import BladeRule, BladeVerdict, RelayHold
 from services.actuator.settings import ActuatorSettings
-from services.actuator.spots import PoseFeed, SpotGuard
+from services.actuator.spots import PoseFeed, SpotGuard, judge
 from services.actuator.watchdog import Kicker
 from shared.codec import DecodeError, decode
 from shared.inbox import Inbox, put_then_wake
@@ -42,8 +42,6 @@ TICK_WHILE_OFF = frozenset({"heartbeat"})
 MIN_WAIT_S = 0.001
 #: the verdict while the watchdog parent reads no kicks: nobody outside the loop could stop a frozen one.
 FROZEN_PARENT = BladeVerdict(False, "watchdog")
-#: the verdict while the disc would run over a spare spot (spots on).
-OVER_A_SPOT = BladeVerdict(False, "spot")
 
 
 class Blade:
@@ -58,7 +56,8 @@ class Blade:
         self.period_ns = int(1e9 / state_hz)
         self.reason = "startup"
         self._published_ns = 0
-        self._published: tuple[bool, str] | None = None
+        self._published: tuple[bool, str, bool] | None = None
+        self.ground = False  # the latest verdict was judged by the ground rule (BladeState.ground)
         self.frame: FrameRef | None = None
         self.latency_ms: float | None = None
 
@@ -113,14 +112,14 @@ class Blade:
                 self.indicator.set(False)
 
     def due(self, now_ns: int) -> bool:
-        return self._published != (self.relay.on, self.reason) or now_ns - self._published_ns >= self.period_ns
+        return self._published != (self.relay.on, self.reason, self.ground) or now_ns - self._published_ns >= self.period_ns
 
     def next_due_ns(self) -> int:
         """When the next periodic BladeState falls due (a change is due at once, via :meth:`due`)."""
         return self._published_ns + self.period_ns
 
     def published(self, now_ns: int) -> None:
-        self._published_ns, self._published = now_ns, (self.relay.on, self.reason)
+        self._published_ns, self._published = now_ns, (self.relay.on, self.reason, self.ground)
 
 
 class ParentReport:
@@ -161,7 +160,8 @@ def main(
         relay = stack.enter_context(make_relay(settings.relay))
         indicator = stack.enter_context(make_relay(settings.indicator)) if settings.indicator else None
         hold = RelayHold(settings.safety.min_off_s, settings.safety.max_on_per_min)
-        rule = BladeRule(settings.safety, startup_reason="watchdog" if watchdog_fired else "startup")
+        rule = BladeRule(settings.safety, startup_reason="watchdog" if watchdog_fired else "startup",
+                         ground=settings.spots.ground if settings.spots is not None else None)
         blade: Blade | None = None
         detail = lambda: ActuatorStats(on=relay.on, reason=blade.reason if blade else "startup", relay=settings.relay.type)  # noqa: E731
         rt = stack.enter_context(Runtime("actuator", settings, stop, detail=detail))
@@ -201,7 +201,7 @@ def main(
                 BladeState(
                     robot_id=settings.robot_id, on=relay.on, reason=blade.reason, time_ns=time.time_ns(),
                     frame=blade.frame, latency_ms=blade.latency_ms,
-                    pose_seq=spots.pose_seq if spots is not None else None,
+                    pose_seq=spots.pose_seq if spots is not None else None, ground=blade.ground,
                 )
             )
             blade.published(now)
@@ -215,9 +215,7 @@ def main(
             a frozen watchdog parent keeps it off. While on, the relay's keep-alive is pulsed.
             """
             now = time.monotonic_ns()
-            verdict = rule.verdict(now)
-            if verdict.on and spots is not None and not spots.allows(now):
-                verdict = OVER_A_SPOT
+            verdict, blade.ground = judge(rule, spots, now)
             verdict = blade.admit(verdict, now)
             alive = True
             if verdict.on:
@@ -314,6 +312,9 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
             send()
             continue
         rule.decision(decision, item.recv_mono_ns, spotted=spots is not None and spots.spotted(decision, time.monotonic_ns()))
+        if spots is not None:
+            age_ns = item.recv_mono_ns - decision.frame.capture_mono_ns
+            spots.take_view(decision, 0 <= age_ns <= settings.safety.max_age_s * 1e9, time.monotonic_ns())
         guard()
         blade.frame = decision.frame
         blade.latency_ms = (time.monotonic_ns() - decision.frame.capture_mono_ns) / 1e6

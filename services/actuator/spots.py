@@ -19,18 +19,28 @@ spots must be finite, of radius within (0, ``max_spot_radius_m``], at most
 ``max_spots_per_decision`` of them, or the decision is refused (counted ``rejected_spots``) and the
 blade is off as for a malformed one.
 
+With ``ground`` set (issue 34) the guard also keeps the ground the views of fresh mow decisions
+covered (:class:`shared.ground_cover.GroundCover`, from each decision's ``view``): while the pose is
+trusted and the latest decision's view was placed, the ground rule is in force (:meth:`on_ground`)
+and the blade may run only while the disc's footprint lies on that ground; the blade rule then
+takes the ground's deadman. A refused pose, a frame-level decision (no spots) or a decision without
+a view ends it until the next placed view: the rule's own 0.5 s limits apply again.
+
 The guard also keeps what the disc cut (its own pose and blade), so a spot on ground already cut
 this session is dropped: freshly cut grass looks rare to a memory of the patrol's uncut lawn.
 """
 
 from __future__ import annotations
 
+import math
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from shared.blade_rule import BladeRule, BladeVerdict
 from shared.codec import DecodeError
 from shared.ground import LawnAxes, to_lawn
+from shared.ground_cover import GroundCover, GroundSettings, Reach
 from shared.inbox import Inbox, put_then_wake
 from shared.messages import Decision, Pose
 from shared.pose import PoseChecks, PoseGate, PoseVerdict
@@ -38,6 +48,25 @@ from shared.runtime import Runtime
 from shared.spots import PlannerSettings, SpotPlanner
 
 NS = 1_000_000_000
+#: the verdict while the disc would run over a spare spot (spots on).
+OVER_A_SPOT = BladeVerdict(False, "spot")
+#: the verdict while the ground rule is in force and the disc is not on ground a fresh view covered (issue 34).
+OFF_THE_COVER = BladeVerdict(False, "ground")
+
+
+def judge(rule: BladeRule, spots: SpotGuard | None, now_ns: int) -> tuple[BladeVerdict, bool]:
+    """The blade rule's verdict with the spots' and the ground's word (before the relay hold), and whether ground judged it.
+
+    The rule speaks first, so a fault is always named; with the ground rule in force it takes
+    the ground's deadman, and the disc off covered ground is OFF ``ground``; over a spot, ``spot``.
+    """
+    on_ground = spots.on_ground(now_ns) if spots is not None else None  # None: the ground rule is not in force
+    verdict = rule.verdict(now_ns, on_ground=on_ground is not None)
+    if verdict.on and on_ground is False:
+        verdict = OFF_THE_COVER
+    if verdict.on and spots is not None and not spots.allows(now_ns):
+        verdict = OVER_A_SPOT
+    return verdict, on_ground is not None
 
 
 class SpotSettings(BaseModel):
@@ -59,6 +88,12 @@ class SpotSettings(BaseModel):
         description="a spot wider than this is refused with its decision (a cell's spot is a few cm; a 1e30 m one would hold the blade off for good)",
     )
     pose: PoseChecks = Field(default_factory=PoseChecks, description="what a pose must be before it places the disc")
+    ground: GroundSettings | None = Field(
+        default=None,
+        description="with a trusted pose and views on the lawn, the blade runs only on ground fresh mow decisions' views "
+        "covered, under a longer deadman (docs/safety.md, issue 34); the camera's ground_floor_hz may then replace "
+        "its floor_hz; None: the rule's 0.5 s limits always",
+    )
 
 
 class SpotGuard:
@@ -76,6 +111,12 @@ class SpotGuard:
         self._pose_rx_ns: int | None = None
         self.pose_seq: int | None = None  # the latest pose received, trusted or not: each is answered with a BladeState
         self.answered_pose = True  # whether the latest pose has been answered with a BladeState
+        p = settings.planner
+        shift = p.speed_max_mps * settings.pose_max_age_s  # the disc may be this far past the freshest pose used
+        self.cover = None if settings.ground is None else GroundCover(settings.ground, p.blade_radius_m + p.slack_m, p.lead_m, shift)
+        self._viewed = False  # the latest decision's view was placed on the lawn (the ground rule may be in force)
+        self._cover_key: tuple | None = None
+        self._reach: Reach | None = None
 
     def take_pose(self, pose: Pose, rx_ns: int, blade_on: bool) -> PoseVerdict:
         """A pose of this robot, received at ``rx_ns``; the disc cut since the last trusted one if the blade was on."""
@@ -83,6 +124,8 @@ class SpotGuard:
         verdict = self.gate.judge_pose(pose, rx_ns)
         if not verdict.use:
             self.pose = self._pose_rx_ns = None  # a refused pose is a stale pose
+            if self.cover is not None:
+                self.cover.clear()  # the views were placed by poses the gate now doubts
             return verdict
         if blade_on and self._fresh(rx_ns):
             self.planner.cut(self._blade_at(self.pose), self._blade_at(pose))
@@ -128,6 +171,47 @@ class SpotGuard:
         self.planner.add_lawn(decision.lawn_spots, t)
         return True
 
+    def take_view(self, decision: Decision, fresh: bool, now_ns: int) -> None:
+        """After :meth:`spotted`: the decision's view covers its ground if it was placed (ground rule on).
+
+        ``fresh``: the decision was no older than the rule's ``max_age_s`` when it arrived. Only a
+        fresh mow-stage decision with spots placed in the lawn frame under a trusted pose covers
+        ground; a frame-level decision (a whole view spared) uncovers everything.
+        """
+        if self.cover is None:
+            return
+        if decision.spots is None:
+            self.cover.clear()
+        placed = decision.view is not None and decision.lawn_spots is not None and self._fresh(now_ns)
+        self._viewed = placed and fresh and decision.stage == "mow"
+        if self._viewed:
+            self.cover.add(decision.view, decision.frame.capture_mono_ns / NS)
+
+    def on_ground(self, now_ns: int) -> bool | None:
+        """Whether the disc is on covered ground now; None: the ground rule is not in force (no trusted pose, no view).
+
+        The disc may have driven on from its pose at up to the planner's ``speed_max_mps``: it is on
+        covered ground while that way stays within the cover's reach.
+        """
+        if self.cover is None or not self._viewed or not self._fresh(now_ns):
+            return None
+        limit = self._ground_limit_ns(now_ns)
+        return limit is not None and now_ns < limit
+
+    def _ground_limit_ns(self, now_ns: int) -> int | None:
+        """The first instant the disc may be off covered ground (kept until the pose or the views change); None: it is now."""
+        key = (self.pose.seq, self.pose.x, self.pose.y, self.pose.heading, self.cover.version)
+        if key != self._cover_key or self._reach is None or self._reach.until_s * NS <= now_ns:
+            x, y = self._blade_at(self.pose)
+            centred = self.settings.blade_offset_m == (0.0, 0.0)
+            self._reach = self.cover.reach(x, y, self.pose.heading if centred else None, now_ns / NS)
+            self._cover_key = (self.pose.seq, self.pose.x, self.pose.y, self.pose.heading, self.cover.version)
+        if self._reach is None:
+            return None
+        speed = self.settings.planner.speed_max_mps
+        driven_ns = self._pose_rx_ns + (self._reach.shift_m / speed) * NS if math.isfinite(self._reach.shift_m) else math.inf
+        return int(min(self._reach.until_s * NS, driven_ns))
+
     def allows(self, now_ns: int) -> bool:
         """Whether the disc may run now, as far as the spots go (the blade rule still has the first word)."""
         now = now_ns / NS
@@ -148,6 +232,8 @@ class SpotGuard:
             limits.append(round(start * NS))
         if self._pose_rx_ns is not None:
             limits.append(self._pose_rx_ns + round(self.settings.pose_max_age_s * NS) + 1)
+        if self.on_ground(now_ns):
+            limits.append(self._ground_limit_ns(now_ns))
         return min((t for t in limits if t > now_ns), default=None)
 
     def _fresh(self, now_ns: int) -> bool:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from shared.density.patches import RarityVerdict
-from shared.ground import HomographyModel, LawnAxes, ViewModel, spots_of_cells
+from shared.ground import HomographyModel, LawnAxes, ViewModel, spots_of_cells, view_on_lawn
 from shared.messages import Embedding, RarityMap
 from shared.pose import TimedPose
 
@@ -20,6 +20,11 @@ def spots_of(rarity: RarityVerdict, camera: ViewModel | HomographyModel, axes: L
     """The spared cells as float32 spots (n, 3: forward, right, radius) relative to the blade, and in the lawn frame with ``pose``."""
     at = None if pose is None else (pose.x, pose.y, pose.heading)
     return spots_of_cells(camera, rarity.spared, at, axes, dtype=np.float32)
+
+
+def view_of(camera: ViewModel | HomographyModel, axes: LawnAxes, pose: TimedPose | None) -> np.ndarray | None:
+    """The ground the whole view shows in the lawn frame (4, 2 float32), with a joined pose; the actuator's ground rule keeps it."""
+    return None if pose is None else view_on_lawn(camera, (pose.x, pose.y, pose.heading), axes)
 
 
 def rarity_message(embedding: Embedding, rarity: RarityVerdict, spots: np.ndarray, lawn_spots: np.ndarray | None) -> RarityMap:

@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 
 from services.density.camera import CameraChoice
-from services.density.rarity import rarity_message, spots_of
+from services.density.rarity import rarity_message, spots_of, view_of
 from services.density.settings import CaptureTimeSettings, DensityServiceSettings
 from shared.density import BankTooSmall, EmbeddingRejected, limit_threads
 from shared.density.core import DensityCore
@@ -76,7 +76,7 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
                         except EmbeddingRejected as exc:
                             rt.reject(exc.reason, f"embedding of frame #{embedding.frame.seq}: {exc}")
                             continue
-                        spots = lawn_spots = None
+                        spots = lawn_spots = view = None
                         action, reason = verdict.action, verdict.reason
                         if verdict.rarity is not None:
                             model, why = camera.current()
@@ -85,11 +85,12 @@ def main(settings: DensityServiceSettings, stop: threading.Event | None = None) 
                                 action, reason = "spare", f"camera model {why}"[:200]
                             else:
                                 spots, lawn_spots = spots_of(verdict.rarity, model, settings.lawn_axes, pose)
+                                view = view_of(model, settings.lawn_axes, pose)
                                 publish_map(rarity_message(embedding, verdict.rarity, spots, lawn_spots))
                         publish(
                             Decision(
                                 frame=embedding.frame, stage=verdict.stage, density=verdict.density, tau=verdict.tau,
-                                action=action, reason=reason, spots=spots, lawn_spots=lawn_spots,
+                                action=action, reason=reason, spots=spots, lawn_spots=lawn_spots, view=view,
                             )
                         )
                         rt.observe_latency((time.perf_counter() - t0) * 1e3)
