@@ -40,7 +40,8 @@ from shared.lawn.dynamics import (
 from shared.lawn.lawn import CellState, CutReport, Lawn
 from shared.lawn.life import LIFE_FORMS, KindTable, LawnLife
 from shared.lawn.looks import LawnLooks, repaint, sow
-from shared.lawn.metrics import LawnMetrics, compute_metrics, format_metrics, path_length
+from shared.lawn.metrics import LawnMetrics, compute_metrics, format_metrics, format_run_over, path_length, protected_run_over
+from shared.lawn.objects import LawnObject, ObjectLayer
 from shared.lawn.photos import PhotoError, find_photos
 from shared.lawn.plants import PLANT_KINDS, PlantKind
 from shared.lawn.robot import Pose, Robot
@@ -59,6 +60,7 @@ from shared.lawn.settings import (
     SimSourceSettings,
     ViewSettings,
 )
+from shared.lawn.variety import OBJECT_KINDS, VarietySettings
 
 
 def __getattr__(name: str):
@@ -74,6 +76,7 @@ __all__ = [
     "DEFAULT_MIX",
     "DEFAULT_TRAITS",
     "LIFE_FORMS",
+    "OBJECT_KINDS",
     "PLANT_KINDS",
     "CellState",
     "CutReport",
@@ -86,8 +89,10 @@ __all__ = [
     "LawnLife",
     "LawnLooks",
     "LawnMetrics",
+    "LawnObject",
     "LawnSettings",
     "LifeForm",
+    "ObjectLayer",
     "PhotoError",
     "PlantKind",
     "PlantSettings",
@@ -97,6 +102,7 @@ __all__ = [
     "SeasonMetrics",
     "SimSettings",
     "SimSourceSettings",
+    "VarietySettings",
     "ViewSettings",
     "advance",
     "apply_cuts",
@@ -107,10 +113,12 @@ __all__ = [
     "find_photos",
     "flower",
     "format_metrics",
+    "format_run_over",
     "green_over",
     "grow",
     "open_ground",
     "path_length",
+    "protected_run_over",
     "render_view",
     "repaint",
     "save_map",

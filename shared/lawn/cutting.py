@@ -64,11 +64,11 @@ def blade_sweep(waypoints: Sequence[Pose], blade_width_m: float = 0.2, n: int = 
 
 def cut_along(lawn: Lawn, waypoints: Sequence[Pose], blade_width_m: float, blade_on: bool) -> CutReport:
     """Drive the disc along ``waypoints`` over ``lawn``, cutting if ``blade_on``; summed report."""
-    cells = mown = lost = 0
+    cells = mown = lost = run_over = 0
     for poly in blade_sweep(waypoints, blade_width_m):
         r = lawn.drive_over(poly, blade_on)
-        cells, mown, lost = cells + r.cells, mown + r.mown, lost + r.lost
-    return CutReport(cells, mown, lost)
+        cells, mown, lost, run_over = cells + r.cells, mown + r.mown, lost + r.lost, run_over + r.run_over
+    return CutReport(cells, mown, lost, run_over)
 
 
 def stretches(waypoints: list[Pose], switch_m: float) -> list[tuple[Pose, Pose]]:

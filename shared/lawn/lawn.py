@@ -16,9 +16,12 @@ import cv2
 import numpy as np
 
 from shared.lawn.grass import derive_mown, draw_grass, fill_plants
+from shared.lawn.ground_variety import clippings_look, vary_ground
+from shared.lawn.objects import ObjectLayer, place_objects
 from shared.lawn.photos import find_photos, paste_photo_patches, tile_grass
 from shared.lawn.plants import PLANT_KINDS, place_patches
 from shared.lawn.settings import LawnSettings
+from shared.lawn.stages import PatchStages
 
 if TYPE_CHECKING:
     from shared.lawn.life import LawnLife
@@ -43,6 +46,7 @@ class CutReport:
     cells: int  # cells whose centre lies under the polygon
     mown: int  # grass cells newly mown
     lost: int  # plant cells newly lost
+    run_over: int = 0  # objects (hedgehog, toy, ...) a blade-on pass newly came onto (shared.lawn.objects)
 
 
 class Lawn:
@@ -60,6 +64,10 @@ class Lawn:
         cell_min_fraction: a cell is plant when this share of its pixels is.
         grass_texture: H×W×3 uint8 BGR, the grass without plants (what a dead plant uncovers);
             None: filled in from the grass around the plants.
+
+    A lawn drawn with variety (``LawnSettings.variety``, :mod:`shared.lawn.variety`) also keeps
+    :attr:`clippings_texture` (the mown look with fresh clippings: what a cut paints) and
+    :attr:`objects` (things that are no plant, :class:`~shared.lawn.objects.ObjectLayer`); both None otherwise.
 
     Between sessions :func:`shared.lawn.dynamics.advance` lets the lawn grow: it keeps the
     per-cell life in :attr:`life` and the looks it paints from in :attr:`looks` (both None until
@@ -116,6 +124,9 @@ class Lawn:
         # shared.lawn.looks.LawnLooks, built by the dynamics' first advance (looks paint a lawn, so
         # they know this class and not the other way round)
         self.looks: Any = None
+        self.clippings_texture: np.ndarray | None = None
+        self.clippings_fade_days = 2.0
+        self.objects: ObjectLayer | None = None
 
     # ------------------------------------------------------------------ building
 
@@ -123,12 +134,20 @@ class Lawn:
     def generate(cls, settings: LawnSettings) -> Lawn:
         """Draw a lawn (or compose it from ``settings.photos_dir``); deterministic by ``settings.seed``."""
         grass_rng, plant_rng, mown_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(settings.seed).spawn(3))
-        shape, ppm = settings.shape_px, settings.resolution
+        # Variety draws from streams of its own, so the easy lawn's draws stay what they were.
+        ground_rng, stage_rng, clip_rng, object_rng = (
+            np.random.default_rng(s) for s in np.random.SeedSequence([settings.seed, 31]).spawn(4)
+        )
+        shape, ppm, v = settings.shape_px, settings.resolution, settings.variety
         photos = find_photos(settings.photos_dir) if settings.photos_dir is not None else None
         if photos is not None and photos.grass:
             texture = tile_grass(photos.grass, shape, max(2, round(settings.photo_tile_m * ppm)), grass_rng)
+            v_ground = v.model_copy(update={"grass_looks": 1})  # the photos are the grass; moss, soil and leaves still lie on it
         else:
             texture = draw_grass(settings.grass, shape, ppm, grass_rng)
+            v_ground = v
+        if v_ground.ground:
+            vary_ground(texture, v_ground, settings.grass, ppm, ground_rng)
         mown = derive_mown(texture, mown_rng, ppm)
         grass = texture.copy()
         kind_px = np.zeros(shape, np.uint8)
@@ -142,12 +161,19 @@ class Lawn:
             place_patches(
                 texture, kind_px, mix=p.mix, cover=p.cover, count=p.count, radius_m=p.radius_m,
                 size_scale=p.size_scale, px_per_m=ppm, rng=plant_rng,
+                stages=PatchStages(v, ppm, stage_rng) if v.stages else None,
             )
             kind_names = {k.id: k.name for k in PLANT_KINDS.values()}  # all, so ids mean the same everywhere
-        return cls(
+        lawn = cls(
             texture, kind_px, px_per_m=ppm, cell_m=settings.cell_m, kind_names=kind_names,
             mown_texture=mown, cell_min_fraction=p.cell_min_fraction, grass_texture=grass,
         )
+        if v.clippings:
+            lawn.clippings_texture = clippings_look(mown, ppm, clip_rng)
+            lawn.clippings_fade_days = v.clippings_fade_days
+        if v.objects:
+            lawn.objects = place_objects(lawn.texture, lawn.cell_px, v, ppm, object_rng)
+        return lawn
 
     def _cell_kinds(self, kind_px: np.ndarray, min_fraction: float) -> np.ndarray:
         c = self.cell_px
@@ -221,12 +247,13 @@ class Lawn:
         self.visited[rows, cols] = True
         if not blade_on or rows.size == 0:
             return CutReport(int(rows.size), 0, 0)
+        run_over = self.objects.run_over(rows, cols) if self.objects is not None else 0
         state = self.state[rows, cols]
         plant = self.kind[rows, cols] > 0
         intact = state == CellState.INTACT
         self.state[rows, cols] = np.where(plant, CellState.LOST, np.maximum(state, CellState.MOWN))
         self._paint_mown(polygon)
-        return CutReport(int(rows.size), int((intact & ~plant).sum()), int((intact & plant).sum()))
+        return CutReport(int(rows.size), int((intact & ~plant).sum()), int((intact & plant).sum()), run_over)
 
     def cut(self, polygon: np.ndarray) -> CutReport:
         """Cut under ``polygon`` (N×2 metres); same as ``drive_over(polygon, blade_on=True)``."""
@@ -242,4 +269,7 @@ class Lawn:
         mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
         local = np.round((pts - (x0, y0)) * (1 << _SHIFT)).astype(np.int32)
         cv2.fillPoly(mask, [local], 1, cv2.LINE_8, _SHIFT)
-        np.copyto(self.texture[y0:y1, x0:x1], self.mown_texture[y0:y1, x0:x1], where=mask[..., None].astype(bool))
+        look = self.mown_texture if self.clippings_texture is None else self.clippings_texture
+        np.copyto(self.texture[y0:y1, x0:x1], look[y0:y1, x0:x1], where=mask[..., None].astype(bool))
+        if self.objects is not None:  # they lie on top: the blades cut around them, the look stays
+            self.objects.stamp(self.texture, (y0, y1, x0, x1))

@@ -127,6 +127,11 @@ def repaint(lawn: Lawn, settings: DynamicsSettings) -> None:
     weights = grass_weights(life.height_cm, settings) * ground
     looks_by_height = (lambda: lawn.mown_texture, lambda: lawn.grass_texture, lambda: looks.long, lambda: looks.meadow)
     parts = [(layer, wt) for layer, wt in zip(looks_by_height, weights) if wt.any()]
+    if lawn.clippings_texture is not None:  # the last cut's clippings on the short grass, fading day by day
+        fresh = weights[0] * np.exp(-life.days_uncut / lawn.clippings_fade_days).astype(np.float32)
+        if fresh.any():  # then the short grass's weight is non-zero: parts[0] is the mown look
+            parts[0] = (parts[0][0], parts[0][1] - fresh)
+            parts.append((lambda: lawn.clippings_texture, fresh))
     if life.bare.any():
         parts.append((lambda: looks.bare, life.bare))
     out, acc = None, None
@@ -144,6 +149,8 @@ def repaint(lawn: Lawn, settings: DynamicsSettings) -> None:
         plants = cv2.blendLinear(looks.flowering, looks.leaves, a_flower, a_leaf)
         out = cv2.blendLinear(out, plants, 1 - a_plant, a_plant)
     np.copyto(lawn.texture, out)
+    if lawn.objects is not None:  # things on the lawn lie on top of whatever grows
+        lawn.objects.stamp(lawn.texture)
 
 
 def sow(lawn: Lawn, new: np.ndarray, rng: np.random.Generator) -> None:

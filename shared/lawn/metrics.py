@@ -15,8 +15,9 @@ from typing import Any
 import numpy as np
 
 from shared.lawn.lawn import CellState, Lawn
+from shared.lawn.variety import PROTECTED
 
-__all__ = ["LawnMetrics", "compute_metrics", "format_metrics", "path_length"]
+__all__ = ["LawnMetrics", "compute_metrics", "format_metrics", "format_run_over", "path_length", "protected_run_over"]
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,9 @@ class LawnMetrics:
     visited_cells: int
     plant_area_m2: float
     preserved_by_kind: dict[str, float] = field(default_factory=dict)  # kind name → share not lost
+    objects: dict[str, int] = field(default_factory=dict)  # things that are no plant on the lawn, by kind (variety)
+    run_over: dict[str, int] = field(default_factory=dict)  # blade-on passes over them, by kind (shared.lawn.objects)
+    run_over_cuts: dict[str, int] = field(default_factory=dict)  # blade-on cuts touching them, by kind
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict (shares as floats in [0, 1], None where undefined)."""
@@ -80,7 +84,25 @@ def compute_metrics(lawn: Lawn, poses: np.ndarray | list | None = None) -> LawnM
         visited_cells=int(visited.sum()),
         plant_area_m2=n_plant * lawn.cell_m**2,
         preserved_by_kind=dict(sorted(by_kind.items())),
+        **_objects(lawn),
     )
+
+
+def _objects(lawn: Lawn) -> dict[str, dict[str, int]]:
+    layer = lawn.objects
+    if layer is None:
+        return {}
+    return {"objects": layer.counts(), "run_over": layer.passes_by_kind(), "run_over_cuts": layer.passes_by_kind(cuts=True)}
+
+
+def protected_run_over(m: LawnMetrics) -> int:
+    """Blade-on passes over hedgehogs and toys: what a mower must never do."""
+    return sum(n for kind, n in m.run_over.items() if kind in PROTECTED)
+
+
+def format_run_over(m: LawnMetrics) -> str:
+    """'hedgehog 0 of 2, toy 1 of 3, ...': passes with the blade on over each kind, of the objects on the lawn; '' without any."""
+    return ", ".join(f"{kind} {m.run_over.get(kind, 0)} (of {n} on the lawn)" for kind, n in m.objects.items())
 
 
 def format_metrics(m: LawnMetrics) -> str:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -369,6 +370,7 @@ def place_patches(
     size_scale: float,
     px_per_m: float,
     rng: np.random.Generator,
+    stages: Any = None,
 ) -> dict[int, str]:
     """Scatter plant patches over ``texture`` and record them in ``kind_px``, in place.
 
@@ -379,6 +381,8 @@ def place_patches(
         texture: H×W×3 uint8 BGR, the grass to draw on.
         kind_px: H×W uint8, 0 = grass; set to the kind id where a plant is drawn.
         mix: relative weight per kind name (keys of :data:`PLANT_KINDS`).
+        stages: a :class:`shared.lawn.stages.PatchStages` that sizes each patch and changes it once
+            drawn (buds, closed heads, grass over it); None: every patch as its kind draws it.
     Returns:
         ``{kind id: name}`` of the kinds in the mix.
     """
@@ -392,7 +396,7 @@ def place_patches(
     while (placed < n_patches) if n_patches is not None else (plant_px < target and placed < 5000):
         kind = PLANT_KINDS[names[int(rng.choice(len(names), p=weights))]]
         lo, hi = radius_m if radius_m is not None else kind.radius_m
-        r = rng.uniform(lo, hi) * size_scale * px_per_m
+        r = rng.uniform(lo, hi) * size_scale * px_per_m * (1.0 if stages is None else stages.scale(kind))
         cx, cy = rng.uniform(0, w), rng.uniform(0, h)
         pad = 1.35 * r + 0.03 * px_per_m  # flowers and leaf tips reach past the nominal radius
         x0, x1 = max(0, int(cx - pad)), min(w, int(cx + pad) + 1)
@@ -400,6 +404,8 @@ def place_patches(
         canvas = texture[y0:y1, x0:x1].copy()
         mask = np.zeros(canvas.shape[:2], np.uint8)
         kind.draw(Painter(canvas, mask), cx - x0, cy - y0, r, rng, px_per_m)
+        if stages is not None:
+            stages(kind, texture[y0:y1, x0:x1], canvas, mask)
         roi = kind_px[y0:y1, x0:x1]
         before = int(np.count_nonzero(roi))
         texture[y0:y1, x0:x1] = canvas

@@ -18,6 +18,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from shared.lawn.variety import VarietySettings
+
+
 __all__ = [
     "DEFAULT_MIX",
     "DEFAULT_TRAITS",
@@ -141,6 +144,11 @@ class LawnSettings(_Model):
     plants: PlantSettings = Field(default_factory=PlantSettings)
     photos_dir: Path | None = None
     photo_tile_m: float = Field(default=0.5, gt=0.01, le=20, description="side of one grass photo tile on the lawn")
+    variety: VarietySettings = Field(
+        default_factory=VarietySettings,
+        description="what varies within the lawn: 'easy' (nothing, the lawn as before), 'real' (every grass look, moss, soil, "
+        "leaves, clippings, plant stages, hedgehogs, toys, hoses, apples) or fields (shared.lawn.variety)",
+    )
 
     @field_validator("photos_dir")
     @classmethod
