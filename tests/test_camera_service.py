@@ -141,14 +141,17 @@ def test_travel_capture_sends_fewer_frames_standing_than_driving(bus, client):
     assert drove.frames_by_travel >= 30 and drove.frames_by_floor == 0 and drove.travelled_m > 30 * 0.09
 
 
-@pytest.mark.parametrize("on", [False, True], ids=["blade-off-nothing", "blade-on-floor"])
-def test_standing_the_camera_sends_the_floor_only_while_the_blade_is_on(bus, client, on):
+@pytest.mark.parametrize("on, ground", [(False, False), (True, False), (True, True)],
+                         ids=["blade-off-nothing", "blade-on-floor", "blade-on-by-ground-ground-floor"])
+def test_standing_the_camera_sends_the_floor_only_while_the_blade_is_on(bus, client, on, ground):
+    """Off: nothing; on: the 4 Hz floor; on and judged by ground (issue 34): the 1.5 Hz ground floor."""
     pub = client.declare_publisher(Keys().blade_state)
     stop = threading.Event()
 
     def blade_off() -> None:
         while not stop.wait(0.05):
-            pub.put(encode(BladeState(robot_id="mower", on=on, reason="decision" if on else "patrol", time_ns=time.time_ns())))
+            pub.put(encode(BladeState(robot_id="mower", on=on, reason="decision" if on else "patrol", time_ns=time.time_ns(),
+                                      ground=ground)))
 
     heartbeats = Collector(client, Keys().heartbeat("camera"), Heartbeat)
     sender = threading.Thread(target=blade_off, daemon=True)
@@ -157,13 +160,17 @@ def test_standing_the_camera_sends_the_floor_only_while_the_blade_is_on(bus, cli
     try:
         first = heartbeats.wait_where(lambda h: h.counters.get("received", 0) >= 10 and h.counters.get("processed", 0) >= 1,
                                       timeout=30)
-        later = heartbeats.wait_where(lambda h: h.counters.get("received", 0) >= first.counters["received"] + 20, timeout=30)
+        states = 40 if ground else 20
+        later = heartbeats.wait_where(lambda h: h.counters.get("received", 0) >= first.counters["received"] + states, timeout=30)
     finally:
         stop.set()
         camera.shutdown()
     assert later.counters["frames_by_travel"] == 1
-    if on:  # 20 blade states are 1 s: about 4 floor frames
-        assert later.counters["frames_by_floor"] >= first.counters.get("frames_by_floor", 0) + 2
+    floor_frames = later.counters.get("frames_by_floor", 0) - first.counters.get("frames_by_floor", 0)
+    if ground:  # 40 blade states are 2 s: about 3 ground-floor frames, where the 4 Hz floor gives about 8
+        assert 1 <= floor_frames <= 4
+    elif on:  # 20 blade states are 1 s: about 4 floor frames
+        assert floor_frames >= 2
     else:
         assert later.counters["processed"] == first.counters["processed"] == 1
 

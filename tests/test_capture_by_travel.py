@@ -185,3 +185,28 @@ def test_the_shipped_floor_keeps_the_shipped_deadman_fed():
     safety = load_settings(ActuatorSettings, "configs/actuator.toml", environ={}).safety
     assert floor_problem(camera.floor_hz, safety.deadman_s, safety.max_age_s) is None
     assert "floor_hz >= 4" in floor_problem(2.0, safety.deadman_s, safety.max_age_s)
+
+
+def test_the_ground_floor_keeps_the_ground_deadman_fed_and_the_travel_step_leads_it():
+    """With the ground rule (issue 34) the camera's ground_floor_hz feeds spots.ground.deadman_s, and at the planner's
+    slowest mowing speed a frame by travel comes before a floor frame would: no floor frames while mowing."""
+    from services.actuator.settings import ActuatorSettings
+    from services.camera.settings import CameraSettings
+    from shared.config import load_settings
+    from shared.ground_cover import GroundSettings
+
+    camera = load_settings(CameraSettings, "configs/camera.toml", environ={})
+    actuator = load_settings(ActuatorSettings, "configs/actuator.toml", environ={})
+    ground = actuator.spots.ground or GroundSettings()
+    safety = actuator.safety
+    assert floor_problem(camera.ground_floor_hz, ground.deadman_s, safety.max_age_s + ground.deadman_s) is None
+    assert camera.step_m() / actuator.spots.planner.speed_min_mps <= 1 / camera.ground_floor_hz
+    rule = TravelRule(step_m=camera.step_m(), floor_s=1 / camera.floor_hz)
+    reasons = []
+    for tick in range(200):  # 20 s at 10 Hz polls, 0.15 m/s, the blade on and judged by ground
+        t = tick / 10
+        reason = rule.due((0.15 * t, 0.0, 0.0), t, True, floor_s=1 / camera.ground_floor_hz)
+        if reason is not None:
+            rule.took(reason, (0.15 * t, 0.0, 0.0), t)
+            reasons.append(reason)
+    assert "floor" not in reasons and len(reasons) >= 0.15 * 20 / 0.12

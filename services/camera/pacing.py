@@ -7,7 +7,10 @@ by :class:`shared.pose.PoseGate` (a refused pose counts as none); one older than
 ``pose_timeout_s`` counts as none, and without a pose every tick is a frame, as a
 clock camera's ("clock (no pose)" in the stats, ``frames_by_clock`` in the heartbeat). The floor
 applies while the blade may be on: its last ``blade/state`` said on, or is older than
-``blade_timeout_s`` (no actuator heard: unknown, so assume on).
+``blade_timeout_s`` (no actuator heard: unknown, so assume on). While that fresh state says the
+actuator judges by ground (``ground``, issue 34) the floor is ``ground_floor_hz``: the blade then
+needs fresh views of the ground ahead, which travel frames give, and a decision within the
+ground's deadman, which the lower floor gives; any other state, or none, keeps ``floor_hz``.
 """
 
 from __future__ import annotations
@@ -52,7 +55,9 @@ class Pacer:
         self._pose_rx_s = -math.inf
         self._gate = PoseGate(settings.pose)
         self._blade_on = False
+        self._blade_ground = False
         self._blade_rx_s = -math.inf
+        self._ground_floor_s = 1.0 / (min(settings.ground_floor_hz, settings.fps) if settings.fps > 0 else settings.ground_floor_hz)
         self._tick_pose: tuple[float, float, float] | None = None
         self.capture = self._fixed or ("travel" if self._own else "clock (no pose)")
         rt.log.info("capture: %s (step %.3f m, floor %g Hz while the blade may be on, ceiling %g fps, pose from %s)",
@@ -76,7 +81,8 @@ class Pacer:
             log("capture: %s (%s)", capture, why)
             self.capture = capture
         self._tick_pose = pose
-        return self.rule.due(pose, now_s, self._blade_may_be_on(now_s))
+        may_be_on = self._blade_may_be_on(now_s)
+        return self.rule.due(pose, now_s, may_be_on, self._ground_floor_s if self._by_ground(now_s) else None)
 
     def took(self, reason: CaptureReason, now_s: float) -> None:
         """The frame this tick asked for was published."""
@@ -101,8 +107,12 @@ class Pacer:
         for item in self._blades.get_batch(self._blades.maxsize, timeout=0):
             state = self._decoded(item, BladeState)
             if state is not None:
-                self._blade_on, self._blade_rx_s = state.on, item.recv_mono_ns * _NS
+                self._blade_on, self._blade_ground, self._blade_rx_s = state.on, state.ground, item.recv_mono_ns * _NS
         return self._blade_on or now_s - self._blade_rx_s > self.settings.blade_timeout_s
+
+    def _by_ground(self, now_s: float) -> bool:
+        """The latest blade state, still fresh, says the actuator judges by ground (after :meth:`_blade_may_be_on`)."""
+        return self._blade_ground and now_s - self._blade_rx_s <= self.settings.blade_timeout_s
 
     def _decoded(self, item, model):
         try:

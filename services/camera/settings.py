@@ -49,6 +49,12 @@ class CameraSettings(ServiceSettings):
         description="frames at least this often while the blade may be on (on, or its state unknown): 1/floor_hz must stay "
         "within half the actuator's min(deadman_s, max_age_s); never more than fps, the ceiling",
     )
+    ground_floor_hz: float = Field(
+        default=1.5, gt=0, le=240,
+        description="the floor while the actuator's blade/state says it judges by ground (issue 34: a trusted pose, views "
+        "on the lawn): 1/ground_floor_hz must stay within half its spots.ground.deadman_s (1.5 s shipped → ≥ 1.33 Hz); "
+        "1.5 Hz lets the travel step lead down to 0.135 m/s",
+    )
     blade_timeout_s: float = Field(default=1.5, gt=0, le=30, description="a blade/state older than this is unknown: the blade may be on")
     pose_timeout_s: float = Field(default=1.0, gt=0, le=30, description="a pose from localisation/pose older than this counts as none")
     pose: PoseChecks = Field(
