@@ -1,0 +1,144 @@
+"""Visual odometry (shared.visual_odometry): known motions of the simulated robot recovered from its views; untrusted views say so."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from shared.ground import HomographyModel, ViewModel
+from shared.lawn import Lawn, LawnSettings, PlantSettings, Pose, ViewSettings, render_view
+from shared.visual_odometry import VisualOdometry, VisualOdometrySettings, VisualStep, advance
+
+VIEW = ViewSettings()
+MODEL = ViewModel(ahead_m=VIEW.ahead_m, width_m=VIEW.width_m, depth_m=VIEW.depth_m, frame_size=(VIEW.out_w, VIEW.out_h))
+START = Pose(1.2, 1.0, 0.4)
+DT_NS = 100_000_000  # 10 fps
+
+
+@pytest.fixture(scope="module")
+def lawn() -> Lawn:
+    return Lawn.generate(LawnSettings(width_m=3.0, height_m=2.0, seed=3, plants=PlantSettings(count=(6, 6))))
+
+
+def moved(pose: Pose, forward: float, right: float, turn: float) -> Pose:
+    """``pose`` after ``forward``, ``right`` metres in its own frame (y-down lawn) and then ``turn`` radians."""
+    h = pose.heading
+    return Pose(pose.x + forward * math.cos(h) - right * math.sin(h), pose.y + forward * math.sin(h) + right * math.cos(h), h + turn)
+
+
+def two_views(lawn: Lawn, a: Pose, b: Pose, method: str = "phase", model: ViewModel | HomographyModel = MODEL,
+              view: ViewSettings = VIEW) -> tuple[VisualStep | None, VisualStep | None]:
+    vo = VisualOdometry(model, VisualOdometrySettings(method=method))
+    first = vo.step(render_view(lawn, a, view), 1)
+    return first, vo.step(render_view(lawn, b, view), 1 + DT_NS)
+
+
+MOTIONS = [(0.03, 0.0, 0.0), (0.045, 0.0, 0.0), (0.0, 0.0, 0.2), (0.0, 0.0, -0.15), (0.02, 0.0, 0.08), (0.01, 0.003, 0.0)]
+
+
+# metres and degrees each method keeps to on these views (phase alone reads a turn from its halves' shifts: coarser)
+TOLERANCE = {"phase-ecc": (1e-3, 0.2), "orb": (1.5e-3, 0.5), "phase": (3e-3, 0.8)}
+
+
+@pytest.mark.parametrize("method", list(TOLERANCE))
+@pytest.mark.parametrize("motion", MOTIONS, ids=lambda m: f"f{m[0]}_r{m[1]}_t{m[2]}")
+def test_known_motion_is_recovered(lawn: Lawn, method: str, motion: tuple[float, float, float]) -> None:
+    forward, right, turn = motion
+    metres, degrees = TOLERANCE[method]
+    first, step = two_views(lawn, START, moved(START, forward, right, turn), method)
+    assert first is None
+    assert step is not None and step.quality > 0.5, step
+    assert step.forward_m == pytest.approx(forward, abs=metres)
+    assert step.right_m == pytest.approx(right, abs=metres)
+    assert step.turn_rad == pytest.approx(turn, abs=math.radians(degrees))
+    assert step.mono_ns == 1 + DT_NS
+
+
+def test_pose_integrated_from_steps_follows_the_truth(lawn: Lawn) -> None:
+    vo = VisualOdometry(MODEL)
+    truth, estimate = START, START
+    for k in range(20):
+        step = vo.step(render_view(lawn, truth, VIEW), 1 + k * DT_NS)
+        if step is not None:
+            assert step.quality > 0.5
+            estimate = advance(estimate, step)
+        truth = moved(truth, 0.03, 0.0, 0.05 if 8 <= k < 12 else 0.0)
+    last = vo.step(render_view(lawn, truth, VIEW), 1 + 20 * DT_NS)
+    estimate = advance(estimate, last)
+    assert math.hypot(estimate[0] - truth.x, estimate[1] - truth.y) < 0.01
+    assert estimate[2] == pytest.approx(truth.heading, abs=math.radians(1))
+
+
+def test_y_up_lawn_turns_the_other_way(lawn: Lawn) -> None:
+    b = moved(START, 0.0, 0.0, 0.1)
+    vo = VisualOdometry(MODEL, VisualOdometrySettings(axes="y-up"))
+    vo.step(render_view(lawn, START, VIEW), 1)
+    step = vo.step(render_view(lawn, b, VIEW), 1 + DT_NS)
+    assert step is not None and step.turn_rad == pytest.approx(-0.1, abs=0.01)
+
+
+def test_reset_makes_the_next_frame_a_first(lawn: Lawn) -> None:
+    vo = VisualOdometry(MODEL)
+    image = render_view(lawn, START, VIEW)
+    assert vo.step(image, 1) is None
+    assert vo.step(image, 2) is not None
+    vo.reset()
+    assert vo.step(image, 3) is None
+
+
+def _blank(image: np.ndarray) -> np.ndarray:
+    return np.full_like(image, 40)
+
+
+def _blurred(image: np.ndarray) -> np.ndarray:
+    return cv2.GaussianBlur(image, (0, 0), 12)
+
+
+@pytest.mark.parametrize("spoil", [_blank, _blurred], ids=["blank", "blurred"])
+def test_quality_falls_on_a_spoilt_view(lawn: Lawn, spoil) -> None:
+    vo = VisualOdometry(MODEL)
+    vo.step(render_view(lawn, START, VIEW), 1)
+    step = vo.step(spoil(render_view(lawn, moved(START, 0.03, 0, 0), VIEW)), 1 + DT_NS)
+    assert step is not None and step.quality == 0 and step.reason
+    assert (step.forward_m, step.right_m, step.turn_rad) == (0.0, 0.0, 0.0)
+
+
+def test_a_jump_the_mower_cannot_drive_is_not_trusted(lawn: Lawn) -> None:
+    # a bump: the view jumps 4 cm sideways between two frames 0.1 s apart
+    first, step = two_views(lawn, START, moved(START, 0.02, 0.04, 0.0))
+    assert step is not None and step.quality == 0 and step.reason == "sideways"
+
+
+@pytest.mark.parametrize(("image", "match"), [
+    (np.zeros((256, 455), np.uint8), "uint8 BGR"),
+    (np.zeros((256, 455, 3), np.float32), "uint8 BGR"),
+    (np.zeros((256, 455, 4), np.uint8), "uint8 BGR"),
+    (np.zeros((128, 200, 3), np.uint8), "455x256"),
+    ([[1, 2, 3]], "uint8 BGR"),
+], ids=["grey", "float", "bgra", "wrong-size", "list"])
+def test_bad_frame_is_refused_clearly(image, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        VisualOdometry(MODEL).step(image, 1)
+
+
+def test_time_must_move_on(lawn: Lawn) -> None:
+    vo = VisualOdometry(MODEL)
+    image = render_view(lawn, START, VIEW)
+    vo.step(image, 10)
+    with pytest.raises(ValueError, match="not after"):
+        vo.step(image, 10)
+
+
+def test_size_change_without_a_model_size_is_refused(lawn: Lawn) -> None:
+    vo = VisualOdometry(MODEL.model_copy(update={"frame_size": None}))
+    vo.step(render_view(lawn, START, VIEW), 1)
+    with pytest.raises(ValueError, match="changed size"):
+        vo.step(render_view(lawn, START, VIEW, out_w=300, out_h=170), 2)
+
+
+def test_settings_refuse_unknown_fields() -> None:
+    with pytest.raises(ValueError, match="extra"):
+        VisualOdometrySettings(mthod="phase")
