@@ -322,11 +322,14 @@ class Pose(Message):
     downstream needs it to work.
 
     ``covariance`` (v2) is the variance of x, y (m²) and heading (rad²) as the localiser knows
-    it — for a dead-reckoned pose (visual, odometry) it grows from the patrol's start, so what
-    a spot's placement needs is its growth over the spot's way to the disc (shared.pose); None:
-    the localiser does not say. ``quality`` (v2), 0…1, is how far the localiser trusts its
-    latest step (visual: the image registration's figure: low texture, blur, a bump, a lift
-    bring it down); None: not said. A v1 pose decodes with both None.
+    it — for a dead-reckoned pose (visual, odometry) it grows from the patrol's start without
+    end, the heading's uncertainty levering the position's. What placing a spot needs is how far
+    the pose may have drifted since the spot was seen: ``drift_sd_m``, the position sd the pose
+    gathered over its last ``drift_way_m`` of way (relative to the pose then, so an old heading
+    error, which turns the spot and the path alike, does not count; shared.pose judges it).
+    ``quality`` (v2), 0…1, is how far the localiser trusts its latest step (visual: the image
+    registration's figure: low texture, blur, a bump, a lift bring it down). None: not said; a
+    v1 pose decodes with all None.
     """
 
     SCHEMA: ClassVar[str] = "biomow.Pose"
@@ -343,6 +346,15 @@ class Pose(Message):
         default=None, description="variances of x, y (m²) and heading (rad²); None: not given",
     )
     quality: float | None = Field(default=None, ge=0, le=1, allow_inf_nan=False, description="the localiser's trust in its latest step, 0-1")
+    drift_sd_m: float | None = Field(default=None, ge=0, le=POSE_LIMIT_M, allow_inf_nan=False,
+                                     description="position sd gathered over the last drift_way_m of way, relative to the pose then")
+    drift_way_m: float | None = Field(default=None, ge=0, le=POSE_LIMIT_M, allow_inf_nan=False, description="the way drift_sd_m is over, m")
+
+    @model_validator(mode="after")
+    def _drift_with_its_way(self) -> Pose:
+        if (self.drift_sd_m is None) != (self.drift_way_m is None):
+            raise ValueError("drift_sd_m and drift_way_m go together (the drift, and the way it is over)")
+        return self
 
 
 class MowerState(Message):

@@ -9,8 +9,8 @@ before the frame was taken, e.g. the localiser hangs).
 Before a pose is joined or places a spot it passes :class:`PoseGate` (ARCHITECTURE §4c): a pose
 is a stranger's until it is finite, on the lawn, no faster than the robot drives or turns from the
 last trusted one, and of the one source the consumer uses; a pose that says how sure it is (a
-visual pose, issue 32) must also be sure enough: its quality above ``min_quality``, and the
-uncertainty it gathered over the last ``placement_m`` driven — the way a spot travels from the
+visual pose, issue 32) must also be sure enough: its quality at least ``min_quality``, and the
+drift it gathered over the last ``placement_m`` driven — the way a spot travels from the
 camera's view to the disc — within ``max_placement_sd_m``. Pure: no bus, no clock.
 """
 
@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
@@ -27,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from shared.messages import Pose, PoseSource
 
-__all__ = ["CovarianceWindow", "JoinResult", "PoseChecks", "PoseGate", "PoseTrack", "PoseVerdict", "TimedPose"]
+__all__ = ["JoinResult", "PoseChecks", "PoseGate", "PoseTrack", "PoseVerdict", "TimedPose"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -167,13 +166,13 @@ class PoseChecks(BaseModel):
     placement_m: float = Field(
         0.4, gt=0, le=5, allow_inf_nan=False,
         description="the way a spot travels from the camera's view to the disc (the sim's view reaches 0.39 m ahead): "
-        "the stretch over which a pose's covariance growth is judged",
+        "the stretch over which a pose's drift is judged",
     )
     max_placement_sd_m: float = Field(
         0.01, gt=0, le=10, allow_inf_nan=False,
-        description="a pose whose position sd grew by more than this over the last placement_m driven (heading "
-        "variance counted at placement_m) is not used (pose_covariance): 1 cm sd is the issue's 2 cm placement at p95 "
-        "(2.45 sd in the plane); a pose without a covariance is not judged so",
+        description="a pose that may have drifted more than this (position sd) over the last placement_m driven is not used "
+        "(pose_covariance): 1 cm sd is the issue's 2 cm placement at p95 (2.45 sd in the plane); a pose that does not "
+        "say its drift is not judged so",
     )
 
     @model_validator(mode="after")
@@ -208,11 +207,10 @@ class PoseGate:
         self._chained = 0
         self._doubt_until_ns: int | None = None
         self.relocations = 0
-        self._growth = CovarianceWindow(self.checks.placement_m)
 
     def judge(self, pose: TimedPose, source: str, rx_ns: int, quality: float | None = None,
-              covariance: tuple[float, float, float] | None = None) -> PoseVerdict:
-        """The verdict on ``pose`` (from ``source``, with its ``quality`` and ``covariance`` if it says), received at ``rx_ns``."""
+              drift: tuple[float, float] | None = None) -> PoseVerdict:
+        """The verdict on ``pose`` (from ``source``, with its ``quality`` and ``drift`` (sd, over way; m) if it says), received at ``rx_ns``."""
         c = self.checks
         if not all(math.isfinite(v) for v in (pose.x, pose.y, pose.heading)):
             return self._refuse("pose_invalid", "not finite", rx_ns)
@@ -220,7 +218,7 @@ class PoseGate:
             self.source = source
         if source != self.source:
             return PoseVerdict(False, "pose_source", f"from {source!r}, while this consumer uses {self.source!r} (one source per key)")
-        unsure = self._unsure(pose, quality, covariance)
+        unsure = self._unsure(quality, drift)
         if unsure is not None:
             return unsure
         if c.bounds_m is not None:
@@ -250,7 +248,8 @@ class PoseGate:
 
     def judge_pose(self, pose: Pose, rx_ns: int) -> PoseVerdict:
         """:meth:`judge` for a ``biomow.Pose`` message."""
-        return self.judge(TimedPose(pose.mono_ns, pose.x, pose.y, pose.heading), pose.source, rx_ns, pose.quality, pose.covariance)
+        drift = None if pose.drift_sd_m is None or pose.drift_way_m is None else (pose.drift_sd_m, pose.drift_way_m)
+        return self.judge(TimedPose(pose.mono_ns, pose.x, pose.y, pose.heading), pose.source, rx_ns, pose.quality, drift)
 
     def check(self, pose: Pose, rx_ns: int, reject: Callable[[str, str], object]) -> bool:
         """Whether ``pose`` may be used now; a refusal goes to ``reject(counter, why)`` (a service's ``rt.reject``)."""
@@ -263,15 +262,17 @@ class PoseGate:
         """Whether poses are trusted at ``rx_ns`` (no refusal within ``doubt_s``)."""
         return self._doubt_until_ns is None or rx_ns >= self._doubt_until_ns
 
-    def _unsure(self, pose: TimedPose, quality: float | None, covariance: tuple[float, float, float] | None) -> PoseVerdict | None:
-        """Refused as not sure enough (a pose's own word on itself: no doubt cast on the next), or None."""
+    def _unsure(self, quality: float | None, drift: tuple[float, float] | None) -> PoseVerdict | None:
+        """Refused as not sure enough (the pose's own word on itself: no doubt cast on the next), or None."""
         c = self.checks
-        grown = None if covariance is None else self._growth.add(pose.x, pose.y, covariance)
         if quality is not None and quality < c.min_quality:
             return PoseVerdict(False, "pose_quality", f"quality {quality:.2f} below min_quality {c.min_quality:g}")
-        if grown is not None and grown > c.max_placement_sd_m:
-            return PoseVerdict(False, "pose_covariance", f"position sd grew {grown * 100:.1f} cm over the last {c.placement_m:g} m "
-                               f"driven, more than max_placement_sd_m {c.max_placement_sd_m * 100:g} cm")
+        if drift is not None:
+            sd, way = drift  # at placement_m of way as a random walk's (from a tenth of it: the drive's start is no standstill)
+            sd *= math.sqrt(c.placement_m / max(way, c.placement_m / 10))
+            if sd > c.max_placement_sd_m:
+                return PoseVerdict(False, "pose_covariance", f"may have drifted {sd * 100:.1f} cm (sd) over the last {c.placement_m:g} m, "
+                                   f"more than max_placement_sd_m {c.max_placement_sd_m * 100:g} cm")
         return None
 
     def _verdict(self, rx_ns: int) -> PoseVerdict:
@@ -295,36 +296,3 @@ class PoseGate:
                 return False
         return True
 
-
-class CovarianceWindow:
-    """How much a pose stream's covariance grew over the last ``span_m`` it drove, as a position sd (metres).
-
-    A dead-reckoned pose's covariance grows from its start, so its size says nothing about a
-    spot seen ``span_m`` ago; its growth over that way does: a spot placed then is off by what
-    the pose gathered since (the heading's variance counted at ``span_m``: the lever of a spot
-    that far); over less way than that (the stream's start), the growth so far at its rate.
-    Holds the poses of the last ``span_m`` (at most ``size``), whatever comes in.
-    """
-
-    def __init__(self, span_m: float, size: int = 256) -> None:
-        self.span_m = span_m
-        self._held: deque[tuple[float, float, float]] = deque(maxlen=size)  # (way driven, position variance, heading variance)
-        self._way = 0.0
-        self._last: tuple[float, float] | None = None
-
-    def add(self, x: float, y: float, covariance: tuple[float, float, float]) -> float:
-        """Take a pose at (``x``, ``y``) with its (var x, var y, var heading); the sd grown over the last ``span_m`` driven."""
-        if self._last is not None:
-            self._way += math.hypot(x - self._last[0], y - self._last[1])
-        self._last = (x, y)
-        var_xy, var_h = covariance[0] + covariance[1], covariance[2]
-        held = self._held
-        while len(held) > 1 and self._way - held[1][0] >= self.span_m:
-            held.popleft()  # the oldest that is still span_m back stays: the growth is over at least span_m
-        held.append((self._way, var_xy, var_h))
-        way0, xy0, h0 = held[0]
-        grown = max(0.0, var_xy - xy0) + self.span_m ** 2 * max(0.0, var_h - h0)
-        way = self._way - way0
-        if way < self.span_m:  # fewer than span_m driven yet: at the rate so far (from a tenth of it, not from a standstill)
-            grown *= self.span_m / max(way, self.span_m / 10)
-        return math.sqrt(grown)

@@ -1,16 +1,21 @@
 """Steps in, a pose out: dead reckoning in the lawn frame from the patrol's start, with its covariance (issue 32).
 
 A step is the robot's motion between two frames in its own frame at the first of them —
-``forward_m`` along its heading, ``right_m`` to its right, ``turn_rad`` its turn, positive
-towards its right (the way ``right_m`` points; in the sim's y-down lawn frame a right turn raises
-the heading, in a y-up one it lowers it: ``shared.ground``) — with a ``quality`` 0…1. The camera's visual odometry makes them (shared.visual_odometry), wheel
+``forward_m`` along its heading, ``right_m`` to its right, ``turn_rad`` the heading's change
+in the lawn frame's sense (``shared.ground``: in the sim's y-down frame a right turn raises it,
+in a y-up one it lowers it; ``shared.visual_odometry.VisualStep`` signs it so) — with a
+``quality`` 0…1. The camera's visual odometry makes them (shared.visual_odometry), wheel
 odometry can too (:func:`wheel_step` from two of its poses). :func:`fuse` blends two steps over
 the same interval by their variances (the Kalman update of a directly measured step: each
 component weighted by the inverse of its variance), so either alone still works and both do
 better. :class:`PoseIntegrator` adds steps up: the pose, and its covariance propagated through
 the motion's Jacobians (an EKF's prediction), growing per metre driven and, more, for a step of
 low quality: a step it could not see (a lift, a dropped frame, a blur) is as unsure as the way
-the robot could have driven meanwhile. Pure: numpy, no bus, no clock.
+the robot could have driven meanwhile. Beside it, the drift over the last ``drift_way_m``: the
+same propagation from none, restarted every ``2 drift_way_m`` in two staggered copies, the older
+of which is read (so it covers between one and two ``drift_way_m``): what a spot seen that far
+back needs, which the covariance from the start cannot say (its heading uncertainty, which turns
+the spot and the path alike, levers the position's without end). Pure: numpy, no bus, no clock.
 """
 
 from __future__ import annotations
@@ -100,6 +105,10 @@ class IntegratorSettings(BaseModel):
         description="wheel odometry's steps (the sim's drifting Odometry: 2 % of each step's travel, 0.01 rad per √metre)",
     )
     lawn_axes: LawnAxes = Field("y-down", description="the lawn frame: y down (the sim's) or y up")
+    drift_way_m: float = Field(
+        0.4, gt=0, le=10, allow_inf_nan=False,
+        description="the way the drift is gathered over: a spot's way from the view to the disc (shared.pose's placement_m)",
+    )
 
 
 def _wrap(a: float) -> float:
@@ -136,7 +145,7 @@ def wheel_step(before: tuple[float, float, float], after: tuple[float, float, fl
     right = -math.sin(h0) * dx + math.cos(h0) * dy
     turn = _wrap(after[2] - h0)
     if axes == "y-up":
-        right, turn = -right, -turn  # right is clockwise of the heading there; a right turn lowers it
+        right = -right  # right of the heading is (sin h, -cos h) there
     return forward, right, turn, quality, mono_ns
 
 
@@ -151,6 +160,8 @@ class PoseEstimate:
     quality: float
     mono_ns: int
     way_m: float  # driven since the start, as integrated
+    drift_sd_m: float = 0.0  # the position sd gathered over the last drift_way_m (drift_sd_way_m of it)
+    drift_way_m: float = 0.0
 
     @property
     def variances(self) -> tuple[float, float, float]:
@@ -172,10 +183,16 @@ class PoseIntegrator:
         self._x, self._y, self._h = (float(v) for v in start)
         self._cov = np.zeros((3, 3))
         self._quality, self._ns, self._way = 1.0, start_ns, 0.0
+        span = self.settings.drift_way_m
+        # [covariance since, way at its restart, way of its next restart]: staggered by span, restarted every 2 span
+        self._local = [[np.zeros((3, 3)), 0.0, 2 * span], [np.zeros((3, 3)), 0.0, span]]
 
     @property
     def pose(self) -> PoseEstimate:
-        return PoseEstimate(self._x, self._y, self._h, self._cov.copy(), self._quality, self._ns, self._way)
+        cov, since, _ = min(self._local, key=lambda local: local[1])
+        way = self._way - since
+        return PoseEstimate(self._x, self._y, self._h, self._cov.copy(), self._quality, self._ns, self._way,
+                            math.sqrt(max(0.0, cov[0, 0] + cov[1, 1])), way)
 
     def dt_s(self, mono_ns: int) -> float:
         """Seconds from the last step to ``mono_ns`` (what a step's blind share is scaled by)."""
@@ -197,10 +214,16 @@ class PoseIntegrator:
         sign = 1.0 if self.settings.lawn_axes == "y-down" else -1.0  # right of heading h: (-s, c) y-down, (s, -c) y-up
         dx, dy = f * c - sign * r * s, f * s + sign * r * c
         jac_state = np.array([[1.0, 0.0, -dy], [0.0, 1.0, dx], [0.0, 0.0, 1.0]])
-        jac_step = np.array([[c, -sign * s, 0.0], [s, sign * c, 0.0], [0.0, 0.0, sign]])
-        self._cov = jac_state @ self._cov @ jac_state.T + jac_step @ np.diag(step.variance) @ jac_step.T
+        jac_step = np.array([[c, -sign * s, 0.0], [s, sign * c, 0.0], [0.0, 0.0, 1.0]])
+        noise = jac_step @ np.diag(step.variance) @ jac_step.T
+        self._cov = jac_state @ self._cov @ jac_state.T + noise
         self._x, self._y = self._x + dx, self._y + dy
-        self._h = _wrap(h + sign * step.turn_rad)
+        self._h = _wrap(h + step.turn_rad)
         self._quality, self._ns = float(step.quality), max(self._ns, int(step.mono_ns))
         self._way += math.hypot(f, r)
+        span = self.settings.drift_way_m
+        for local in self._local:
+            local[0] = jac_state @ local[0] @ jac_state.T + noise
+            if self._way >= local[2]:  # on schedule, not from the last restart: steps would slide the stagger
+                local[0], local[1], local[2] = np.zeros((3, 3)), self._way, local[2] + 2 * span
         return self.pose

@@ -33,7 +33,7 @@ def test_forward_runs_along_the_heading_and_right_is_the_lawn_frames_right():
 
 
 @pytest.mark.parametrize("axes", ["y-down", "y-up"])
-def test_a_square_of_right_turns_comes_back_to_its_start(axes):
+def test_a_square_of_quarter_turns_comes_back_to_its_start(axes):
     integ = PoseIntegrator(IntegratorSettings(lawn_axes=axes), start=(2.0, 1.0, 0.3))
     for _ in range(4):
         integ.add(step(1.0))
@@ -130,3 +130,34 @@ if __name__ == "__main__":  # the figures the commit message quotes
     for k in [(True, False), (False, True), (True, True)]:
         r = [run(*drives(s), s, *k) for s in range(24)]
         print(k, "rms end error %.3f m" % math.sqrt(np.mean([e ** 2 for e, _ in r])), "mean NEES %.2f" % np.mean([n for _, n in r]))
+
+
+def test_the_drift_over_a_spots_way_stays_bounded_while_the_covariance_from_the_start_grows():
+    integ = PoseIntegrator()
+    drifts, sds = [], []
+    for i in range(1, 400):  # 36 m in 9 cm steps, with a 30 deg turn every 2 m
+        p = integ.add(integ.visual(step(0.09, turn=math.radians(30) if i % 22 == 0 else 0.0, t_ns=i * 300 * MS)))
+        drifts.append(p.drift_sd_m * math.sqrt(0.4 / max(p.drift_way_m, 0.04)))  # at a spot's way, as the gate reads it
+        sds.append(math.sqrt(p.variances[0] + p.variances[1]))
+        assert i * 0.09 < 0.4 or 0.4 - 0.09 <= p.drift_way_m <= 0.8 + 0.09  # one to two spots' way, less a step at most
+    assert sds[-1] > 20 * max(drifts[100:])  # metres of way lever the old heading's doubt; a spot's way does not see it
+    assert max(drifts[100:]) < 0.01  # the shipped visual noise places a spot within the gate's 1 cm sd
+    assert max(drifts[100:]) == pytest.approx(min(drifts[100:]), rel=0.5)  # steady: the same way, the same drift
+
+
+def test_a_blind_step_shows_in_the_drift_for_a_spots_way_then_leaves_it():
+    integ = PoseIntegrator()
+    t = 0
+    for _ in range(20):
+        t += 300 * MS
+        integ.add(integ.visual(step(0.09, t_ns=t)))
+    before = integ.pose.drift_sd_m
+    t += 300 * MS
+    after = integ.add(integ.visual(step(0.0, quality=0.0, t_ns=t))).drift_sd_m  # a lift: nothing seen
+    assert after > 0.1 > 10 * before
+    later = []
+    for _ in range(20):
+        t += 300 * MS
+        later.append(integ.add(integ.visual(step(0.09, t_ns=t))).drift_sd_m)
+    assert all(d > 0.1 for d in later[:4])  # 0.36 m on: spots seen before the lift are still misplaced
+    assert later[-1] < 2 * before  # 1.8 m on: both copies restarted since
