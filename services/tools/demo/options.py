@@ -14,6 +14,8 @@ TauRule = Literal["patrol-mean", "spare-share"]
 Method = Literal["spots", "frame"]
 #: the rarity map's z-rule: z in the grass cells' deviations, or in the views' (issue 31, docs/spots.md).
 SpotRule = Literal["capped-deviation", "grass-deviation", "view-deviation", "spare-share"]
+#: how varied the simulated lawn is (shared.lawn.variety): easy, the lawn as before; real, every look and object on.
+LawnLook = Literal["easy", "real"]
 
 DESCRIPTION = """\
 Replay the paper's mock-up lawn experiment in software: patrol, then mow a simulated 6 x 4 m
@@ -50,6 +52,7 @@ class DemoOptions(BaseModel):
     spot_share: float | None = Field(None, gt=0, lt=1)
     seed: int = 0
     photos: Path | None = None
+    lawn: LawnLook = "easy"
     progress: bool = True  # a progress bar on a terminal (--no-progress: none)
 
     @model_validator(mode="after")
@@ -104,6 +107,10 @@ def parse_options(argv: list[str] | None = None) -> DemoOptions:
     parser.add_argument("--photos", type=Path, default=None,
                         help="compose the lawn from your own photos: files whose path contains 'grass' tile the ground, "
                         "the others become plant patches (see docs/lawn-simulator.md)")
+    parser.add_argument("--lawn", default="easy", choices=get_args(LawnLook),
+                        help="easy (default): the simulated lawn as before; real: several grasses, moss, soil, leaves, clippings, "
+                        "plants in bud, closed and half hidden, and hedgehogs, toys, a hose and apples, counted when run over "
+                        "(docs/lawn-simulator.md)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (none either when stderr is not a terminal)")
     values = vars(parser.parse_args(argv))
     values["progress"] = not values.pop("no_progress")

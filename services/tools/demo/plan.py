@@ -9,7 +9,7 @@ import json
 from typing import Any
 
 from shared.density.settings import PatchSettings
-from shared.lawn import SimSourceSettings
+from shared.lawn import SimSourceSettings, VarietySettings
 
 from services.tools.demo.options import DemoOptions
 
@@ -51,7 +51,8 @@ def sim_source(options: DemoOptions) -> SimSourceSettings:
     base = SimSourceSettings(step_m=options.step, out_dir=options.out.resolve(), substep_m=substep)
     photos = options.photos.resolve() if options.photos else None
     sim = base.sim.model_copy(update={
-        "lawn": base.sim.lawn.model_copy(update={"seed": options.seed, "photos_dir": photos}),
+        "lawn": base.sim.lawn.model_copy(update={"seed": options.seed, "photos_dir": photos,
+                                                 "variety": VarietySettings.model_validate(options.lawn)}),
         "robot": base.sim.robot.model_copy(update={"seed": options.seed}),
     })
     return base.model_copy(update={"sim": sim})

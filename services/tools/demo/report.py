@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, TypeAdapter
 from pydantic.dataclasses import dataclass
 
 from shared.details import RarityStats
-from shared.lawn import LawnMetrics
+from shared.lawn import LawnMetrics, format_run_over, protected_run_over
 from shared.messages import DensityStats
 
 from services.tools.demo.options import DemoOptions
@@ -113,6 +113,13 @@ def _shares(m: DemoMetrics) -> str:
     return f"{said}; the frame rule alone spared {f.spare} of {f.mow + f.spare}, {_pct(f.spare / (f.mow + f.spare))}"
 
 
+def _run_over(lawn: LawnMetrics) -> str:
+    """The line on the things that are no plant (a lawn with variety only): passes with the blade on over each kind."""
+    if not lawn.objects:
+        return ""
+    return f"  run over with the blade on: {format_run_over(lawn)}; hedgehogs and toys: {protected_run_over(lawn)} (should be 0)\n"
+
+
 def summary(m: DemoMetrics, out: Path) -> str:
     """The lines printed at the end of a run."""
     lat = m.camera_to_blade_latency_ms
@@ -129,6 +136,7 @@ def summary(m: DemoMetrics, out: Path) -> str:
         f"  patrol σ_D = {_r(m.sigma_d_patrol, 3)}{bank}, "
         f"τ = {_r(m.tau, 5)} ({m.tau_rule}{aim}, k = {m.k}, {m.metric})\n"
         f"{spots}"
+        f"{_run_over(m.lawn)}"
         f"  decisions: {d.patrol} patrol, {d.mow} mow, {d.spare} spare ({_shares(m)}); "
         f"camera→blade latency p50 {lat.get('p50', float('nan')):.1f} ms, p99 {lat.get('p99', float('nan')):.1f} ms\n"
         f"  frames dropped: {m.frames_dropped}; {m.wall_time_s} s wall time\n"
@@ -162,6 +170,7 @@ def warnings(m: DemoMetrics, options: DemoOptions) -> list[str]:
 
 def banner(options: DemoOptions, endpoint: str) -> str:
     """The line printed before the processes start."""
-    return (f"biomow demo: simulated 6 × 4 m lawn, {options.patrol} patrol + {options.mow} mowing frames at {options.fps:g} fps, "
+    look = "" if options.lawn == "easy" else f" ({options.lawn}: several grasses, moss, soil, leaves, clippings, plant stages, objects)"
+    return (f"biomow demo: simulated 6 × 4 m lawn{look}, {options.patrol} patrol + {options.mow} mowing frames at {options.fps:g} fps, "
             f"lock-step ({options.step:g} m a frame whenever the blade has answered: faster than a real mower, the same "
             f"result on any machine); router {endpoint}; output {options.out}")

@@ -50,6 +50,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "ground, every other image is a plant of its folder's kind (docs/lawn-simulator.md; bench/photo_lawn.py lays out "
         "the real photos this way)",
     )
+    parser.add_argument(
+        "--lawn", default=None, choices=("easy", "real"),
+        help="how varied the simulated lawn is, as biomow demo --lawn: easy (default) as before; real: several grasses, moss, "
+        "soil, leaves, clippings, plant stages, hedgehogs, toys, a hose and apples, with the passes over them counted",
+    )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (none either when stderr is not a terminal)")
     return parser.parse_args(argv)
 
@@ -87,7 +92,7 @@ def cli(argv: list[str] | None = None) -> int:
             return 2
     try:
         settings = load_season_settings(args.config, weeks=args.weeks, seed=args.seed, compare=compare,
-                                        photos=args.photos.resolve() if args.photos is not None else None)
+                                        photos=args.photos.resolve() if args.photos is not None else None, lawn=args.lawn)
     except ConfigError as exc:
         print(f"biomow season: {exc}", file=sys.stderr)
         return 2

@@ -288,11 +288,23 @@ def place_map(result: SeasonResult, name: str, out: Path) -> Path | None:
     return save_place_map(pm, out / f"season-places-{name}.png", title=title)
 
 
+def run_over_totals(result: SeasonResult) -> dict[str, int]:
+    """Blade-on passes over hedgehogs and toys over the season, per strategy; empty on a lawn without objects."""
+    totals: dict[str, int] = {}
+    for row in result.rows:
+        if row.run_over is not None:
+            totals[row.strategy] = totals.get(row.strategy, 0) + row.run_over
+    return totals
+
+
 def summary(result: SeasonResult) -> str:
     """The final week per strategy, the goal check, and the timings."""
     s = result.settings
+    run_over = run_over_totals(result)
+    head = f" {'run over':>8}" if run_over else ""
     lines = [f"biomow season: {s.weeks} weeks, seed {s.seed}; start: richness {result.start.richness}, H {result.start.shannon:.3f}",
-             f"  {'strategy':<16} {'H':>6} {'rich':>4} {'flower':>7} {'plants':>7} {'mown min':>8} {'jungle max':>10} {'kept':>6} {'σ_D':>6}  goal"]
+             f"  {'strategy':<16} {'H':>6} {'rich':>4} {'flower':>7} {'plants':>7} {'mown min':>8} {'jungle max':>10} {'kept':>6} {'σ_D':>6}"
+             f"{head}  goal"]
     final = {r.strategy: r for r in result.rows}
     for c in goal_checks(result):
         row = final[c.strategy]
@@ -301,7 +313,8 @@ def summary(result: SeasonResult) -> str:
         kept = "" if c.flowers_kept is None else f"{100 * c.flowers_kept:.1f}%"
         lines.append(
             f"  {c.strategy:<16} {c.final_shannon:6.3f} {c.final_richness:4d} {100 * row.flowering_cover:6.1f}% "
-            f"{100 * row.plant_cover:6.1f}% {100 * c.min_mown_share:7.1f}% {100 * c.max_jungle_share:9.1f}% {kept:>6} {sigma:>6}  "
+            f"{100 * row.plant_cover:6.1f}% {100 * c.min_mown_share:7.1f}% {100 * c.max_jungle_share:9.1f}% {kept:>6} {sigma:>6}"
+            + (f" {run_over[c.strategy]:>8}" if run_over else "") + "  "
             + ("met" if not missed else "missed: " + ", ".join(missed))
         )
     fps = {n: t.frames_per_s for n, t in result.timing.items()}

@@ -27,6 +27,7 @@ import numpy as np
 from shared.backbones import Backbone, load_backbone
 from shared.density.places import DAY_S
 from shared.lawn import Lawn, SeasonMetrics, advance, season_metrics
+from shared.lawn.variety import PROTECTED
 
 from services.tools.season.session import SessionReport, drive_blind, drive_camera, week_robot
 from services.tools.season.settings import DensityStrategy, OracleStrategy, RewildingZoneStrategy, SeasonSettings, SpotsStrategy
@@ -62,15 +63,17 @@ class WeekRow:
     tau: float | None
     bank_size: int | None
     cover_by_kind: dict[str, float] = field(default_factory=dict)
+    run_over: int | None = None  # blade-on passes over hedgehogs and toys this session (None: a lawn without objects)
+    run_over_by_kind: dict[str, int] = field(default_factory=dict)  # blade-on passes over each kind of object this session
 
     CSV_COLUMNS = (
         "strategy", "week", "richness", "shannon", "flowering_cover", "plant_cover", "mown_share",
         "jungle_share", "tall_grass_share", "bare_share", "flowers_kept", "blade_on_share", "spared_share",
-        "ground_spared_share", "ground_aim_share", "sigma_d", "tau", "bank_size",
+        "ground_spared_share", "ground_aim_share", "sigma_d", "tau", "bank_size", "run_over",
     )
 
     @classmethod
-    def of(cls, strategy: str, week: int, m: SeasonMetrics, s: SessionReport) -> WeekRow:
+    def of(cls, strategy: str, week: int, m: SeasonMetrics, s: SessionReport, run_over: dict[str, int] | None = None) -> WeekRow:
         return cls(
             strategy=strategy, week=week, richness=m.richness, shannon=m.shannon, flowering_cover=m.flowering_cover,
             plant_cover=m.plant_cover, mown_share=m.mown_share, jungle_share=m.jungle_share,
@@ -79,6 +82,8 @@ class WeekRow:
             blade_on_share=s.blade_on_share, spared_share=s.counts.spared_share if s.counts else None,
             ground_spared_share=s.ground_spared_share, ground_aim_share=s.ground_aim_share,
             sigma_d=s.sigma_d, tau=s.tau, bank_size=s.bank_size, cover_by_kind=dict(m.cover_by_kind),
+            run_over=None if run_over is None else sum(n for k, n in run_over.items() if k in PROTECTED),
+            run_over_by_kind=dict(run_over or {}),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -156,6 +161,7 @@ def run_strategy(
             raise ValueError(f"strategy {name!r} needs the camera: pass the loaded backbone")
         shutil.rmtree(state_dir, ignore_errors=True)
     for week in range(1, settings.weeks + 1):
+        before = lawn.objects.passes_by_kind() if lawn.objects is not None else None
         robot = week_robot(settings, week, lawn)
         progress = (lambda n, w=week: tick(name, w, n, False)) if tick is not None else None
         start_s = (week - 1) * settings.days_between * DAY_S
@@ -173,7 +179,8 @@ def run_strategy(
             report = drive_blind(lawn, robot, settings, zone, progress)
         t2 = time.perf_counter()
         metrics = season_metrics(lawn, settings.dynamics)
-        season.rows.append(WeekRow.of(name, week, metrics, report))
+        run_over = None if before is None else {k: n - before[k] for k, n in lawn.objects.passes_by_kind().items()}
+        season.rows.append(WeekRow.of(name, week, metrics, report, run_over))
         season.thumbs.append(thumbnail(lawn, settings.thumb_px))
         advance(lawn, settings.days_between, rng, settings.dynamics)
         timing.frames += report.frames

@@ -294,9 +294,9 @@ def _merge_strategies(given: Any) -> dict[str, Any]:
 
 def load_season_settings(
     config: Path | None = None, *, weeks: int | None = None, seed: int | None = None, compare: list[str] | None = None,
-    photos: Path | None = None,
+    photos: Path | None = None, lawn: str | None = None,
 ) -> SeasonSettings:
-    """Defaults ← ``config`` (TOML or JSON) ← the command line's ``--weeks``, ``--seed``, ``--strategies``, ``--photos``.
+    """Defaults ← ``config`` (TOML or JSON) ← the command line's ``--weeks``, ``--seed``, ``--strategies``, ``--photos``, ``--lawn``.
 
     Raises:
         ConfigError: an unreadable file or an invalid value, naming the field and what it takes.
@@ -307,6 +307,8 @@ def load_season_settings(
     data.update({k: v for k, v in {"weeks": weeks, "seed": seed, "compare": compare}.items() if v is not None})
     if photos is not None:  # the lawn's photos_dir, over the file's own lawn settings
         data["lawn"] = {**data.get("lawn", {}), "photos_dir": photos}
+    if lawn is not None:  # the lawn's variety preset (shared.lawn.variety), over the file's
+        data["lawn"] = {**data.get("lawn", {}), "variety": lawn}
     try:
         return SeasonSettings.model_validate(data)
     except ValueError as exc:  # pydantic's ValidationError is a ValueError
