@@ -172,11 +172,11 @@ def test_the_drive_moves_by_wall_clock_time_one_step_a_frame_or_not_at_all(drive
 
 
 def test_a_drive_pose_costs_no_render_and_the_next_frame_is_taken_there(monkeypatch):
-    import services.camera.sources.sim as sim
+    import shared.lawn.exposure as exposure  # the sim camera renders through it
 
     renders = []
-    real = sim.render_view
-    monkeypatch.setattr(sim, "render_view", lambda *a, **k: renders.append(a[1]) or real(*a, **k))
+    real = exposure.render_view
+    monkeypatch.setattr(exposure, "render_view", lambda *a, **k: renders.append(a[1]) or real(*a, **k))
     with make_source(SyntheticSettings(width=64, height=36, plant_patches=0, speed_mps=2.0)) as source:
         poses = [source.drive_pose() for _ in range(5)]
         assert renders == []

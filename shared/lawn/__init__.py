@@ -24,8 +24,9 @@ and a season, session after session (``shared.lawn.dynamics``)::
 See docs/lawn-simulator.md and docs/season.md.
 """
 
-from shared.lawn.camera_view import render_view, view_corners, view_truth
+from shared.lawn.camera_view import camera_model, render_view, view_corners, view_footprint, view_truth
 from shared.lawn.cutting import blade_footprint, blade_sweep, cut_along
+from shared.lawn.exposure import SimCamera
 from shared.lawn.dynamics import (
     GrowthReport,
     advance,
@@ -39,6 +40,7 @@ from shared.lawn.dynamics import (
 )
 from shared.lawn.lawn import CellState, CutReport, Lawn
 from shared.lawn.life import LIFE_FORMS, KindTable, LawnLife
+from shared.lawn.optics import OpticsSettings
 from shared.lawn.looks import LawnLooks, repaint, sow
 from shared.lawn.metrics import LawnMetrics, compute_metrics, format_metrics, format_run_over, path_length, protected_run_over
 from shared.lawn.objects import LawnObject, ObjectLayer
@@ -94,12 +96,14 @@ __all__ = [
     "LifeForm",
     "ObjectLayer",
     "PhotoError",
+    "OpticsSettings",
     "PlantKind",
     "PlantSettings",
     "Pose",
     "Robot",
     "RobotSettings",
     "SeasonMetrics",
+    "SimCamera",
     "SimSettings",
     "SimSourceSettings",
     "VarietySettings",
@@ -108,6 +112,7 @@ __all__ = [
     "apply_cuts",
     "blade_footprint",
     "blade_sweep",
+    "camera_model",
     "compute_metrics",
     "cut_along",
     "find_photos",
@@ -128,5 +133,6 @@ __all__ = [
     "shannon_index",
     "sow",
     "view_corners",
+    "view_footprint",
     "view_truth",
 ]

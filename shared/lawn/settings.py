@@ -18,8 +18,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from shared.lawn.optics import OpticsSettings, view_footprint
 from shared.lawn.variety import VarietySettings
-
 
 __all__ = [
     "DEFAULT_MIX",
@@ -227,6 +227,10 @@ class ViewSettings(_Model):
         default="reflect", description="what the camera sees beyond the lawn's edge: the lawn mirrored, or grey paving"
     )
     interpolation: Literal["nearest", "linear", "cubic"] = "linear"
+    optics: OpticsSettings = Field(
+        default_factory=OpticsSettings,
+        description="the camera's mount, light and sensor (shared.lawn.optics); preset easy: the rectangle above, nothing else",
+    )
 
 
 class SimSettings(_Model):
@@ -280,9 +284,8 @@ class SimSourceSettings(_Model):
         return self
 
     def spare_hold_frames(self) -> float:
-        """Frames until ground seen now has passed under the blades: (look-ahead + depth/2 + radius) / step."""
-        v, r = self.sim.view, self.sim.robot
-        return (v.ahead_m + v.depth_m / 2 + r.blade_width_m / 2) / self.step_m
+        """Frames until ground seen now has passed under the blades: (the view's far edge + radius) / step."""
+        return (view_footprint(self.sim.view)[1] + self.sim.robot.blade_width_m / 2) / self.step_m
 
 
 # ------------------------------------------------------------------ lawn dynamics (between sessions)

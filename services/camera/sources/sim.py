@@ -30,7 +30,7 @@ from pydantic import Field
 
 from services.camera.sources.base import Source, SourceSettingsBase
 from shared.codec import DecodeError, decode
-from shared.ground import ViewModel
+from shared.ground import HomographyModel, ViewModel
 from shared.lawn import (
     Lawn,
     LawnSettings,
@@ -38,12 +38,14 @@ from shared.lawn import (
     Pose,
     Robot,
     RobotSettings,
+    SimCamera,
     SimSettings,
     SimSourceSettings,
     ViewSettings,
+    camera_model,
     compute_metrics,
     cut_along,
-    render_view,
+    view_footprint,
 )
 from shared.lawn.odometry import Odometry
 from shared.lawn.settings import DriveMode
@@ -111,28 +113,34 @@ class LawnDrive:
         self.lawn = Lawn.generate(sim.lawn)
         self.robot = Robot(sim.robot, self.lawn.width_m, self.lawn.height_m)
         self.view = sim.view
+        self.camera = SimCamera(sim.view)
         self.drive = drive
         self._dt = step_m / sim.robot.speed_mps
         self._clock = clock
         self._t: float | None = None
+        self.t_s = 0.0  # the drive's own time: the light changes with it
         log.info("simulated lawn %.1f × %.1f m drawn in %.1f s; %s drive", self.lawn.width_m, self.lawn.height_m,
                  time.monotonic() - t0, drive)
 
     def advance(self) -> list[Pose]:
         """Drive on (one step, the time since the last call, or not at all); the blade centre's waypoints along it."""
         if self.drive == "lock-step":
-            self.robot.step(self._dt)
+            dt = self._dt
         elif self.drive == "real-time":
             now = self._clock()
-            self.robot.step(0.0 if self._t is None else max(0.0, now - self._t))
+            dt = 0.0 if self._t is None else max(0.0, now - self._t)
             self._t = now
         else:
-            self.robot.step(0.0)
+            dt = 0.0
+        self.robot.step(dt)
+        self.t_s += dt
         return self.robot.last_waypoints
 
     def look(self) -> np.ndarray:
-        """The camera's view at the robot's pose: ``out_h × out_w × 3`` uint8 BGR."""
-        return render_view(self.lawn, self.robot.pose, self.view)
+        """The camera's view at the robot's pose (with the light, blur and noise ``view.optics`` asks for): ``out_h × out_w × 3`` uint8 BGR."""
+        robot = self.robot
+        speed = 0.0 if robot.turning or self.drive == "standing" else robot.speed_mps
+        return self.camera.shoot(self.lawn, robot.pose, self.t_s, speed)
 
     @property
     def frame_paced(self) -> bool:
@@ -141,12 +149,13 @@ class LawnDrive:
 
     @property
     def view_depth_m(self) -> float:
-        return self.view.depth_m
+        near, far = view_footprint(self.view)
+        return far - near
 
-    def camera_model(self) -> ViewModel:
-        """The rectangle the view renders, exactly, for its frame size (ARCHITECTURE §4c: the camera describes itself)."""
-        v = self.view
-        return ViewModel(ahead_m=v.ahead_m, width_m=v.width_m, depth_m=v.depth_m, frame_size=(v.out_w, v.out_h))
+    def camera_model(self) -> ViewModel | HomographyModel:
+        """The model of the view it renders, exactly, for its frame size: the rectangle top-down, the mount's
+        homography in perspective (ARCHITECTURE §4c: the camera describes itself)."""
+        return camera_model(self.view)
 
 
 class _LawnSource(Source):
@@ -161,7 +170,7 @@ class _LawnSource(Source):
     def view_depth_m(self) -> float | None:
         return self._drive.view_depth_m
 
-    def camera_model(self) -> ViewModel:
+    def camera_model(self) -> ViewModel | HomographyModel:
         return self._drive.camera_model()
 
 

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from shared.backbones import Backbone, decode_jpeg
-from shared.lawn import Lawn, Pose, Robot, cut_along, render_view
+from shared.lawn import Lawn, Pose, Robot, SimCamera, cut_along, render_view
 
 from services.tools.season.settings import SeasonSettings
 from services.tools.season.strategies import CameraBlades, CameraCounts, Zone
@@ -68,15 +68,32 @@ def drive_blind(
     return SessionReport(frames=season.frames, blade_on_share=1.0, wall_s=time.perf_counter() - t0)
 
 
-def look(lawn: Lawn, pose: Pose, season: SeasonSettings) -> np.ndarray:
-    """The frame the embedder gets at ``pose``: rendered, and through the camera's JPEG round trip."""
-    image = render_view(lawn, pose, season.view)
+def session_camera(season: SeasonSettings, robot: Robot) -> SimCamera:
+    """The session's camera: its light and noise seeded by the view's seed, the season's and the week's robot."""
+    return SimCamera(season.view, (season.seed & 0xFFFFFFFF, robot.settings.seed & 0xFFFFFFFF))
+
+
+def look(lawn: Lawn, pose: Pose, season: SeasonSettings, camera: SimCamera | None = None, t_s: float = 0.0,
+         speed_mps: float = 0.0) -> np.ndarray:
+    """The frame the embedder gets at ``pose``: rendered (by ``camera`` at ``t_s`` when given: light, blur, noise),
+    and through the camera's JPEG round trip."""
+    image = render_view(lawn, pose, season.view) if camera is None else camera.shoot(lawn, pose, t_s, speed_mps)
     if season.jpeg_quality is None:
         return image
     ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, season.jpeg_quality])
     if not ok:  # pragma: no cover - OpenCV encodes any uint8 BGR image
         raise RuntimeError("JPEG encoding of a rendered frame failed")
     return decode_jpeg(data.tobytes())
+
+
+def looks(lawn: Lawn, season: SeasonSettings, camera: SimCamera, seqs: range, steps: list[list[Pose]],
+          poses: list[Pose]) -> list[np.ndarray]:
+    """The frames of a chunk from :func:`drive_chunk`, in order (frame seq at seq · dt; still while its step ended turning)."""
+    frames = []
+    for seq, way, pose in zip(seqs, steps, poses):
+        moving = len(way) >= 2 and (way[-1].x, way[-1].y) != (way[-2].x, way[-2].y)
+        frames.append(look(lawn, pose, season, camera, seq * season.dt_s, season.robot.speed_mps if moving else 0.0))
+    return frames
 
 
 def drive_chunk(robot: Robot, season: SeasonSettings, seqs: range) -> tuple[list[list[Pose]], list[Pose]]:
@@ -107,11 +124,12 @@ def drive_camera(
     width = season.robot.blade_width_m
     on = False  # the blade before the first decision: off (start-up)
     steps_on = 0
+    camera = session_camera(season, robot)
     for start in range(0, season.frames, season.chunk):
         t1 = time.perf_counter()
         seqs = range(start, min(start + season.chunk, season.frames))
         steps, poses = drive_chunk(robot, season, seqs)
-        vectors = backbone.embed(np.stack([backbone.preprocess(look(lawn, p, season)) for p in poses]))
+        vectors = backbone.embed(np.stack([backbone.preprocess(f) for f in looks(lawn, season, camera, seqs, steps, poses)]))
         embed_s += time.perf_counter() - t1
         for seq, waypoints, pose, vector in zip(seqs, steps, poses, vectors):
             if waypoints:

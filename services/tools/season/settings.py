@@ -36,7 +36,7 @@ from shared.backbones import EfficientNetLite0Settings
 from shared.blade_rule import SafetySettings
 from shared.config import ConfigError, deep_merge, format_validation_error, read_file
 from shared.density.settings import DensityCoreSettings, DensitySettings, PatchSettings, PatrolMeanRule
-from shared.lawn import DynamicsSettings, LawnSettings, RobotSettings, ViewSettings
+from shared.lawn import DynamicsSettings, LawnSettings, RobotSettings, ViewSettings, view_footprint
 from shared.spot_overgrowth import SpotOvergrowthSettings
 from shared.spots import PlannerSettings
 
@@ -259,8 +259,7 @@ class SeasonSettings(_Model):
         """The strategy's spare hold, from the view geometry unless it sets one."""
         if strategy.spare_hold_s is not None:
             return strategy.spare_hold_s
-        v, r = self.view, self.robot
-        frames = (v.ahead_m + v.depth_m / 2 + r.blade_width_m / 2) / self.step_m
+        frames = (view_footprint(self.view)[1] + self.robot.blade_width_m / 2) / self.step_m
         return (frames + 1) * self.dt_s
 
     def camera(self) -> bool:

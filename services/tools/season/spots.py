@@ -28,15 +28,15 @@ from shared.density.core import DensityCore
 from shared.density.patches import RarityVerdict
 from shared.density.places import view_point
 from shared.density.store import BankStore
-from shared.ground import ViewModel, cell_grid, spots_of_cells, to_lawn
-from shared.lawn import Lawn, Pose, Robot, blade_sweep
+from shared.ground import cell_grid, spots_of_cells, to_lawn
+from shared.lawn import Lawn, Pose, Robot, blade_sweep, camera_model
 from shared.lawn.cutting import cut_along, stretches
 from shared.lawn.lawn import CellState
 from shared.messages import Decision, FrameRef
 from shared.spot_overgrowth import SpotOvergrowth
 from shared.spots import SpotPlanner
 
-from services.tools.season.session import Progress, SessionReport, drive_chunk, look
+from services.tools.season.session import Progress, SessionReport, drive_chunk, looks, session_camera
 from services.tools.season.settings import OracleStrategy, SeasonSettings, SpotsStrategy
 from services.tools.season.strategies import CameraCounts, SessionCore
 
@@ -79,8 +79,7 @@ class SpotBlades(SessionCore):
         self.backbone, self.weights_hash = backbone, weights_hash
         self._dt_ns = round(season.dt_s * NS)
         self._threads = season.threads
-        v = season.view
-        self._model = ViewModel(ahead_m=v.ahead_m, width_m=v.width_m, depth_m=v.depth_m)
+        self._model = camera_model(season.view)
         self._store: BankStore | None = None
         self.core: DensityCore | None = None
         self.rule: BladeRule | None = None
@@ -189,11 +188,13 @@ def drive_spots(
     width = season.robot.blade_width_m
     switch = blades.strategy.switch_m
     on_len = total = 0.0
+    camera = session_camera(season, robot)
     for start in range(0, season.frames, season.chunk):
         t1 = time.perf_counter()
         seqs = range(start, min(start + season.chunk, season.frames))
         steps, poses = drive_chunk(robot, season, seqs)
-        vectors, patches = backbone.embed_with_patches(np.stack([backbone.preprocess(look(lawn, p, season), view="whole") for p in poses]))
+        frames = looks(lawn, season, camera, seqs, steps, poses)
+        vectors, patches = backbone.embed_with_patches(np.stack([backbone.preprocess(f, view="whole") for f in frames]))
         embed_s += time.perf_counter() - t1
         for seq, waypoints, pose, vector, grid in zip(seqs, steps, poses, vectors, patches):
             parts = stretches(waypoints, switch) if waypoints else []
