@@ -4,7 +4,11 @@ The loop ticks at ``fps``; with ``capture = "travel"`` (the default) :class:`~se
 lets only the ticks through at which the mower has driven a step, turned onto new ground, or the
 blade needs a fresh decision (shared/capture.py), so CPU follows metres driven, not seconds.
 A source that knows the robot's pose (the simulated lawn) has it published on
-``localisation/pose`` with the frame's capture times, so the density service can join them.
+``localisation/pose`` with the frame's capture times, so the density service can join them; or
+the camera publishes its own, the visual odometry's on the raw frames (``publish_pose``,
+:mod:`services.camera.visual`, issue 32). A camera with a visual pose and no drive of its own
+(a real one) registers every tick's frame, so that no step is lost while no frame is published
+(standing, blade off); the pacer hears the pose on the bus like any other.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from services.camera.model import CameraDescription
 from services.camera.pacing import Pacer
 from services.camera.settings import CameraSettings
 from services.camera.sources import SourceError, SourceExhausted, make_source
+from services.camera.visual import VisualPose, publishing
 from shared.messages import CameraStats, Frame, Pose
 from shared.runtime import Runtime
 
@@ -74,15 +79,22 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
         describe = CameraDescription(settings, source, rt.publisher(rt.keys.camera_model), rt.log)
         source.attach(rt)  # a closed-loop source (sim) subscribes to what it needs here
         pacer = Pacer(settings, source, rt)
+        visual = _visual(settings, describe, rt)
+        every_tick = visual is not None and not source.frame_paced and not pacer.own_drive
         clock = RateClock(settings.fps)
         while clock.wait(stop):
             rt.beat()
             tick_s = time.monotonic()
-            reason = pacer.due(tick_s)
-            if reason is None:
+            reason = None if every_tick else pacer.due(tick_s)
+            if reason is None and not every_tick:
                 continue
             try:
                 image = source.read()
+                capture_ns, capture_mono_ns = time.time_ns(), time.monotonic_ns()
+                if visual is not None:
+                    _publish_visual(visual, image, capture_mono_ns, capture_ns, source.pose(), publish_pose, rt)
+                if every_tick and (reason := pacer.due(tick_s)) is None:
+                    continue
                 t0 = time.perf_counter()
                 data = encode_jpeg(image, settings.jpeg_quality)
             except SourceExhausted as exc:
@@ -94,8 +106,7 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
                 stop.wait(settings.retry_s)
                 continue
             height, width = image.shape[:2]
-            capture_ns, capture_mono_ns = time.time_ns(), time.monotonic_ns()
-            pose = source.pose()
+            pose = source.pose() if visual is None and publishing(settings.publish_pose, settings.source.type, describe.model) == "source" else None
             if pose is not None:
                 x, y, heading, kind = pose
                 publish_pose(Pose(
@@ -123,3 +134,31 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
                 rt.log.info("published max_frames=%d; stopping", seq)
                 break
     return seq
+
+
+def _visual(settings: CameraSettings, describe: CameraDescription, rt: Runtime) -> VisualPose | None:
+    """The camera's visual pose, when ``publish_pose`` comes to ``visual`` here; None otherwise (said in the log)."""
+    mode = publishing(settings.publish_pose, settings.source.type, describe.model)
+    if mode != "visual":
+        if settings.publish_pose == "auto" and describe.model is None:
+            rt.log.warning("no visual pose: the camera has no model to register the ground with (%s)", describe.origin)
+        return None
+    if describe.model is None:
+        rt.log.error("publish_pose = 'visual' needs the camera's model, and there is none (%s): no pose", describe.origin)
+        return None
+    rt.log.info("pose: visual odometry (%s) on the raw frames, on localisation/pose", settings.visual.odometry.method)
+    return VisualPose(describe.model, settings.visual, settings.robot_id)
+
+
+def _publish_visual(visual: VisualPose, image, mono_ns: int, time_ns: int, source_pose, publish, rt: Runtime) -> None:
+    """Register the frame, publish the pose; a frame it cannot take is counted and the camera goes on."""
+    wheels = source_pose[:3] if source_pose is not None and source_pose[3] == "odometry" else None
+    try:
+        pose, why = visual.frame(image, mono_ns, time_ns, wheels)
+    except ValueError as exc:
+        rt.reject("visual_frame", f"visual odometry: {exc}")
+        return
+    if why:
+        rt.counters.inc("visual_untrusted")
+        rt.counters.inc(f"visual_untrusted_{why.replace(' ', '_')}")
+    publish(pose)

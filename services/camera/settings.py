@@ -18,6 +18,7 @@ from typing import Literal
 from pydantic import Field, field_validator, model_validator
 
 from services.camera.sources import SourceSettings, SyntheticSettings
+from services.camera.visual import PosePublishing, VisualPoseSettings
 from shared.capture import travel_step_m
 from shared.ground import read_camera_file
 from shared.keys import IDENT
@@ -57,6 +58,13 @@ class CameraSettings(ServiceSettings):
     )
     blade_timeout_s: float = Field(default=1.5, gt=0, le=30, description="a blade/state older than this is unknown: the blade may be on")
     pose_timeout_s: float = Field(default=1.0, gt=0, le=30, description="a pose from localisation/pose older than this counts as none")
+    publish_pose: PosePublishing = Field(
+        default="auto",
+        description="the pose the camera publishes on localisation/pose: source (the simulated lawn's own: truth or odometry), "
+        "visual (visual odometry on its raw frames, issue 32), off; auto: visual for device, video and synthetic, the "
+        "closed-loop sim's own pose setting, none for a folder of photos or without a camera model",
+    )
+    visual: VisualPoseSettings = Field(default_factory=VisualPoseSettings, description="the visual pose's registration and noise")
     pose: PoseChecks = Field(
         default_factory=PoseChecks,
         description="what a pose from localisation/pose must be to pace the frames; a refused one counts as none "

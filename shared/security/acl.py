@@ -8,7 +8,7 @@ what this module leaves out is refused. Per robot ``R`` (keys ``biomow/R/...``):
 ========== ===================================================================================
 role       may
 ========== ===================================================================================
-camera     put ``camera/frame``, ``camera/model`` and ``localisation/pose`` (the sim source's pose); subscribe ``blade/state``
+camera     put ``camera/frame``, ``camera/model`` and ``localisation/pose`` (its visual pose, or the sim source's); subscribe ``blade/state``
 embedder   subscribe ``camera/frame``; put ``embedder/embedding``
 localiser  put ``localisation/pose`` (a robot's own localisation, e.g. RTK or odometry)
 density    subscribe ``embedder/embedding``, ``camera/model`` and ``localisation/pose``; put ``density/decision`` and ``density/rarity``; serve ``density/control``

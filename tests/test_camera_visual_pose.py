@@ -1,0 +1,66 @@
+"""The camera publishes its own visual pose (issue 32): on the simulated lawn, source visual, quality, a sane track.
+
+The camera runs the sim source (lock-step at the robot's speed, no actuator: it does not wait for
+one) with the sim's own pose off, so the only pose on ``localisation/pose`` is the visual odometry's on the raw frames.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.camera.service import main as camera_main
+from services.camera.settings import CameraSettings
+from services.camera.visual import publishing
+from shared.ground import ViewModel
+from shared.keys import Keys
+from shared.lawn import LawnSettings, PlantSettings, RobotSettings, SimSettings, SimSourceSettings
+from shared.messages import Frame, Pose
+from shared.pose import PoseGate
+from tests.harness import Collector, ServiceThread
+
+STEP_M = 0.04
+
+
+def _sim_camera(bus, frames: int, pose: str = "off", publish: str = "visual") -> CameraSettings:
+    sim = SimSettings(lawn=LawnSettings(width_m=4.0, height_m=3.0, seed=1, plants=PlantSettings(count=(6, 6))),
+                      robot=RobotSettings(seed=1, start=(0.5, 1.5, 0.0)))
+    source = SimSourceSettings(sim=sim, step_m=STEP_M, lockstep_timeout_s=0.0, pose=pose)
+    # frames at the robot's 0.3 m/s: the odometry refuses a step faster than a mower drives
+    return CameraSettings(bus=bus, fps=0.3 / STEP_M, capture="clock", source=source, max_frames=frames, publish_pose=publish)
+
+
+def test_the_camera_publishes_a_visual_pose_that_follows_the_drive(bus, client):
+    poses = Collector(client, Keys().pose, Pose)
+    frames = Collector(client, Keys().frame, Frame)
+    ServiceThread(camera_main, _sim_camera(bus, 40)).start().join(timeout=120)
+    got = poses.wait_for(40, timeout=10)
+    frames.wait_for(40, timeout=10)
+    assert {p.source for p in got} == {"visual"} and [p.seq for p in got] == list(range(40))
+    assert all(p.quality is not None and 0 <= p.quality <= 1 and p.covariance is not None for p in got)
+    assert np.median([p.quality for p in got[1:]]) > 0.5  # short grass tracks
+    last = got[-1]
+    # 39 steps of 4 cm straight ahead (the robot starts 3.4 m from the far wall): within 2 % of the way
+    assert last.x == pytest.approx(39 * STEP_M, rel=0.02) and abs(last.y) < 0.02 and abs(last.heading) < math.radians(2)
+    assert last.covariance[0] > got[1].covariance[0]  # unsure more the further it drove
+    assert [f.capture_mono_ns for f in frames.messages[:40]] == [p.mono_ns for p in got]  # each pose at its frame's capture
+    gate = PoseGate()  # what the spot guard and the density judge it by
+    assert all(gate.judge_pose(p, p.mono_ns).use for p in got)  # sure enough to place a spot, all along
+
+
+def test_auto_is_visual_for_a_drive_a_camera_sees_and_a_model_to_register_it_with():
+    model = ViewModel()
+    assert publishing("auto", "synthetic", model) == "visual" == publishing("auto", "device", model) == publishing("auto", "video", model)
+    assert publishing("auto", "sim", model) == "source" and publishing("auto", "device", None) == "off"
+    assert publishing("auto", "folder", model) == "off"  # photos, not a drive
+    assert publishing("off", "synthetic", model) == "off" and publishing("source", "synthetic", model) == "source"
+
+
+def test_wheel_odometry_from_the_source_is_fused_not_published(bus, client):
+    poses = Collector(client, Keys().pose, Pose)
+    ServiceThread(camera_main, _sim_camera(bus, 20, pose="odometry")).start().join(timeout=120)
+    got = poses.wait_for(20, timeout=10)
+    assert {p.source for p in got} == {"visual"}  # one source on the key
+    assert got[-1].x == pytest.approx(19 * STEP_M, rel=0.03)
