@@ -37,8 +37,8 @@ from shared.density import limit_threads  # noqa: E402
 from shared.density.core import DensityCore  # noqa: E402
 from shared.density.settings import DensityCoreSettings, GrassDeviationRule, PatchSettings, TauRule  # noqa: E402
 from shared.density.store import BankStore  # noqa: E402
-from shared.ground import ViewModel, cell_grid, spots_of_cells, to_lawn  # noqa: E402
-from shared.lawn import SimSourceSettings  # noqa: E402
+from shared.ground import CameraModel, cell_grid, spots_of_cells, to_lawn  # noqa: E402
+from shared.lawn import SimSettings, SimSourceSettings, camera_model  # noqa: E402
 from shared.lawn.cutting import cut_along, stretches  # noqa: E402
 from shared.lawn.lawn import CellState, Lawn  # noqa: E402
 from shared.lawn.robot import Pose  # noqa: E402
@@ -46,6 +46,14 @@ from shared.messages import Decision, Embedding  # noqa: E402
 from shared.messages import Pose as PoseMessage  # noqa: E402
 from shared.recording import RecordingReader  # noqa: E402
 from shared.spots import PlannerSettings, SpotPlanner  # noqa: E402
+
+
+def demo_sim(folder: Path) -> SimSettings:
+    """The lawn, robot and camera view a demo ran with: its ``camera.json`` (the shipped sim where it has none)."""
+    path = folder / "camera.json"
+    if not path.is_file():
+        return SimSourceSettings().sim
+    return SimSourceSettings.model_validate(json.loads(path.read_text())["source"]).sim
 
 
 def read_recording(folder: Path) -> tuple[list[tuple], int]:
@@ -85,7 +93,7 @@ def oracle(lawn: Lawn, events: list[tuple], patrol_poses: int, width: float) -> 
     return score(lawn)
 
 
-def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frames: int, model: ViewModel, width: float,
+def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frames: int, model: CameraModel, width: float,
            planner_settings: PlannerSettings, learn_cut: bool = False) -> tuple[float, float]:
     """One τ rule over the recording: the density core's rarity map → spots → planner → cut.
 
@@ -143,10 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     limit_threads(1)
     events, patrol_poses = read_recording(args.demo)
-    sim = SimSourceSettings().sim
+    sim = demo_sim(args.demo)
     lawn_settings = sim.lawn.model_copy(update={"seed": args.seed})
-    v, width = sim.view, sim.robot.blade_width_m
-    model = ViewModel(ahead_m=v.ahead_m, width_m=v.width_m, depth_m=v.depth_m)
+    model, width = camera_model(sim.view), sim.robot.blade_width_m
     planner = PlannerSettings(**DEMO_PLANNER)  # the demo's: the sim's exact pose, lock-step
     points = {"oracle": oracle(Lawn.generate(lawn_settings), events, patrol_poses, width)}
     print(f"oracle: plants {points['oracle'][0]:.1%}, grass {points['oracle'][1]:.1%}", flush=True)

@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.real_photos import MAD_SIGMA, lay_out, make_folds  # noqa: E402
 from bench.real_photos_sources import DEFAULT_MIRROR, rebuild  # noqa: E402
-from bench.spots_curve import read_recording  # noqa: E402
+from bench.spots_curve import demo_sim, read_recording  # noqa: E402
 from shared.density import limit_threads  # noqa: E402
 from shared.density.patches import PatchMemory  # noqa: E402
 from shared.density.settings import PatchSettings  # noqa: E402
@@ -102,14 +102,14 @@ def photo_table(out: Path) -> list[str]:
 
 def demo_drift(folder: Path, seed: int, patrol_frames: int) -> dict[str, object]:
     """A demo run's views against its patrol's memory: per stretch, where grass views and plant cells lie in σ⁺."""
-    from shared.ground import ViewModel, cell_centres, to_lawn
-    from shared.lawn import SimSourceSettings
+    from shared.ground import cell_centres, to_lawn
+    from shared.lawn import camera_model
     from shared.lawn.lawn import Lawn
 
     events, _ = read_recording(folder)
-    sim = SimSourceSettings().sim
+    sim = demo_sim(folder)
     lawn = Lawn.generate(sim.lawn.model_copy(update={"seed": seed}))
-    model = ViewModel(ahead_m=sim.view.ahead_m, width_m=sim.view.width_m, depth_m=sim.view.depth_m)
+    model = camera_model(sim.view)
     views, poses, pose = [], [], None
     for kind, _, item in events:
         if kind == "pose":

@@ -55,6 +55,24 @@ def test_plan_writes_the_camera_settings_and_sets_tau_per_rule(tmp_path):
     assert 'density.tau={"rule": "patrol-mean"}' in mean["density"]
 
 
+def test_the_real_camera_reaches_the_camera_settings_seeded_by_the_demo(tmp_path):
+    from services.camera.sources.sim import SimSource
+    from shared.lawn import SimSourceSettings, camera_model
+
+    options = parse_options(["--out", str(tmp_path), "--camera", "real", "--seed", "3"])
+    overrides = service_overrides(options)
+    source = SimSourceSettings.model_validate(json.loads((tmp_path / "camera.json").read_text())["source"])
+    optics = source.sim.view.optics
+    assert optics.preset == "real" and optics.projection == "perspective" and optics.seed == 3
+    assert camera_model(source.sim.view).type == "homography"  # what the sim source publishes on camera/model
+    assert SimSource(source).settings.sim.view == source.sim.view
+    assert any(a.startswith("places.view_ahead_m=0.42") for a in overrides["density"])  # the view's middle, 0.29-0.55 m
+    (tmp_path / "easy").mkdir()
+    easy = service_overrides(DemoOptions(out=tmp_path / "easy"))
+    assert json.loads((tmp_path / "easy" / "camera.json").read_text())["source"]["sim"]["view"]["optics"]["preset"] == "easy"
+    assert not any(a.startswith("places.") for a in easy["density"])
+
+
 def test_metrics_json_keeps_lawn_json_whole_and_prints_the_summary(tmp_path):
     lawn_doc = {**asdict(LAWN), "frames": 6, "late_blade_answers": 1}  # as the camera's sim source writes it
     (tmp_path / "lawn.json").write_text(json.dumps(lawn_doc))

@@ -14,6 +14,8 @@ TauRule = Literal["patrol-mean", "spare-share"]
 Method = Literal["spots", "frame"]
 #: the rarity map's z-rule: z in the grass cells' deviations, or in the views' (issue 31, docs/spots.md).
 SpotRule = Literal["capped-deviation", "grass-deviation", "view-deviation", "spare-share"]
+#: the simulated camera's preset (shared.lawn.optics): easy, today's top-down view; real, a camera on its mount in changing light
+CameraPreset = Literal["easy", "real"]
 #: how varied the simulated lawn is (shared.lawn.variety): easy, the lawn as before; real, every look and object on.
 LawnLook = Literal["easy", "real"]
 
@@ -53,6 +55,7 @@ class DemoOptions(BaseModel):
     seed: int = 0
     photos: Path | None = None
     lawn: LawnLook = "easy"
+    camera: CameraPreset = "easy"
     progress: bool = True  # a progress bar on a terminal (--no-progress: none)
 
     @model_validator(mode="after")
@@ -111,6 +114,10 @@ def parse_options(argv: list[str] | None = None) -> DemoOptions:
                         help="easy (default): the simulated lawn as before; real: several grasses, moss, soil, leaves, clippings, "
                         "plants in bud, closed and half hidden, and hedgehogs, toys, a hose and apples, counted when run over "
                         "(docs/lawn-simulator.md)")
+    parser.add_argument("--camera", default="easy", choices=get_args(CameraPreset),
+                        help="the simulated camera: easy (default), the ground straight from above, no light changes, blur or "
+                        "noise; real, seen in perspective from its mount in changing sun, cloud and the mower's shadow, with "
+                        "exposure and colour drift, motion blur and sensor noise, seeded by --seed (docs/lawn-simulator.md)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (none either when stderr is not a terminal)")
     values = vars(parser.parse_args(argv))
     values["progress"] = not values.pop("no_progress")

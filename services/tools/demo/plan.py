@@ -9,7 +9,7 @@ import json
 from typing import Any
 
 from shared.density.settings import PatchSettings
-from shared.lawn import SimSourceSettings, VarietySettings
+from shared.lawn import OpticsSettings, SimSourceSettings, VarietySettings, view_footprint
 
 from services.tools.demo.options import DemoOptions
 
@@ -54,6 +54,7 @@ def sim_source(options: DemoOptions) -> SimSourceSettings:
         "lawn": base.sim.lawn.model_copy(update={"seed": options.seed, "photos_dir": photos,
                                                  "variety": VarietySettings.model_validate(options.lawn)}),
         "robot": base.sim.robot.model_copy(update={"seed": options.seed}),
+        "view": base.sim.view.model_copy(update={"optics": OpticsSettings(preset=options.camera, seed=options.seed)}),
     })
     return base.model_copy(update={"sim": sim})
 
@@ -75,6 +76,7 @@ def service_overrides(options: DemoOptions) -> dict[str, list[str]]:
     spots = options.method == "spots"
     spot_tau = spot_rule(options)
     patches = {} if spot_tau is None else {"tau": spot_tau}
+    near, far = view_footprint(source.sim.view)  # the frame bank's place: the middle of the ground the camera sees
     return {
         "router": [],
         "actuator": ["--set", f"safety.spare_hold_s={hold_s:.3f}", "--set", "safety.deadman_s=1.0",
@@ -83,6 +85,7 @@ def service_overrides(options: DemoOptions) -> dict[str, list[str]]:
                        if spots else [])],
         "density": ["--set", f"state_dir={json.dumps(str(out / 'state'))}", "--set", f"patrol.switch_after_n={options.patrol}",
                     "--set", f"density.k={options.k}", "--set", f"density.tau={json.dumps(tau)}",
+                    *(["--set", f"places.view_ahead_m={(near + far) / 2:.4f}"] if options.camera != "easy" else []),
                     *(["--set", f"patches={json.dumps(patches)}", "--set", f"pose={json.dumps(LOCKSTEP_POSE)}"] if spots else [])],
         "embedder": ["--set", "backbone.type=efficientnet-lite0", "--set", "backbone.threads=1",
                      *(["--set", "view=whole", "--set", "patches=true"] if spots else [])],
