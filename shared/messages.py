@@ -65,6 +65,8 @@ def _short(value: Any) -> str:
         value = value.__dict__
     if isinstance(value, dict):
         return "{" + ",".join(f"{k}:{_short(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, tuple):
+        return "(" + ",".join(_short(v) for v in value) + ")"
     return str(value)
 
 

@@ -89,6 +89,7 @@ def test_the_bridge_runs_only_when_asked_for(tmp_path):
     env = environment(tmp_path, tmp_path, "tls/127.0.0.1:7447", "mower", tmp_path / "c", bridge=True)
     assert env["BIOMOW_BRIDGE__BUS__TLS__CERTIFICATE"].endswith("mower.bridge.pem")
     assert env["BIOMOW_DENSITY__POSE__SOURCE"] == "localisation" and "BIOMOW_DENSITY__POSE__SOURCE" not in plain  # one pose source
+    assert env["BIOMOW_CAMERA__PUBLISH_POSE"] == "off" and "BIOMOW_CAMERA__PUBLISH_POSE" not in plain  # plain: the visual pose
     conf = configparser.RawConfigParser(inline_comment_prefixes=(";",))
     conf.read(supervisord_conf(tmp_path, bridge=True))
     assert "services.bridge openmower" in conf.get("program:bridge", "command")

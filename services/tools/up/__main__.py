@@ -32,7 +32,8 @@ def environment(run_dir: Path, configs: Path, endpoint: str, robot_id: str, cred
 
     With ``credentials`` (created there on first run), every program gets its TLS identity and
     the router its access control; without, the bus is plain TCP. ``bridge``: the OpenMower
-    bridge is one of the programs too, and the density uses its poses only (one source per key).
+    bridge is one of the programs too, and the density uses its poses only (one source per key:
+    the camera publishes none; without a bridge it publishes its visual pose).
     """
     env = {
         **os.environ,
@@ -44,6 +45,7 @@ def environment(run_dir: Path, configs: Path, endpoint: str, robot_id: str, cred
     state = {"density": {"state_dir": run_dir / "state" / "density"}, "recorder": {"directory": run_dir / "recordings"}}
     if bridge:  # the mower's own localisation places the frames; the synthetic camera's drive is no pose of this robot
         state["density"]["pose.source"] = "localisation"
+        state["camera"] = {"publish_pose": "off"}  # nor is its visual pose: one source per key (without --bridge: visual, issue 32)
     programs = (*START_ORDER, "bridge") if bridge else START_ORDER
     for service in programs:
         env = service_env(service, endpoint, robot_id, settings=state.get(service), base=env)

@@ -43,7 +43,10 @@ def blade_row(b: BladeState, age: float, stale: float) -> dict[str, Any]:
 
 
 def pose_row(p: Pose, age: float, stale: float) -> dict[str, Any]:
-    return {"x": p.x, "y": p.y, "heading": p.heading, "source": p.source, "seq": p.seq, "age_s": age, "live": age <= stale}
+    """The latest pose; a pose that says how sure it is (the camera's visual one) brings its quality, sd from the start and drift."""
+    sd = None if p.covariance is None else (p.covariance[0] + p.covariance[1]) ** 0.5
+    return {"x": p.x, "y": p.y, "heading": p.heading, "source": p.source, "seq": p.seq, "age_s": age, "live": age <= stale,
+            "quality": p.quality, "sd_m": sd, "drift_sd_m": p.drift_sd_m, "drift_way_m": p.drift_way_m}
 
 
 def rarity_row(m: RarityMap, age: float, stale: float, held: list[int]) -> dict[str, Any]:
