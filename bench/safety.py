@@ -21,7 +21,12 @@ spot lies 12 cm ahead of the disc's centre (within its reach) — with a trusted
 after a flood of spots elsewhere — or one no density makes (radius 1e30 or −0.5, 650 spots),
 which is refused and counted.
 
-Run: ``python bench/safety.py [--reps 3] [--out docs/bench-safety.md]``.
+Two modes, every row in each in one run (``--modes``): ``today`` (no pose, the stand-in decides every
+50 ms, the 0.5 s deadman) and ``ground`` (issue 34, :mod:`bench.safety_ground`: the actuator with
+the ground rule on, a localiser process driving the robot at 0.3 m/s, decisions paced by travel
+and the ground floor, each with its view on the lawn), plus the rows only ground mode has.
+
+Run: ``python bench/safety.py [--reps 3] [--modes today,ground] [--out FILE]``.
 """
 
 from __future__ import annotations
@@ -45,22 +50,30 @@ sys.path.insert(0, str(ROOT))
 from services.actuator.relays import read_held_until  # noqa: E402
 from services.actuator.settings import ActuatorSettings  # noqa: E402
 from shared.bus import BusSettings, free_tcp_port, open_session  # noqa: E402
-from shared.codec import encode  # noqa: E402
+from shared.codec import DecodeError, decode, encode  # noqa: E402
 from shared.keys import Keys  # noqa: E402
-from shared.messages import Decision, FrameRef, Heartbeat, Pose  # noqa: E402
+from shared.messages import BladeState, Decision, FrameRef, Heartbeat, Pose  # noqa: E402
 from shared.procfs import children_of  # noqa: E402
+from bench.safety_ground import ACTUATOR as GROUND_ACTUATOR, GroundDensity, ground_scenarios, localise, view_decision, x_at  # noqa: E402
 
 GIVE_UP_S = 5.0
 KEYS = Keys()
 
 
 # -- the upstream stand-ins (run as `python bench/safety.py --play SERVICE --connect EP`) --------
-def play(service: str, endpoint: str) -> None:
-    """Be ``service`` on the bus until killed; SIGUSR1 stops the decisions (heartbeat goes on)."""
+def play(service: str, endpoint: str, ground: bool = False, t0_ns: int = 0) -> None:
+    """Be ``service`` on the bus until killed; SIGUSR1 stops the decisions (heartbeat goes on).
+
+    ``ground``: the density decides as in ground mode (:class:`bench.safety_ground.GroundDensity`).
+    """
+    session = open_session(BusSettings(mode="client", connect=[endpoint], open_timeout_s=10))
+    if service == "localiser":
+        localise(session, t0_ns)
+        return
     deciding = threading.Event()
     deciding.set()
     signal.signal(signal.SIGUSR1, lambda *_: deciding.clear())
-    session = open_session(BusSettings(mode="client", connect=[endpoint], open_timeout_s=10))
+    by_ground = GroundDensity(session) if ground and service == "density" else None
     token = session.liveliness().declare_token(KEYS.alive(service))  # noqa: F841 (dropping it undeclares it)
     beat = session.declare_publisher(KEYS.heartbeat(service))
     decisions = session.declare_publisher(KEYS.decision) if service == "density" else None
@@ -71,7 +84,12 @@ def play(service: str, endpoint: str) -> None:
             beat.put(encode(Heartbeat(service=service, robot_id="mower", time_ns=time.time_ns(), uptime_s=now,
                                       state="running", counters={}, queue_depth=0)))
             next_beat = now + 0.1
-        if decisions is not None and deciding.is_set():
+        if by_ground is not None and deciding.is_set():
+            decision = by_ground.decision(seq)
+            if decision is not None:
+                decisions.put(encode(decision))
+                seq += 1
+        elif decisions is not None and deciding.is_set():
             ref = FrameRef(robot_id="mower", camera_id="front", seq=seq, capture_ns=time.time_ns(),
                            capture_mono_ns=time.monotonic_ns())
             decisions.put(encode(Decision(frame=ref, stage="mow", density=2.0, tau=1.0, action="mow", reason="bench")))
@@ -88,19 +106,26 @@ def relay_switches(log: Path) -> list[tuple[int, bool]]:
 
 class Rig:
     def __init__(self, workdir: Path, endpoint: str, watchdog: bool, heartbeat_limit: int | None = None,
-                 keepalive: bool = True, overrides: dict | None = None) -> None:
+                 keepalive: bool = True, overrides: dict | None = None, ground: bool = False, client=None) -> None:
         self.log = workdir / "relay.log"
         self.held = workdir / "relay.held"
         self.log.unlink(missing_ok=True)
         self.held.unlink(missing_ok=True)
         self.after: list = []  # what a scenario started and close() stops
+        self.ground, self.t0 = ground, time.monotonic_ns()  # ground mode: the localiser drives from x = 1 at t0
+        self.states: list[tuple[int, BladeState]] = []  # (received, state): the reasons, and whether ground judged
+        if client is not None:
+            self.after.append(client.declare_subscriber(KEYS.blade_state, self._state).undeclare)
         relay = {"type": "sim", "log_file": str(self.log), "held_file": str(self.held)}
+        extra = dict(overrides or {})
+        if ground:  # the ground rule on top of whatever spots settings the row has
+            extra["spots"] = {**extra.get("spots", {}), **GROUND_ACTUATOR["spots"]}
         settings = ActuatorSettings(
             bus=BusSettings(mode="client", connect=[endpoint], open_timeout_s=10),
             relay=relay if keepalive else {**relay, "keepalive_s": None},
             watchdog={"enabled": watchdog},
             **({"max_payload_bytes": {"heartbeat": heartbeat_limit}} if heartbeat_limit else {}),
-            **(overrides or {}),
+            **extra,
         )
         config = workdir / "actuator.json"
         config.write_text(settings.model_dump_json())
@@ -111,14 +136,31 @@ class Rig:
         self.actuator = subprocess.Popen([sys.executable, "-m", "services.actuator", "--config", str(config)],
                                          start_new_session=True, **quiet)
         me = [sys.executable, str(Path(__file__).resolve()), "--connect", endpoint, "--play"]
-        self.density = subprocess.Popen([*me, "density"], **quiet)
+        self.density = subprocess.Popen([*me, "density", *(["--ground"] if ground else [])], **quiet)
         self.embedder = subprocess.Popen([*me, "embedder"], **quiet)
+        self.localiser = subprocess.Popen([*me, "localiser", "--t0", str(self.t0)], **quiet) if ground else None
         deadline = time.monotonic() + 60
-        while not (relay_switches(self.log) and relay_switches(self.log)[-1][1]):
+        while not (relay_switches(self.log) and relay_switches(self.log)[-1][1] and self._mowing()):
             if time.monotonic() > deadline:
                 self.close()  # leave nothing running behind a failed start
                 raise RuntimeError(f"blades never came on:\n{(workdir / 'rig.log').read_text()[-3000:]}")
             time.sleep(0.02)
+
+    def _mowing(self) -> bool:
+        """In ground mode, the latest blade state is on and judged by ground (not the 0.5 s rule before a pose is heard)."""
+        return not self.ground or bool(self.states and self.states[-1][1].on and self.states[-1][1].ground)
+
+    def _state(self, sample) -> None:
+        try:
+            self.states.append((time.monotonic_ns(), decode(sample.payload.to_bytes(), BladeState)))
+        except DecodeError:
+            pass
+
+    def judged(self, t0_ns: int, off_s: float | None) -> tuple[bool | None, str | None]:
+        """Whether the last blade state before ``t0_ns`` was judged by ground, and the reason of the first OFF state after it."""
+        before = [st for t, st in self.states if t < t0_ns]
+        after = [st.reason for t, st in self.states if t >= t0_ns and not st.on]
+        return (before[-1].ground if before else None), (after[0] if after and off_s is not None else None)
 
     def loop_pid(self) -> int:
         kids = children_of(self.actuator.pid)
@@ -147,11 +189,12 @@ class Rig:
             os.killpg(self.actuator.pid, signal.SIGCONT)
         except ProcessLookupError:
             pass
-        for proc in (self.density, self.embedder, self.actuator):
-            if proc.poll() is None:
+        for proc in (self.density, self.embedder, self.localiser, self.actuator):
+            if proc is not None and proc.poll() is None:
                 proc.send_signal(signal.SIGCONT)
                 proc.kill()
-            proc.wait()
+            if proc is not None:
+                proc.wait()
         for pid in children_of(self.actuator.pid):
             os.kill(pid, signal.SIGKILL)
 
@@ -184,7 +227,10 @@ class PoseStream(threading.Thread):
         self.join()
 
 
-def spare_with_spots(seq: int, ahead: np.ndarray, lawn: np.ndarray | None) -> bytes:
+def spare_with_spots(seq: int, ahead: np.ndarray, lawn: np.ndarray | None, view_x: float | None = None) -> bytes:
+    """A spare decision with these spots; ``view_x``: with its view placed at (view_x, 1), as in ground mode."""
+    if view_x is not None:
+        return encode(view_decision(seq, view_x, "spare", ahead.astype(np.float32), lawn.astype(np.float32)))
     ref = FrameRef(robot_id="mower", camera_id="front", seq=seq, capture_ns=time.time_ns(), capture_mono_ns=time.monotonic_ns())
     return encode(Decision(frame=ref, stage="mow", density=0.5, tau=1.0, action="spare", reason="bench spots",
                            spots=ahead.astype(np.float32), lawn_spots=None if lawn is None else lawn.astype(np.float32)))
@@ -196,17 +242,24 @@ def spot_scenarios(client):
 
     def spot(radius: float = 0.03, count: int = 1, teleport_every: int | None = None, flood: int = 0):
         def cause(rig):
-            stream = PoseStream(client, teleport_every)
-            stream.start()
-            rig.after.append(stream.stop)
+            if rig.ground:  # the localiser drives the robot; a stranger's poses are its
+                x_now = lambda: x_at(rig.t0, time.monotonic_ns())  # noqa: E731
+                if teleport_every:
+                    rig.localiser.send_signal(signal.SIGUSR2)
+            else:
+                stream = PoseStream(client, teleport_every)
+                stream.start()
+                rig.after.append(stream.stop)
+                x_now = stream.x_now
             time.sleep(0.6)  # poses flowing, the blade on under the stand-in's mow decisions
             elsewhere = np.column_stack([np.linspace(0, 1, 196), np.full(196, 2.0), np.full(196, 0.03)])
             for i in range(flood):  # spots the map could have made, two metres to the side of the path
-                pub.put(spare_with_spots(10_000 + i, elsewhere, elsewhere + [stream.x_now(), 1.0, 0.0]))
-            x = stream.x_now()
+                x = x_now()
+                pub.put(spare_with_spots(10_000 + i, elsewhere, elsewhere + [x, 1.0, 0.0], x if rig.ground else None))
+            x = x_now()
             ahead = np.tile([0.12, 0.0, radius], (count, 1))  # 12 cm ahead: within the disc's reach, on ground not yet cut
             t0 = time.monotonic_ns()
-            pub.put(spare_with_spots(20_000, ahead, ahead + [x, 1.0, 0.0]))
+            pub.put(spare_with_spots(20_000, ahead, ahead + [x, 1.0, 0.0], x if rig.ground else None))
             return t0
         return cause
 
@@ -286,59 +339,85 @@ def scenarios(client):
     ]
 
 
+MODES = ("today", "ground")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--reps", type=int, default=3, help="repetitions per scenario")
+    parser.add_argument("--modes", default="today,ground", help="comma-separated: today (no pose), ground (issue 34)")
     parser.add_argument("--out", type=Path, help="write the Markdown table here too")
     parser.add_argument("--only", help="run only the scenarios whose name contains this")
-    parser.add_argument("--play", choices=["density", "embedder"], help=argparse.SUPPRESS)
+    parser.add_argument("--play", choices=["density", "embedder", "localiser"], help=argparse.SUPPRESS)
     parser.add_argument("--connect", help=argparse.SUPPRESS)
+    parser.add_argument("--ground", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--t0", type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.play:
-        play(args.play, args.connect)
+        play(args.play, args.connect, args.ground, args.t0)
         return
+    modes = [m for m in args.modes.split(",") if m]
+    if not modes or set(modes) - set(MODES):
+        parser.error(f"--modes takes {', '.join(MODES)}, comma-separated; got {args.modes!r}")
     defaults = ActuatorSettings()
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     router = open_session(BusSettings(mode="router", listen=[endpoint], connect=[]))
     client = open_session(BusSettings(mode="client", connect=[endpoint], open_timeout_s=10))
-    rows = []
+    results: dict[str, dict[str, str]] = {}
     spots_on = {"spots": {}}
-    every = [(*row, None) for row in scenarios(client)] + [(n, True, None, True, c, spots_on) for n, c in spot_scenarios(client)]
+    every = [(*row, None, MODES) for row in scenarios(client)]
+    every += [(n, True, None, True, c, spots_on, MODES) for n, c in spot_scenarios(client)]
+    every += [(n, True, None, True, c, None, ("ground",)) for n, c in ground_scenarios()]
     with tempfile.TemporaryDirectory() as tmp:
-        for name, watchdog, limit, keepalive, cause, overrides in every:
+        for name, watchdog, limit, keepalive, cause, overrides, in_modes in every:
             if args.only and args.only not in name:
                 continue
-            times = []
-            for _ in range(args.reps):
-                rig = Rig(Path(tmp), endpoint, watchdog, limit, keepalive, overrides)
-                try:
-                    times.append(rig.off_after(cause(rig)))
-                finally:
-                    rig.close()
-            rows.append((name, cell(times)))
-            print(f"{name:45s} {rows[-1][1]}", flush=True)
+            for mode in (m for m in modes if m in in_modes):
+                times, by_ground, reasons = [], [], []
+                for _ in range(args.reps):
+                    rig = Rig(Path(tmp), endpoint, watchdog, limit, keepalive, overrides, ground=mode == "ground", client=client)
+                    try:
+                        t0 = cause(rig)
+                        times.append(rig.off_after(t0))
+                        time.sleep(0.05)  # the OFF's blade state on its way
+                        judged, reason = rig.judged(t0, times[-1])
+                        by_ground.append(judged)
+                        reasons.append(reason)
+                    finally:
+                        rig.close()
+                results.setdefault(name, {})[mode] = cell(times, reasons, by_ground if mode == "ground" else None)
+                print(f"{mode:6s} {name:60s} {results[name][mode]}", flush=True)
     client.close()
     router.close()
     s, w = defaults.safety, defaults.watchdog
     write_table(
         f"Settings: deadman_s = {s.deadman_s}, max_age_s = {s.max_age_s}, heartbeat_timeout_s = {s.heartbeat_timeout_s}, "
-        f"watchdog.timeout_s = {w.timeout_s}, relay.keepalive_s = {defaults.relay.keepalive_s}; {args.reps} runs per row, "
-        "median (max) from the failure to the relay's OFF (its logged switch, or its keep-alive driver letting go).",
-        rows, args.out)
+        f"watchdog.timeout_s = {w.timeout_s}, relay.keepalive_s = {defaults.relay.keepalive_s}; ground mode: spots.ground "
+        f"= {ActuatorSettings(**GROUND_ACTUATOR).spots.ground.model_dump(exclude={'sample_m', 'max_views'})}; {args.reps} runs "
+        "per row, median (max) from the failure to the relay's OFF (its logged switch, or its keep-alive driver letting go).",
+        modes, results, args.out)
 
 
-def cell(times: list[float | None]) -> str:
-    """Median (max) of the times to OFF, and how often the blade was still on when the bench gave up."""
+def cell(times: list[float | None], reasons: list[str | None] | None = None, by_ground: list[bool | None] | None = None) -> str:
+    """Median (max) of the times to OFF, how often the blade was still on when the bench gave up, the OFF reasons
+    the actuator gave (none heard: a frozen actuator) and, in ground mode, how often ground did not judge before t0."""
     done = [t for t in times if t is not None]
     text = f"{np.median(done) * 1000:.0f} ms (max {max(done) * 1000:.0f})" if done else ""
     if len(done) < len(times):
         text = (text + "; " if text else "") + f"still ON after {GIVE_UP_S:.0f} s in {len(times) - len(done)} of {len(times)}"
+    said = sorted({r for r in reasons or () if r is not None})
+    if said:
+        text += " `" + "`/`".join(said) + "`"
+    if by_ground is not None and not all(by_ground):
+        text += f"; not judged by ground at t0 in {sum(not g for g in by_ground)} of {len(by_ground)}"
     return text
 
 
-def write_table(settings: str, rows: list[tuple[str, str]], out: Path | None) -> None:
-    """Print the Markdown table (and write it to ``out``)."""
-    lines = [settings, "", "| failure at t0 | blade OFF after |", "|---|---|", *[f"| {name} | {c} |" for name, c in rows]]
+def write_table(settings: str, modes: list[str], results: dict[str, dict[str, str]], out: Path | None) -> None:
+    """Print the Markdown table, a column per mode (and write it to ``out``)."""
+    heads = {"today": "today (no pose: 0.5 s deadman)", "ground": "ground rule (pose, views: issue 34)"}
+    lines = [settings, "", "| failure at t0 | " + " | ".join(heads[m] for m in modes) + " |", "|---|" + "---|" * len(modes),
+             *[f"| {name} | " + " | ".join(row.get(m, "—") for m in modes) + " |" for name, row in results.items()]]
     if out:
         out.write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -209,3 +209,26 @@ def test_a_gap_between_views_as_narrow_as_a_missed_frame_is_seen():
     cover.add(view_on_lawn(view, (0.09, 1.0, 0.0)), 1.5)
     assert cover.reach(0.36, 1.0, 0.0, 1.0).until_s == pytest.approx(1.0 + GroundSettings().cover_s)
     assert cover.reach(0.36, 1.0, 0.0, 1.0 + GroundSettings().cover_s + 0.01) is None  # the older views ran out
+
+
+def test_a_view_travels_with_its_lawn_spots_and_a_version_2_decision_or_blade_state_still_reads():
+    import msgpack
+
+    from shared.codec import decode, encode
+    from shared.messages import BladeState
+
+    ref = FrameRef(robot_id="mower", camera_id="front", seq=1, capture_ns=1, capture_mono_ns=1)
+    view = view_on_lawn(ViewModel(), (1.0, 1.0, 0.0))
+    back = decode(encode(Decision(frame=ref, stage="mow", action="mow", reason="r", spots=NONE, lawn_spots=NONE, view=view)), Decision)
+    assert back.view.tolist() == view.tolist()
+    for bad, why in ((view[:3], "shape"), (view.astype(np.float64), "float32"), (np.full((4, 2), np.nan, np.float32), "finite")):
+        with pytest.raises(ValueError, match="view must be finite float32"):
+            Decision(frame=ref, stage="mow", action="mow", reason=why, spots=NONE, lawn_spots=NONE, view=bad)
+    with pytest.raises(ValueError, match="without lawn_spots"):
+        Decision(frame=ref, stage="mow", action="mow", reason="r", spots=NONE, view=view)
+    for message, cls in ((Decision(frame=ref, stage="mow", action="mow", reason="r"), Decision),
+                         (BladeState(robot_id="mower", on=True, reason="decision", time_ns=1), BladeState)):
+        body = msgpack.unpackb(encode(message))["body"]
+        body.pop("view", None), body.pop("ground", None)
+        old = decode(msgpack.packb({"schema": cls.SCHEMA, "version": 2, "body": body}, use_bin_type=True), cls)
+        assert getattr(old, "view", None) is None and getattr(old, "ground", False) is False
