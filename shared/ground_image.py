@@ -21,7 +21,6 @@ from shared.ground import HomographyModel, ViewModel, project
 
 __all__ = ["GroundImage"]
 
-_MAX_PIXELS = 256 * 256  # a ground image larger than this costs more than the odometry's budget
 
 
 class GroundImage:
@@ -31,7 +30,7 @@ class GroundImage:
         model: the camera model (image → ground).
         size: (width, height) of the frames, pixels.
         resolution_m: metres per ground pixel; coarsened (and ``resolution_m`` says so) where the
-            ground seen would take more than 256 × 256 pixels.
+            ground seen would take more than ``max_pixels`` (the cost grows with them).
         max_ahead_m: the ground farther than this from the blade centre is left out (a tilted
             camera sees far ground in few pixels, and the horizon maps to infinity).
         detail_m: the spread (1 σ, metres) of the local mean taken off each ground image.
@@ -40,7 +39,7 @@ class GroundImage:
     """
 
     def __init__(self, model: ViewModel | HomographyModel, size: tuple[int, int], resolution_m: float,
-                 max_ahead_m: float, detail_m: float = 0.01) -> None:
+                 max_ahead_m: float, detail_m: float = 0.01, max_pixels: int = 128 * 80) -> None:
         w, h = size
         self.size = size
         to_ground = model.homography() @ np.diag([1.0 / w, 1.0 / h, 1.0])  # image pixel (x, y) → (forward, right)
@@ -53,16 +52,20 @@ class GroundImage:
         g = ground[ok]
         far, near = min(float(g[:, 0].max()), max_ahead_m), float(g[:, 0].min())
         left, right = float(g[:, 1].min()), float(g[:, 1].max())
-        res = max(resolution_m, math.sqrt((far - near) * (right - left) / _MAX_PIXELS))
+        res = max(resolution_m, math.sqrt((far - near) * (right - left) / max_pixels))
         self.resolution_m = res
-        self.shape = (max(8, int((far - near) / res)), max(8, int((right - left) / res)))  # rows, cols
+        self.shape = (_smooth(int((far - near) / res)), _smooth(int((right - left) / res)))  # rows, cols
         rows, cols = self.shape
+        far -= (far - near - rows * res) / 2  # the fast DFT size trims the ground seen evenly on both sides
+        left += (right - left - cols * res) / 2
         # ground pixel (col, row, 1) → (forward, right, 1)
         self.to_metric = np.array([[0.0, -res, far - res / 2], [res, 0.0, left + res / 2], [0.0, 0.0, 1.0]])
         self.levels = _levels(to_ground, w, h, res)
         scale = 2.0 ** self.levels  # the frame is halved ``levels`` times before the warp
-        # frame pixel index i covers [i, i + 1) of the model's image coordinates; halved, [i·2^L, (i + 1)·2^L)
-        to_index = np.array([[1 / scale, 0.0, -0.5], [0.0, 1 / scale, -0.5], [0.0, 0.0, 1.0]])
+        # frame pixel i is centred at i + ½ of the model's image coordinates; cv2.pyrDown centres pixel i of the halved
+        # frame on pixel 2i, so after L halvings pixel i is centred at 2^L·i + ½ (not at 2^L·(i + ½): a perspective
+        # model would stretch that offset into a scale error of the travel)
+        to_index = np.array([[1 / scale, 0.0, -0.5 / scale], [0.0, 1 / scale, -0.5 / scale], [0.0, 0.0, 1.0]])
         to_image = to_index @ np.linalg.inv(to_ground) @ self.to_metric
         cc, rr = np.meshgrid(np.arange(cols, dtype=np.float64), np.arange(rows, dtype=np.float64))
         pts, wi = project(to_image, np.stack([cc, rr], -1))
@@ -109,6 +112,22 @@ class GroundImage:
         m = np.eye(3)
         m[:2] = pixel_motion[:2]
         return self.to_metric @ m @ np.linalg.inv(self.to_metric)
+
+
+def _smooth(n: int) -> int:
+    """The largest size ≤ ``n`` (at least 16) whose half is a product of 2, 3 and 5: the DFT's fast sizes at both resolutions.
+
+    (A 76 × 133 image takes three times as long to transform as an 80 × 128 one.)
+    """
+    for m in range(max(n, 16), 15, -1):
+        k = m // 2
+        if m % 2 == 0:
+            for p in (2, 3, 5):
+                while k % p == 0:
+                    k //= p
+            if k == 1:
+                return m
+    return 16
 
 
 def _border(w: int, h: int, n: int = 16) -> np.ndarray:

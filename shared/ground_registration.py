@@ -1,13 +1,15 @@
 """Registering two ground images (:mod:`shared.ground_image`): the rigid motion between them and the method's own evidence.
 
-Three methods, chosen by name (docs/odometry.md measures them on grass):
+Four methods, chosen by name (docs/odometry.md measures them on grass):
 
-* ``phase``: phase correlation (Hanning-windowed, on cv2.dft) of the older image with
-  the newer one turned by each angle of a coarse search at half resolution, then a climb to
-  the peak at full resolution in quarter steps and a Gaussian through the top three. Evidence: the peak's
-  height (1 for a perfect match).
-* ``ecc``: cv2.findTransformECC (MOTION_EUCLIDEAN) seeded with the predicted motion, on a
-  phase-correlation seed for the shift. Evidence: the correlation coefficient it reaches.
+* ``phase``: phase correlation (windowed, on cv2.dft) of the older image with the newer one
+  turned by each step of a turn search at half resolution (climbing from the last step's turn),
+  then the fine turn from where the left and right halves' shifts part. Evidence: how the
+  correlation peak stands out of the rest of its surface, 1 − second / top.
+* ``phase-ecc``: the same search, then cv2.findTransformECC (MOTION_EUCLIDEAN) from its best
+  turn and shift. Evidence: the lower of the peak's and ECC's correlation.
+* ``ecc``: ECC alone, seeded with the last step's motion (and the shift phase correlation finds
+  at that turn). Evidence: ECC's correlation.
 * ``orb``: ORB features matched both ways, cv2.estimateAffinePartial2D by RANSAC. Evidence: the
   inliers, as a share of 40.
 
@@ -27,6 +29,7 @@ __all__ = ["Method", "Prepared", "Registration", "Registrar"]
 
 Method = Literal["phase", "phase-ecc", "ecc", "orb"]
 _ORB_FULL = 40  # inliers that make full evidence for ``orb``
+_NEAR = np.arange(-3, 4)  # a correlation peak's own neighbourhood, pixels either side
 
 
 @dataclass(frozen=True, slots=True)
@@ -141,11 +144,11 @@ class Registrar:
         """Phase correlation of ``older``'s spectrum (rows, cols, 2) with the windowed ``newer`` turned by ``angle``.
 
         Returns:
-            the shift (dx, dy) where turned(x) = older(x − d), pixels; the peak's top; its 3 × 3
-            sum (about 1 for a perfect match and a few times 1/√(pixels) for none: the evidence,
-            as a peak between pixels spreads over its neighbours); not ``fine``: the top only, no
-            shift. cv2.phaseCorrelate's own
-            response reads high for a broad, wrong peak on a small image, so it is not used.
+            the shift (dx, dy) where turned(x) = older(x − d), pixels; the peak's top; and how it
+            stands out, 1 − (the highest point beyond 3 pixels of it) / top: about 0.9 for a
+            match, 0 for none (where the top is one of many noise peaks). Not ``fine``: the top
+            only, no shift. cv2.phaseCorrelate's own response (a 5 × 5 sum) reads high for a
+            broad, wrong peak (a blurred view, a small image), so it is not used.
         """
         rows, cols = newer.shape
         turned = newer if angle == 0 else cv2.warpAffine(newer, _turned(angle, ((cols - 1) / 2, (rows - 1) / 2)), (cols, rows),
@@ -155,11 +158,14 @@ class Registrar:
         surface = cv2.idft(cross, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
         _, top, _, (px, py) = cv2.minMaxLoc(surface)
         if not fine:
-            return 0.0, 0.0, float(top), float(top)
-        near = surface[np.ix_([(py - 1) % rows, py, (py + 1) % rows], [(px - 1) % cols, px, (px + 1) % cols])]
-        dx = px + _subpixel(near[1, 0], top, near[1, 2])
-        dy = py + _subpixel(near[0, 1], top, near[2, 1])
-        return (dx - cols if dx > cols / 2 else dx), (dy - rows if dy > rows / 2 else dy), float(top), float(near.sum())
+            return 0.0, 0.0, float(top), 0.0
+        ri, ci = [(py - 1) % rows, py, (py + 1) % rows], [(px - 1) % cols, px, (px + 1) % cols]
+        dx = px + _subpixel(surface[py, ci[0]], top, surface[py, ci[2]])
+        dy = py + _subpixel(surface[ri[0], px], top, surface[ri[2], px])
+        surface[np.ix_((py + _NEAR) % rows, (px + _NEAR) % cols)] = -1.0
+        second = max(0.0, cv2.minMaxLoc(surface)[1])
+        stands_out = 1.0 - second / top if top > 0 else 0.0
+        return (dx - cols if dx > cols / 2 else dx), (dy - rows if dy > rows / 2 else dy), float(top), stands_out
 
     def _coarse_turn(self, older: Prepared, newer: Prepared, predicted: float, span_rad: float) -> float:
         """The turn, to a search step, whose half-resolution peak is highest within ±``span_rad``.
@@ -194,33 +200,38 @@ class Registrar:
             angle += residual
             if abs(residual) < 1e-3:
                 break
-        dx, dy, _, height = self._peak(older.spectrum, newer.windowed, angle)
+        dx, dy, _, stands_out = self._peak(older.spectrum, newer.windowed, angle)
         # turned(p) = newer(T⁻¹p) and turned(q) = older(q − d): a newer pixel p lies at T(p) − d in the older image
-        return Registration(_turned(angle, self.centre, (-dx, -dy)), min(1.0, height))
+        return Registration(_turned(angle, self.centre, (-dx, -dy)), stands_out)
 
     def _phase_ecc(self, older: Prepared, newer: Prepared, predicted: float, span_rad: float) -> Registration:
-        """The coarse turn and its shift by phase correlation, refined by ECC; evidence: the phase peak's, if ECC stays near."""
+        """The coarse turn and its shift by phase correlation, refined by ECC.
+
+        Evidence: the lower of how the phase peak stands out and ECC's correlation (where a fixed
+        pattern, the robot's shadow, pulls ECC off the ground's motion, the correlation falls).
+        """
         angle = self._coarse_turn(older, newer, predicted, span_rad)
-        dx, dy, _, height = self._peak(older.spectrum, newer.windowed, angle)
+        dx, dy, _, stands_out = self._peak(older.spectrum, newer.windowed, angle)
         seed = _turned(angle, self.centre, (-dx, -dy))
-        refined = self._refine(older.image, newer.image, seed)
-        if refined is None:
+        found = self._refine(older.image, newer.image, seed)
+        if found is None:
             return Registration(seed, 0.0, "no convergence")
+        refined, rho = found
         moved = np.abs(refined - seed)[:, 2].max()
         turned = abs(math.atan2(refined[1, 0], refined[0, 0]) - angle)
         if moved > 0.3 * self.cols or turned > self.step:  # ECC left the phase peak's basin: one of the two is wrong
             return Registration(seed, 0.0, "methods disagree")
-        return Registration(refined, min(1.0, height))
+        return Registration(refined, min(stands_out, rho))
 
-    def _refine(self, older: np.ndarray, newer: np.ndarray, seed: np.ndarray, iterations: int = 10) -> np.ndarray | None:
-        """ECC (MOTION_EUCLIDEAN) from ``seed`` (2×3 newer → older); the refined 2×3, or None where it fails."""
+    def _refine(self, older: np.ndarray, newer: np.ndarray, seed: np.ndarray, iterations: int = 10) -> tuple[np.ndarray, float] | None:
+        """ECC (MOTION_EUCLIDEAN) from ``seed`` (2×3 newer → older): the refined 2×3 and the correlation it reached, or None where it fails."""
         start = np.linalg.inv(np.vstack([seed, [0, 0, 1]]))[:2].astype(np.float32)  # ECC's warp maps older → newer
         criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, iterations, 1e-4)
         try:
-            _, warp = cv2.findTransformECC(older, newer, start, cv2.MOTION_EUCLIDEAN, criteria, self.mask, 3)
+            rho, warp = cv2.findTransformECC(older, newer, start, cv2.MOTION_EUCLIDEAN, criteria, self.mask, 3)
         except cv2.error:
             return None
-        return np.linalg.inv(np.vstack([warp.astype(np.float64), [0, 0, 1]]))[:2]
+        return np.linalg.inv(np.vstack([warp.astype(np.float64), [0, 0, 1]]))[:2], float(rho)
 
     def _residual_turn(self, older: np.ndarray, tapered: np.ndarray, angle: float, shift: tuple[float, float]) -> float:
         """The turn left after turning the newer image by ``angle`` and shifting it by ``shift``, from its halves' shifts.

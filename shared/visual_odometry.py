@@ -52,6 +52,13 @@ class VisualStep:
     reason: str = ""
 
 
+#: (floor, full) of each method's evidence. Phase correlation's is 1 − second peak / top: 0.5 is a top twice
+#: anything else in the surface, 0.8 five times; ECC's a correlation coefficient; ORB's inliers / 40 (12 and 24).
+#: Chosen on the simulator's views (bench/odometry.py: wrong matches, blurred and no-overlap steps ≤ 0.4, matches
+#: ≥ 0.85 for phase) — not yet on real ground frames.
+_EVIDENCE: dict[str, tuple[float, float]] = {"phase": (0.5, 0.8), "phase-ecc": (0.5, 0.8), "ecc": (0.5, 0.8), "orb": (0.3, 0.6)}
+
+
 class VisualOdometrySettings(BaseModel):
     """How the ground is registered and which steps are trusted."""
 
@@ -60,6 +67,8 @@ class VisualOdometrySettings(BaseModel):
     method: Method = Field(default="phase-ecc", description="phase: phase correlation with a turn search; phase-ecc: refined by ECC; ecc: findTransformECC; "
                            "orb: ORB features + RANSAC (docs/odometry.md measures them)")
     resolution_m: float = Field(default=0.0025, ge=0.0005, le=0.02, description="metres per pixel of the ground image")
+    max_ground_px: int = Field(default=128 * 80, ge=1024, le=512 * 512, description="the ground image's pixels at most: "
+                               "a camera seeing more ground gets a coarser resolution (the cost grows with the pixels)")
     detail_m: float = Field(default=0.01, gt=0, le=0.2, description="shading broader than this (1 σ) is taken off the ground "
                             "before registering: the robot's shadow, clouds and vignetting do not move with the ground")
     max_ahead_m: float = Field(default=1.0, gt=0.05, le=10, description="ground beyond this from the blade centre is left out")
@@ -74,8 +83,10 @@ class VisualOdometrySettings(BaseModel):
                                  "turn on the spot moves the blade centre sideways by this × the turn")
     min_texture: float = Field(default=3.0, ge=0, le=100, description="grey-level spread of the ground below which the view "
                                "is blank (a lift, a lens in the grass)")
-    evidence_floor: float = Field(default=0.05, ge=0, le=1, description="evidence at or below which a step has quality 0")
-    evidence_full: float = Field(default=0.3, gt=0, le=1, description="evidence from which a step has quality 1")
+    evidence_floor: float | None = Field(default=None, ge=0, le=1, description="evidence at or below which a step has "
+                                         "quality 0 (None: the method's own, _EVIDENCE)")
+    evidence_full: float | None = Field(default=None, gt=0, le=1, description="evidence from which a step has quality 1 "
+                                        "(None: the method's own)")
     min_quality: float = Field(default=0.2, ge=0, le=1, description="quality below this is set to 0")
     axes: LawnAxes = Field(default="y-down", description="the lawn frame's handedness (shared.ground): sets turn_rad's sign")
 
@@ -89,8 +100,11 @@ class VisualOdometry:
     """
 
     def __init__(self, model: ViewModel | HomographyModel, settings: VisualOdometrySettings = VisualOdometrySettings()) -> None:
-        if settings.evidence_full <= settings.evidence_floor:
-            msg = f"evidence_full ({settings.evidence_full}) must be above evidence_floor ({settings.evidence_floor})"
+        floor, full = _EVIDENCE[settings.method]
+        self._floor = floor if settings.evidence_floor is None else settings.evidence_floor
+        self._full = full if settings.evidence_full is None else settings.evidence_full
+        if self._full <= self._floor:
+            msg = f"evidence_full ({self._full}) must be above evidence_floor ({self._floor}) for method {settings.method}"
             raise ValueError(msg)
         self.model = model
         self.settings = settings
@@ -158,7 +172,7 @@ class VisualOdometry:
             raise ValueError(msg)
         if self._ground is None:
             s = self.settings
-            self._ground = GroundImage(self.model, (w, h), s.resolution_m, s.max_ahead_m, s.detail_m)
+            self._ground = GroundImage(self.model, (w, h), s.resolution_m, s.max_ahead_m, s.detail_m, s.max_ground_px)
             self._registrar = Registrar(s.method, self._ground.valid, math.radians(s.search_step_deg))
         return self._ground
 
@@ -185,9 +199,8 @@ class VisualOdometry:
         return ""
 
     def _quality(self, evidence: float) -> float:
-        s = self.settings
-        q = min(1.0, max(0.0, (evidence - s.evidence_floor) / (s.evidence_full - s.evidence_floor)))
-        return q if q >= s.min_quality else 0.0
+        q = min(1.0, max(0.0, (evidence - self._floor) / (self._full - self._floor)))
+        return q if q >= self.settings.min_quality else 0.0
 
     def _untrusted(self, mono_ns: int, reason: str) -> VisualStep:
         return VisualStep(0.0, 0.0, 0.0, 0.0, mono_ns, reason)
