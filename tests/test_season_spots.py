@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 
 from services.tools.season.__main__ import cli
 from services.tools.season.session import week_robot
@@ -70,3 +71,18 @@ def test_the_spots_overgrowth_rule_cuts_ground_spared_since_last_week_and_keeps_
                 "--strategies", "biomow"]) == 0  # seed 1: this tiny lawn's map spares some ground in week 1
     ledger = json.loads((out / "state" / "biomow" / "ground-overgrowth.json").read_text())
     assert ledger["dropped"] > 0  # week 2 cut ground spared since week 1, 7 days > 3
+
+
+def test_a_tiny_season_with_the_visual_pose_only_logs_how_far_it_drifted(tmp_path):
+    """biomow-spots-visual (issue 32 item 5): spots placed with the camera's own visual pose, integrated from each session's start."""
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY + "[strategies.biomow-spots-visual.core.patrol]\nswitch_after_n = 20\n")
+    out = tmp_path / "out"
+    assert cli(["--weeks", "2", "--out", str(out), "--config", str(config), "--seed", "3", "--no-progress",
+                "--strategies", "biomow-spots-visual"]) == 0
+    with (out / "season.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(r["strategy"], r["week"]) for r in rows] == [("biomow-spots-visual", str(w)) for w in (1, 2)]
+    drift = json.loads((out / "state" / "biomow-spots-visual" / "visual-drift.json").read_text())
+    assert len(drift) == 2 and all(d["frames"] == 80 and d["ticks"] == 79 * 5 + 1 and d["way_m"] > 5 for d in drift)
+    assert all(0 <= d["end_m"] <= d["max_m"] < 1.0 and d["untrusted_frames"] < d["frames"] for d in drift)

@@ -68,9 +68,14 @@ def drive_blind(
     return SessionReport(frames=season.frames, blade_on_share=1.0, wall_s=time.perf_counter() - t0)
 
 
+def camera_stream(season: SeasonSettings, robot: Robot) -> tuple[int, int]:
+    """The session camera's seed stream beside the view's own: the season's and the week's robot."""
+    return season.seed & 0xFFFFFFFF, robot.settings.seed & 0xFFFFFFFF
+
+
 def session_camera(season: SeasonSettings, robot: Robot) -> SimCamera:
     """The session's camera: its light and noise seeded by the view's seed, the season's and the week's robot."""
-    return SimCamera(season.view, (season.seed & 0xFFFFFFFF, robot.settings.seed & 0xFFFFFFFF))
+    return SimCamera(season.view, camera_stream(season, robot))
 
 
 def look(lawn: Lawn, pose: Pose, season: SeasonSettings, camera: SimCamera | None = None, t_s: float = 0.0,

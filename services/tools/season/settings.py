@@ -13,7 +13,7 @@ A strategy is chosen by a ``type`` tag (STYLE §5):
 Built in (:data:`BUILT_IN`): ``mow-all``, ``rewilding-zone``, ``paper`` (the authors' settings:
 one patrol, τ = patrol mean, their evolving bank, k = 10, cosine as in their code), ``biomow``
 (what ``biomow up`` ships: spots, with the pose), ``biomow-nopose`` (spots as time holds),
-``biomow-frame`` (the per-frame decision of ``DensityCoreSettings()``), ``biomow-v1``, ``oracle``
+``biomow-spots-visual`` (spots with the camera's visual pose only, issue 32), ``biomow-frame`` (the per-frame decision of ``DensityCoreSettings()``), ``biomow-v1``, ``oracle``
 and ``oracle-10cm``. A TOML file may tweak a built-in (its table is merged over the built-in's
 settings) or add strategies of its own::
 
@@ -118,8 +118,10 @@ class SpotsStrategy(_Model):
     The density core judges each view's patches against its grass-only patch memory; the spared
     cells become spots on the ground through the view's camera model; the blade rule (no spare
     hold) says whether the blade may run at all, the planner where. With ``pose`` the spots are
-    placed in the lawn frame with the sim's true pose; without, each is a time hold from its
-    distance ahead (the robot assumed to drive straight on).
+    placed in the lawn frame with the sim's true pose (``pose_source = "truth"``) or with the
+    camera's own visual pose (``"visual"``: no external pose at all,
+    :mod:`services.tools.season.visual_pose`); without, each is a time hold from its distance
+    ahead (the robot assumed to drive straight on).
     """
 
     type: Literal["spots"] = "spots"
@@ -131,6 +133,10 @@ class SpotsStrategy(_Model):
         "step between checks and a centimetre (a real robot adds its pose age, relay and spin-down)",
     )
     pose: bool = True
+    pose_source: Literal["truth", "visual"] = Field(
+        default="truth",
+        description="with pose: the sim's truth, or visual odometry on the session's own views from its start (issue 32)",
+    )
     switch_m: float = Field(default=0.03, gt=0, le=0.5, description="travel between two checks of the planner")
     overgrowth: SpotOvergrowthSettings = Field(
         default_factory=SpotOvergrowthSettings,
@@ -175,6 +181,7 @@ BUILT_IN: dict[str, Strategy] = {
     "paper": PAPER,
     "biomow": SpotsStrategy(),
     "biomow-nopose": SpotsStrategy(pose=False),
+    "biomow-spots-visual": SpotsStrategy(pose_source="visual"),
     "biomow-frame": DensityStrategy(),
     "biomow-v1": BIOMOW_V1,
     "oracle": OracleStrategy(),

@@ -7,7 +7,9 @@ Both cut each frame's step in stretches of ``switch_m`` (3 cm), the blade on or 
 * **spots** runs the services' path without the bus: each view's embedding and patches go to the
   density core (its rarity map), the spared cells become spots on the ground through the view's
   camera model (``shared.ground``), the blade rule says whether the blade may run at all and the
-  planner (``shared.spots``) where — with the sim's true pose, or, with ``pose = false``, as time
+  planner (``shared.spots``) where — with the sim's true pose, the camera's own visual pose
+  (``pose_source = "visual"``: :mod:`services.tools.season.visual_pose`; a pose the spot guard's
+  gate refuses makes the frame's spots time holds, as live), or, with ``pose = false``, as time
   holds from each spot's distance ahead.
 """
 
@@ -36,9 +38,10 @@ from shared.messages import Decision, FrameRef
 from shared.spot_overgrowth import SpotOvergrowth
 from shared.spots import SpotPlanner
 
-from services.tools.season.session import Progress, SessionReport, drive_chunk, looks, session_camera
+from services.tools.season.session import Progress, SessionReport, camera_stream, drive_chunk, looks, session_camera
 from services.tools.season.settings import OracleStrategy, SeasonSettings, SpotsStrategy
 from services.tools.season.strategies import CameraCounts, SessionCore
+from services.tools.season.visual_pose import VisualTrack
 
 log = logging.getLogger("biomow.season")
 
@@ -109,15 +112,19 @@ class SpotBlades(SessionCore):
         super().__exit__(*exc)
 
 
-    def decide(self, seq: int, vector: np.ndarray, patches: np.ndarray, pose: Pose, t_s: float) -> None:
-        """Frame ``seq`` (its embedding and patches, seen from ``pose`` at season time ``t_s``): the rule and the planner learn it."""
+    def decide(self, seq: int, vector: np.ndarray, patches: np.ndarray, pose: Pose, t_s: float, trusted: bool = True) -> None:
+        """Frame ``seq`` (its embedding and patches, seen from ``pose`` at season time ``t_s``): the rule and the planner learn it.
+
+        ``trusted``: whether the pose may place the frame (a visual pose the gate refused may not: its spots are time holds).
+        """
         core, rule = self.core, self.rule
         assert core is not None and rule is not None
         now = seq * self._dt_ns
         for service in rule.settings.watch:
             rule.heartbeat(service, now)
-        where = view_point(pose.x, pose.y, pose.heading, core.settings.places.view_ahead_m) if self.strategy.pose else None
-        cut = self._cut_cells(patches.shape[:2], pose) if self.strategy.pose else None
+        placed = self.strategy.pose and trusted
+        where = view_point(pose.x, pose.y, pose.heading, core.settings.places.view_ahead_m) if placed else None
+        cut = self._cut_cells(patches.shape[:2], pose) if placed else None
         try:
             verdict = core.accept(vector, self.backbone, self.weights_hash, vector.shape[0], where=where, t=t_s,
                                   patches=patches, cut=cut)
@@ -127,7 +134,7 @@ class SpotBlades(SessionCore):
             return
         spotted = verdict.rarity is not None
         if spotted:
-            self._plan(verdict.rarity, pose, now / NS, t_s)
+            self._plan(verdict.rarity, pose if placed else None, now / NS, t_s)
         frame = FrameRef(robot_id="season", camera_id="sim", seq=seq, capture_ns=now, capture_mono_ns=now)
         rule.decision(Decision(frame=frame, stage=verdict.stage, density=verdict.density, tau=verdict.tau,
                                action=verdict.action, reason=verdict.reason), now, spotted=spotted)
@@ -147,27 +154,31 @@ class SpotBlades(SessionCore):
         ground = to_lawn(cell_grid(self._model, grid)[0], pose)
         return self.planner.cut_ground.holds(ground.reshape(-1, 2)).reshape(grid)
 
-    def _plan(self, rarity: RarityVerdict, pose: Pose, t: float, season_t: float) -> None:
+    def _plan(self, rarity: RarityVerdict, pose: Pose | None, t: float, season_t: float) -> None:
         spared = rarity.spared
         if not spared.any():
             return
-        ahead, lawn = spots_of_cells(self._model, spared, pose if self.strategy.pose else None)
+        ahead, lawn = spots_of_cells(self._model, spared, pose)
         if lawn is not None:
             if self.overgrowth.on:
                 lawn = lawn[self.overgrowth.keep(lawn[:, :2], rarity.density[spared] / rarity.tau, season_t)]
             self.planner.add_lawn(lawn, t)
+            if self.strategy.pose_source == "visual":  # the guard's fallback windows, for when the pose goes untrusted
+                self.planner.add_ahead(ahead, t, fallback=True)
         else:
             self.planner.add_ahead(ahead, t)
 
-    def blade_on(self, at: Pose, seq: int, fraction: float) -> bool:
-        """The blade over the stretch starting at ``at``, a ``fraction`` of the way from frame ``seq`` to the next."""
+    def blade_on(self, at: Pose, seq: int, fraction: float, trusted: bool = True) -> bool:
+        """The blade over the stretch starting at ``at`` (where the robot thinks it is), a ``fraction`` of the way from frame
+        ``seq`` to the next; ``trusted``: whether that pose may place the disc (else the spots' time windows)."""
         assert self.rule is not None
         now_ns = round((seq + fraction) * self._dt_ns)
         verdict = self.rule.verdict(now_ns)
         on = verdict.on
         if on:
             t = now_ns / NS
-            on = self.planner.clear_ahead(t) and (not self.strategy.pose or self.planner.clear_at(at.x, at.y, t, at.heading))
+            placed = self.strategy.pose and trusted
+            on = self.planner.clear_ahead(t, fallback=not placed) and (not placed or self.planner.clear_at(at.x, at.y, t, at.heading))
         reason = verdict.reason if verdict.on == on else "spot"
         self.counts.reasons[reason] = self.counts.reasons.get(reason, 0) + 1
         return on
@@ -189,6 +200,9 @@ def drive_spots(
     switch = blades.strategy.switch_m
     on_len = total = 0.0
     camera = session_camera(season, robot)
+    track = None
+    if blades.strategy.pose and blades.strategy.pose_source == "visual":  # the robot knows only what its camera registers
+        track = VisualTrack(lawn, robot, season.view, camera_stream(season, robot), season.dt_s)
     for start in range(0, season.frames, season.chunk):
         t1 = time.perf_counter()
         seqs = range(start, min(start + season.chunk, season.frames))
@@ -197,21 +211,29 @@ def drive_spots(
         vectors, patches = backbone.embed_with_patches(np.stack([backbone.preprocess(f, view="whole") for f in frames]))
         embed_s += time.perf_counter() - t1
         for seq, waypoints, pose, vector, grid in zip(seqs, steps, poses, vectors, patches):
+            seen, trusted = (pose, True) if track is None else track.frame(seq, pose)
             parts = stretches(waypoints, switch) if waypoints else []
             for i, (a, b) in enumerate(parts):
-                on = blades.blade_on(a, seq - 1, i / len(parts))
+                (a_at, a_ok), (b_at, _) = ((a, True), (b, True)) if track is None else (
+                    track.believed(a, i / len(parts)), track.believed(b, (i + 1) / len(parts)))
+                on = blades.blade_on(a_at, seq - 1, i / len(parts), a_ok)
                 cut_along(lawn, [a, b], width, on)
-                if on and blades.strategy.pose:
-                    blades.planner.cut((a.x, a.y), (b.x, b.y))
+                if on and blades.strategy.pose and a_ok:
+                    blades.planner.cut((a_at.x, a_at.y), (b_at.x, b_at.y))
                 length = math.hypot(b.x - a.x, b.y - a.y)
                 on_len, total = on_len + on * length, total + length
-            blades.decide(seq, vector, grid, pose, start_s + seq * season.dt_s)
+            blades.decide(seq, vector, grid, seen, start_s + seq * season.dt_s, trusted)
         if progress is not None:
             progress(seqs[-1] + 1)
     sigma, tau, n = blades.stats()
     assert blades.core is not None
     ground = blades.core.stats().rarity  # this session's share of the judged ground spared, beside the aim
     blades.counts.blade_on = round(on_len / switch)
+    if track is not None:
+        drift = track.log.summary()
+        log.info("visual pose: %s", drift)
+        history = blades.state_dir / "visual-drift.json"  # one entry a session, for the season's write-up
+        history.write_text(json.dumps([*(json.loads(history.read_text()) if history.is_file() else []), drift]))
     return SessionReport(
         frames=season.frames, blade_on_share=on_len / total if total else 0.0, wall_s=time.perf_counter() - t0,
         embed_s=embed_s, counts=blades.counts, sigma_d=sigma, tau=tau, bank_size=n,
