@@ -95,6 +95,11 @@ def save_map(
         ax.add_collection(LineCollection(seg, colors=colours, linewidths=0.8))
     if len(p):
         ax.plot(p[0, 0], p[0, 1], marker="o", color="black", markersize=6, markeredgecolor="white")
+    objects = lawn.objects.items if lawn.objects is not None else []
+    for o, n in zip(objects, lawn.objects.passes if objects else []):
+        ax.plot(o.x_m, o.y_m, marker="o", markersize=14, markerfacecolor="none", markeredgewidth=2,
+                markeredgecolor=_LOST if n else "black")
+        ax.annotate(o.kind if not n else f"{o.kind} ×{n}", (o.x_m, o.y_m), xytext=(8, 8), textcoords="offset points", fontsize=8)
     ax.set_xlim(0, w)
     ax.set_ylim(h, 0)
     ax.set_aspect("equal")
@@ -110,6 +115,9 @@ def save_map(
         Patch(facecolor=_LOST, edgecolor="none", label="plant lost (cut)"),
         Patch(facecolor=_mown_rgb(lawn), edgecolor="none", label="lighter strips: grass mown"),
     ]
+    if objects:
+        handles.append(Line2D([], [], marker="o", markersize=10, markerfacecolor="none", markeredgewidth=2, lw=0,
+                              markeredgecolor=_LOST, label="no plant (hedgehog, toy, ...): red where run over, ×passes"))
     if _has_bare_soil(lawn):
         handles.append(Patch(facecolor=_SOIL, edgecolor="none", label="brown: thin grass on bare soil (grass, not a plant)"))
     fig.legend(handles=handles, loc="lower center", ncol=4, frameon=True, facecolor="0.55", framealpha=1.0, fontsize=10)
