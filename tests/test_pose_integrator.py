@@ -161,3 +161,18 @@ def test_a_blind_step_shows_in_the_drift_for_a_spots_way_then_leaves_it():
         later.append(integ.add(integ.visual(step(0.09, t_ns=t))).drift_sd_m)
     assert all(d > 0.1 for d in later[:4])  # 0.36 m on: spots seen before the lift are still misplaced
     assert later[-1] < 2 * before  # 1.8 m on: both copies restarted since
+
+
+@pytest.mark.parametrize("axes", ["y-down", "y-up"])
+def test_a_visual_step_moves_the_pose_as_the_estimator_says_it_should(axes):
+    """The estimator's own VisualStep convention (shared.visual_odometry.advance), both lawn frames."""
+    from shared.visual_odometry import VisualStep, advance
+
+    start = (1.0, 2.0, 0.7)
+    integ = PoseIntegrator(IntegratorSettings(lawn_axes=axes), start=start)
+    pose = start
+    for i, (f, r, t) in enumerate([(0.09, 0.002, 0.01), (0.0, 0.0, -0.2), (0.05, -0.01, 0.0)], start=1):
+        step = VisualStep(f, r, t, 0.9, i * 100 * MS)
+        p = integ.add(integ.visual(step))
+        pose = advance(pose, step, axes)
+    assert (p.x, p.y, p.heading) == pytest.approx(pose)
