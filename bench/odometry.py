@@ -1,6 +1,8 @@
 """Visual odometry's accuracy against the simulator's true pose, its failures, and its cost (issue 32 items 3 and 4).
 
-A random-bounce robot drives a simulated lawn at 0.3 m/s; the camera takes a frame each 0.1 s
+A random-bounce robot drives a simulated lawn at 0.3 m/s, turning 0.7 m from its edge so that
+the camera sees lawn, not what the simulator draws beyond it (a mirror of the lawn or flat
+paving: neither is ground a real camera would see there); the camera takes a frame each 0.1 s
 (10 fps: 3 cm of travel) and :class:`shared.visual_odometry.VisualOdometry` turns each into a
 step. The steps are integrated from the true start; a step of quality 0 is replaced by the last
 trusted one (constant velocity), as a pose built on the odometry alone would. Reported:
@@ -44,6 +46,7 @@ from shared.lawn import Lawn, LawnSettings, Pose, Robot, RobotSettings  # noqa: 
 from shared.visual_odometry import VisualOdometry, VisualOdometrySettings, VisualStep, advance  # noqa: E402
 
 FPS = 10.0
+EDGE_M = 0.7  # the robot turns this far from the lawn's edge, so its view stays on the lawn (what lies beyond is no ground)
 WINDOW_M = 1.0
 SPOT_AHEAD_M = 0.4
 DISC_RADIUS_M = 0.1
@@ -66,7 +69,7 @@ class Run:
 
 def drive(lawn: Lawn, seed: int, cam: Camera, looks: Looks, settings: VisualOdometrySettings, frames: int) -> Run:
     """``frames`` frames of a random-bounce drive, the odometry integrated from the true start."""
-    robot = Robot(RobotSettings(seed=seed), lawn.width_m, lawn.height_m)
+    robot = Robot(RobotSettings(seed=seed, margin_m=EDGE_M), lawn.width_m, lawn.height_m)
     vo = VisualOdometry(cam.model, settings)
     truth, estimate, steps, cpu, base = [], [], [], [], []
     last_good: VisualStep | None = None
@@ -109,11 +112,13 @@ def _relative(a: tuple[float, float, float], b: tuple[float, float, float]) -> n
 
 
 def drift(run: Run) -> dict:
-    """Relative pose error over 1 m windows, straight and with a turn; each turn's heading error; the whole run's."""
+    """Relative pose error over 1 m windows: straight, with a turn, and with an untrusted step (a gap, filled at constant
+    velocity); each turn's heading error (turns with a gap left out); the whole run's."""
     truth = run.truth
     odo = np.concatenate([[0.0], np.cumsum([math.hypot(b.x - a.x, b.y - a.y) for a, b in zip(truth[:-1], truth[1:])])])
     turning = np.array([False] + [abs(_wrap(b.heading - a.heading)) > 1e-9 for a, b in zip(truth[:-1], truth[1:])])
-    out: dict[str, list[tuple[float, float]]] = {"straight": [], "turn": []}
+    untrusted = np.array([s is not None and s.quality == 0 for s in run.steps])
+    out: dict[str, list[tuple[float, float]]] = {"straight": [], "turn": [], "gap": []}
     next_start = 0.0
     for k in range(len(truth)):
         if odo[k] < next_start:
@@ -125,7 +130,7 @@ def drift(run: Run) -> dict:
         next_start = odo[k] + 0.25
         err = _relative(run.estimate[k], run.estimate[j]) - _relative(tuple(truth[k]), tuple(truth[j]))
         dist = odo[j] - odo[k]
-        kind = "turn" if turning[k + 1:j + 1].any() else "straight"
+        kind = "gap" if untrusted[k + 1:j + 1].any() else "turn" if turning[k + 1:j + 1].any() else "straight"
         out[kind].append((100 * math.hypot(err[0], err[1]) / dist, math.degrees(abs(_wrap(err[2]))) / dist))
     turns = []
     k = 1
@@ -135,7 +140,8 @@ def drift(run: Run) -> dict:
             while j < len(truth) and turning[j]:
                 j += 1
             e = _relative(run.estimate[k - 1], run.estimate[j - 1]) - _relative(tuple(truth[k - 1]), tuple(truth[j - 1]))
-            turns.append(math.degrees(abs(_wrap(e[2]))))
+            if not untrusted[k:j].any():
+                turns.append(math.degrees(abs(_wrap(e[2]))))
             k = j
         k += 1
     end = _relative(tuple(truth[0]), tuple(truth[-1])) - _relative(run.estimate[0], run.estimate[-1])
@@ -180,13 +186,23 @@ def spots(run: Run) -> dict:
 
 
 def quality(run: Run) -> dict:
-    steps = [s for s in run.steps if s is not None]
+    """Steps untrusted and why; of the trusted, the step error (mm) p99 / max and how many are off by more than 3 mm."""
     reasons: dict[str, int] = {}
-    for s in steps:
+    errors, qualities = [], []
+    for k, s in enumerate(run.steps):
+        if s is None:
+            continue
+        qualities.append(s.quality)
         if s.quality == 0:
             reasons[s.reason] = reasons.get(s.reason, 0) + 1
-    return {"steps": len(steps), "untrusted": sum(reasons.values()), "reasons": reasons,
-            "quality_p05": float(np.percentile([s.quality for s in steps], 5)) if steps else None}
+            continue
+        true = _relative(tuple(run.truth[k - 1]), tuple(run.truth[k]))
+        errors.append(1e3 * math.hypot(s.forward_m - true[0], s.right_m - true[1]))
+    e = np.array(errors)
+    return {"steps": len(qualities), "untrusted": sum(reasons.values()), "reasons": reasons,
+            "quality_p05": float(np.percentile(qualities, 5)) if qualities else None,
+            "step_mm_p99": _stat(e, lambda a: np.percentile(a, 99)), "step_mm_max": _stat(e, np.max),
+            "steps_off_3mm": int((e > 3).sum())}
 
 
 def failures(lawn: Lawn, cam: Camera, looks: Looks, settings: VisualOdometrySettings) -> list[dict]:
@@ -274,10 +290,13 @@ def _line(r: dict) -> str:
             f"straight {f(d['straight']['pos_pct_mean'])} % (p95 {f(d['straight']['pos_pct_p95'])}), "
             f"{f(d['straight']['deg_per_m_mean'])} deg/m (p95 {f(d['straight']['deg_per_m_p95'])}); "
             f"with turns {f(d['turn']['pos_pct_mean'])} %, {f(d['turn']['deg_per_m_mean'])} deg/m; "
+            f"with gaps ({d['gap']['windows']} of {d['gap']['windows'] + d['turn']['windows'] + d['straight']['windows']}) "
+            f"{f(d['gap']['pos_pct_mean'])} %, {f(d['gap']['deg_per_m_mean'])} deg/m; "
             f"per turn {f(d['turns']['deg_mean'])} deg (p95 {f(d['turns']['deg_p95'])}, n {d['turns']['count']}); "
             f"end {d['run']['end_error_m']:.3f} m {d['run']['end_heading_deg']:.1f} deg; "
             f"spot p50/p95/max {f(s['cm_p50'])}/{f(s['cm_p95'])}/{f(s['cm_max'])} cm (n {s['spots']}); "
-            f"untrusted {q['untrusted']}/{q['steps']} {q['reasons']}; cpu {c['ms_mean']:.2f} ms/frame "
+            f"untrusted {q['untrusted']}/{q['steps']} {q['reasons']}; trusted step error p99/max {f(q['step_mm_p99'])}/"
+            f"{f(q['step_mm_max'])} mm, {q['steps_off_3mm']} off > 3 mm; cpu {c['ms_mean']:.2f} ms/frame "
             f"(p95 {c['ms_p95']:.2f}; baseline jpeg {c['baseline_ms_mean']:.2f})")
 
 

@@ -9,6 +9,9 @@ Cameras:
   the homography of a camera looking down and ahead (a trapezoid 0.30 m wide at 0.20 m, 0.56 m
   wide at 0.52 m), given to the odometry as a :class:`shared.ground.HomographyModel`.
 
+Beyond the lawn's edge both see paving (flat grey), not the simulator's default mirrored lawn: a
+mirror moves against the ground, which no real border does, and the robot turns at the edge.
+
 Looks (per run, seeded): ``clean``; ``hard`` — a slow drift of exposure (±25 %) and white
 balance (±10 % per channel), sensor noise (σ 3 grey levels), a motion blur along the travel
 (10 ms exposure) and a defocus (σ 0.8 px), and the robot's own shadow: a soft dark band (45 %
@@ -56,7 +59,7 @@ def camera(name: str) -> Camera:
     """``top`` or ``tilted`` (module docstring)."""
     w, h = FRAME
     if name == "top":
-        view = ViewSettings()
+        view = ViewSettings(outside="paving")
         model = ViewModel(ahead_m=view.ahead_m, width_m=view.width_m, depth_m=view.depth_m, frame_size=FRAME)
         return Camera(name, model, view)
     if name != "tilted":
@@ -64,7 +67,7 @@ def camera(name: str) -> Camera:
     g = np.array(TILTED_GROUND)
     far, near = g[:, 0].max(), g[:, 0].min()
     half = np.abs(g[:, 1]).max()
-    view = ViewSettings(ahead_m=(far + near) / 2, width_m=2 * half, depth_m=far - near,
+    view = ViewSettings(ahead_m=(far + near) / 2, width_m=2 * half, depth_m=far - near, outside="paving",
                         out_w=round(2 * half / _TILTED_PX_M), out_h=round((far - near) / _TILTED_PX_M))
     # rendered pixel (col, row) centre ↔ ground: right = -half + (col + ½)·px, forward = far - (row + ½)·px
     rendered = np.float32([[(r + half) / _TILTED_PX_M - 0.5, (far - f) / _TILTED_PX_M - 0.5] for f, r in g])

@@ -1,13 +1,15 @@
 """Registering two ground images (:mod:`shared.ground_image`): the rigid motion between them and the method's own evidence.
 
-Four methods, chosen by name (docs/odometry.md measures them on grass):
+Five methods, chosen by name (docs/odometry.md measures them on grass):
 
 * ``phase``: phase correlation (windowed, on cv2.dft) of the older image with the newer one
   turned by each step of a turn search at half resolution (climbing from the last step's turn),
   then the fine turn from where the left and right halves' shifts part. Evidence: how the
   correlation peak stands out of the rest of its surface, 1 − second / top.
-* ``phase-ecc``: the same search, then cv2.findTransformECC (MOTION_EUCLIDEAN) from its best
-  turn and shift. Evidence: the lower of the peak's and ECC's correlation.
+* ``phase-lk``: the same search, then turn and shift refined together by Lucas–Kanade
+  (:mod:`shared.ground_refine`) from its best turn and shift. Evidence: the lower of the peak's
+  and the aligned images' correlation.
+* ``phase-ecc``: the same, refined by cv2.findTransformECC (MOTION_EUCLIDEAN) instead.
 * ``ecc``: ECC alone, seeded with the last step's motion (and the shift phase correlation finds
   at that turn). Evidence: ECC's correlation.
 * ``orb``: ORB features matched both ways, cv2.estimateAffinePartial2D by RANSAC. Evidence: the
@@ -25,9 +27,11 @@ from typing import Literal
 import cv2
 import numpy as np
 
+from shared.ground_refine import RigidRefiner
+
 __all__ = ["Method", "Prepared", "Registration", "Registrar"]
 
-Method = Literal["phase", "phase-ecc", "ecc", "orb"]
+Method = Literal["phase", "phase-lk", "phase-ecc", "ecc", "orb"]
 _ORB_FULL = 40  # inliers that make full evidence for ``orb``
 _NEAR = np.arange(-3, 4)  # a correlation peak's own neighbourhood, pixels either side
 
@@ -113,12 +117,13 @@ class Registrar:
                         (slice(self.cols - half, self.cols), np.ascontiguousarray(self.taper[:, self.cols - half:] * hann))]
         self.step = search_step_rad
         self.mask = valid.astype(np.uint8)
+        self._refiner = RigidRefiner(valid)
         self._orb = cv2.ORB_create(nfeatures=300, scaleFactor=1.3, nlevels=3, edgeThreshold=9, patchSize=15, fastThreshold=10)
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
 
     def prepare(self, image: np.ndarray) -> Prepared:
         """What this method needs of a (rows, cols) float32 ground image, computed once."""
-        if self.method in ("phase", "phase-ecc"):
+        if self.method in ("phase", "phase-lk", "phase-ecc"):
             windowed = image * self.window
             coarse = cv2.pyrDown(image) * self.coarse_window
             return Prepared(image, windowed, coarse, _dft(windowed), _dft(coarse), image * self.taper)
@@ -133,8 +138,8 @@ class Registrar:
         turn = math.atan2(predicted[1, 0], predicted[0, 0])
         if self.method == "phase":
             return self._phase(older, newer, turn, span_rad)
-        if self.method == "phase-ecc":
-            return self._phase_ecc(older, newer, turn, span_rad)
+        if self.method in ("phase-lk", "phase-ecc"):
+            return self._phase_refined(older, newer, turn, span_rad)
         if self.method == "ecc":
             return self._ecc(older.image, newer.image, predicted)
         return self._features(older, newer)
@@ -168,7 +173,7 @@ class Registrar:
         return (dx - cols if dx > cols / 2 else dx), (dy - rows if dy > rows / 2 else dy), float(top), stands_out
 
     def _coarse_turn(self, older: Prepared, newer: Prepared, predicted: float, span_rad: float) -> float:
-        """The turn, to a search step, whose half-resolution peak is highest within ±``span_rad``.
+        """The turn whose half-resolution peak is highest within ±``span_rad``: the best search step, then a parabola.
 
         Climbs from the predicted turn (the last step's: most steps turn as the last did), and
         searches the whole grid only where the peak it reaches does not stand out of the noise
@@ -190,6 +195,11 @@ class Registrar:
             k = up
         if top(k) < 2.5 * self._coarse_noise:
             k = max(range(-n, n + 1), key=top)
+        if -n < k < n:  # a parabola through the top three: a closer start for the refinement
+            r0, r1, r2 = top(k - 1), top(k), top(k + 1)
+            curve = r0 - 2 * r1 + r2
+            if curve < 0:
+                return (k + max(-0.5, min(0.5, 0.5 * (r0 - r2) / curve))) * self.step
         return k * self.step
 
     def _phase(self, older: Prepared, newer: Prepared, predicted: float, span_rad: float) -> Registration:
@@ -204,16 +214,18 @@ class Registrar:
         # turned(p) = newer(T⁻¹p) and turned(q) = older(q − d): a newer pixel p lies at T(p) − d in the older image
         return Registration(_turned(angle, self.centre, (-dx, -dy)), stands_out)
 
-    def _phase_ecc(self, older: Prepared, newer: Prepared, predicted: float, span_rad: float) -> Registration:
-        """The coarse turn and its shift by phase correlation, refined by ECC.
+    def _phase_refined(self, older: Prepared, newer: Prepared, predicted: float, span_rad: float) -> Registration:
+        """The coarse turn and its shift by phase correlation, refined by Lucas–Kanade (phase-lk) or ECC (phase-ecc).
 
-        Evidence: the lower of how the phase peak stands out and ECC's correlation (where a fixed
-        pattern, the robot's shadow, pulls ECC off the ground's motion, the correlation falls).
+        Evidence: the lower of how the phase peak stands out and the refined images' correlation
+        (where a fixed pattern, the robot's shadow, pulls the refinement off the ground's motion,
+        the correlation falls).
         """
         angle = self._coarse_turn(older, newer, predicted, span_rad)
         dx, dy, _, stands_out = self._peak(older.spectrum, newer.windowed, angle)
         seed = _turned(angle, self.centre, (-dx, -dy))
-        found = self._refine(older.image, newer.image, seed)
+        found = (self._refiner.refine(older.image, newer.image, seed, iterations=3) if self.method == "phase-lk"
+                 else self._refine(older.image, newer.image, seed))
         if found is None:
             return Registration(seed, 0.0, "no convergence")
         refined, rho = found

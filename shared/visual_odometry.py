@@ -56,7 +56,7 @@ class VisualStep:
 #: anything else in the surface, 0.8 five times; ECC's a correlation coefficient; ORB's inliers / 40 (12 and 24).
 #: Chosen on the simulator's views (bench/odometry.py: wrong matches, blurred and no-overlap steps ≤ 0.4, matches
 #: ≥ 0.85 for phase) — not yet on real ground frames.
-_EVIDENCE: dict[str, tuple[float, float]] = {"phase": (0.5, 0.8), "phase-ecc": (0.5, 0.8), "ecc": (0.5, 0.8), "orb": (0.3, 0.6)}
+_EVIDENCE: dict[str, tuple[float, float]] = {"phase": (0.5, 0.8), "phase-lk": (0.5, 0.8), "phase-ecc": (0.5, 0.8), "ecc": (0.5, 0.8), "orb": (0.3, 0.6)}
 
 
 class VisualOdometrySettings(BaseModel):
@@ -64,7 +64,8 @@ class VisualOdometrySettings(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    method: Method = Field(default="phase-ecc", description="phase: phase correlation with a turn search; phase-ecc: refined by ECC; ecc: findTransformECC; "
+    method: Method = Field(default="phase-lk", description="phase: phase correlation with a turn search; phase-lk: refined by "
+                           "Lucas-Kanade; phase-ecc: refined by ECC; ecc: findTransformECC; "
                            "orb: ORB features + RANSAC (docs/odometry.md measures them)")
     resolution_m: float = Field(default=0.0025, ge=0.0005, le=0.02, description="metres per pixel of the ground image")
     max_ground_px: int = Field(default=128 * 80, ge=1024, le=512 * 512, description="the ground image's pixels at most: "
@@ -81,8 +82,9 @@ class VisualOdometrySettings(BaseModel):
                                 "(slip; a differential drive has none): more is a bump or a wrong match")
     pivot_ahead_m: float = Field(default=0.0, ge=-1, le=1, description="the wheel axis' centre ahead of the blade centre: a "
                                  "turn on the spot moves the blade centre sideways by this × the turn")
-    min_texture: float = Field(default=3.0, ge=0, le=100, description="grey-level spread of the ground below which the view "
-                               "is blank (a lift, a lens in the grass)")
+    min_texture: float = Field(default=1.5, ge=0, le=100, description="spread of the ground detail (grey levels) below which "
+                               "the view is blank (a lift, a lens in the grass): a blank view's detail is its sensor noise, "
+                               "0.5-0.8 after the warp's averaging for 3 levels of noise; grass 4-15 (bench/odometry.py)")
     evidence_floor: float | None = Field(default=None, ge=0, le=1, description="evidence at or below which a step has "
                                          "quality 0 (None: the method's own, _EVIDENCE)")
     evidence_full: float | None = Field(default=None, gt=0, le=1, description="evidence from which a step has quality 1 "

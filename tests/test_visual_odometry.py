@@ -40,7 +40,7 @@ MOTIONS = [(0.03, 0.0, 0.0), (0.045, 0.0, 0.0), (0.0, 0.0, 0.2), (0.0, 0.0, -0.1
 
 
 # metres and degrees each method keeps to on these views (phase alone reads a turn from its halves' shifts: coarser)
-TOLERANCE = {"phase-ecc": (1e-3, 0.2), "orb": (1.5e-3, 0.5), "phase": (3e-3, 0.8)}
+TOLERANCE = {"phase-lk": (1e-3, 0.2), "phase-ecc": (1e-3, 0.2), "orb": (1.5e-3, 0.5), "phase": (3e-3, 0.8)}
 
 
 @pytest.mark.parametrize("method", list(TOLERANCE))
