@@ -156,11 +156,13 @@ class Rig:
         except DecodeError:
             pass
 
-    def judged(self, t0_ns: int, off_s: float | None) -> tuple[bool | None, str | None]:
-        """Whether the last blade state before ``t0_ns`` was judged by ground, and the reason of the first OFF state after it."""
+    def judged(self, t0_ns: int, off_s: float | None) -> tuple[bool | None, str | None, float | None]:
+        """Whether the last blade state before ``t0_ns`` was judged by ground, the reason of the first OFF state after
+        it, and when (s after ``t0_ns``) the first state not judged by ground came (None: none did)."""
         before = [st for t, st in self.states if t < t0_ns]
         after = [st.reason for t, st in self.states if t >= t0_ns and not st.on]
-        return (before[-1].ground if before else None), (after[0] if after and off_s is not None else None)
+        ended = next(((t - t0_ns) / 1e9 for t, st in self.states if t >= t0_ns and not st.ground), None)
+        return (before[-1].ground if before else None), (after[0] if after and off_s is not None else None), ended
 
     def loop_pid(self) -> int:
         kids = children_of(self.actuator.pid)
@@ -373,19 +375,20 @@ def main() -> None:
             if args.only and args.only not in name:
                 continue
             for mode in (m for m in modes if m in in_modes):
-                times, by_ground, reasons = [], [], []
+                times, by_ground, reasons, ended = [], [], [], []
                 for _ in range(args.reps):
                     rig = Rig(Path(tmp), endpoint, watchdog, limit, keepalive, overrides, ground=mode == "ground", client=client)
                     try:
                         t0 = cause(rig)
                         times.append(rig.off_after(t0))
                         time.sleep(0.05)  # the OFF's blade state on its way
-                        judged, reason = rig.judged(t0, times[-1])
+                        judged, reason, out = rig.judged(t0, times[-1])
                         by_ground.append(judged)
                         reasons.append(reason)
+                        ended.append(out if times[-1] is None else None)
                     finally:
                         rig.close()
-                results.setdefault(name, {})[mode] = cell(times, reasons, by_ground if mode == "ground" else None)
+                results.setdefault(name, {})[mode] = cell(times, reasons, by_ground if mode == "ground" else None, ended)
                 print(f"{mode:6s} {name:60s} {results[name][mode]}", flush=True)
     client.close()
     router.close()
@@ -398,9 +401,11 @@ def main() -> None:
         modes, results, args.out)
 
 
-def cell(times: list[float | None], reasons: list[str | None] | None = None, by_ground: list[bool | None] | None = None) -> str:
+def cell(times: list[float | None], reasons: list[str | None] | None = None, by_ground: list[bool | None] | None = None,
+         ended: list[float | None] | None = None) -> str:
     """Median (max) of the times to OFF, how often the blade was still on when the bench gave up, the OFF reasons
-    the actuator gave (none heard: a frozen actuator) and, in ground mode, how often ground did not judge before t0."""
+    the actuator gave (none heard: a frozen actuator) and, in ground mode, how often ground did not judge before t0
+    and, where the blade stayed on, when the ground rule gave way to today's."""
     done = [t for t in times if t is not None]
     text = f"{np.median(done) * 1000:.0f} ms (max {max(done) * 1000:.0f})" if done else ""
     if len(done) < len(times):
@@ -410,6 +415,9 @@ def cell(times: list[float | None], reasons: list[str | None] | None = None, by_
         text += " `" + "`/`".join(said) + "`"
     if by_ground is not None and not all(by_ground):
         text += f"; not judged by ground at t0 in {sum(not g for g in by_ground)} of {len(by_ground)}"
+    gave_way = [t for t in ended or () if t is not None]
+    if by_ground is not None and gave_way:
+        text += f"; on by today's rule from {np.median(gave_way) * 1000:.0f} ms (max {max(gave_way) * 1000:.0f})"
     return text
 
 
