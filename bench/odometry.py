@@ -19,7 +19,7 @@ trusted one (constant velocity), as a pose built on the odometry alone would. Re
 * cost: CPU ms per frame of ``step`` (time.process_time, cv2.setNumThreads(1)) beside a baseline
   in the same run: the JPEG encode + decode of the same frame (the camera's own per-frame work).
 
-Run: ``python bench/odometry.py [--frames 600] [--seeds 0] [--cameras top,tilted] [--looks clean,hard]
+Run: ``python bench/odometry.py [--frames 600] [--seeds 0] [--cameras top,tilted,sim-real] [--looks clean,hard]
 [--variety easy,real] [--methods phase-ecc] [--failures] [--json PATH]`` (about 10 s per run of
 600 frames on one core). Written up in docs/odometry.md.
 """
@@ -81,7 +81,7 @@ def drive(lawn: Lawn, seed: int, cam: Camera, looks: Looks, settings: VisualOdom
             travel = robot.odometer_m - before
         else:
             travel = 0.0
-        image = looks.apply(cam.look(lawn, robot.pose), travel, 1 / FPS)
+        image = looks.apply(cam.look(lawn, robot.pose, k / FPS, robot.speed_mps if travel > 0 else 0.0), travel, 1 / FPS)
         t0 = time.process_time()
         step = vo.step(image, int(k * 1e9 / FPS) + 1)
         t1 = time.process_time()
@@ -217,11 +217,12 @@ def failures(lawn: Lawn, cam: Camera, looks: Looks, settings: VisualOdometrySett
     rows = []
     cases = [(name, spoil, 0) for name, spoil in SPOILERS.items()] + [(f"{n} dropped", None, n) for n in (1, 2, 4)]
     for name, spoil, dropped in cases:
+        cam = camera(cam.name)  # the simulator's camera afresh: its light and exposure start again
         vo = VisualOdometry(cam.model, settings)
         out = []
         k = 0
         for frame in range(10):
-            image = looks.apply(cam.look(lawn, pose_at(k)), 0.03, 1 / FPS)
+            image = looks.apply(cam.look(lawn, pose_at(k), k / FPS, 0.3), 0.03, 1 / FPS)
             if spoil is not None and frame == 5:
                 image = spoil(image, rng)
             step = vo.step(image, int(k * 1e9 / FPS) + 1)
@@ -243,7 +244,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--frames", type=int, default=600, help="frames per drive (10 fps: 600 = 60 s, about 15 m)")
     p.add_argument("--seeds", default="0", help="lawn and drive seeds, comma-separated")
-    p.add_argument("--cameras", default="top,tilted", help="top, tilted (bench/odometry_scenes.py)")
+    p.add_argument("--cameras", default="top,tilted,sim-real", help="top, tilted, sim-real (bench/odometry_scenes.py)")
     p.add_argument("--looks", default="clean,hard", help="clean, hard")
     p.add_argument("--variety", default="easy,real", help="the lawn's content: easy, real (shared.lawn.variety)")
     p.add_argument("--methods", default="phase-ecc", help="phase, phase-ecc, ecc, orb")
@@ -257,11 +258,13 @@ def main(argv: list[str] | None = None) -> None:
         for variety in args.variety.split(","):
             lawn = lawns.setdefault((seed, variety), Lawn.generate(LawnSettings(seed=seed, variety=variety)))
             for cam_name in args.cameras.split(","):
-                cam = camera(cam_name)
+                cam = camera(cam_name, seed)
                 for look in args.looks.split(","):
+                    if cam_name == "sim-real" and look != "clean":
+                        continue  # the simulator's camera brings its own light, blur and noise
                     for method in args.methods.split(","):
                         settings = VisualOdometrySettings(method=method)
-                        run = drive(lawn, seed, cam, Looks(look, seed), settings, args.frames)
+                        run = drive(lawn, seed, camera(cam_name, seed), Looks(look, seed), settings, args.frames)
                         row = {"seed": seed, "variety": variety, "camera": cam_name, "looks": look, "method": method,
                                "drift": drift(run), "spots": spots(run), "quality": quality(run), "cost": cost(run)}
                         results.append(row)
@@ -271,6 +274,8 @@ def main(argv: list[str] | None = None) -> None:
         lawn = lawns.get((0, "real")) or Lawn.generate(LawnSettings(seed=0, variety="real"))
         for cam_name in args.cameras.split(","):
             for look in args.looks.split(","):
+                if cam_name == "sim-real" and look != "clean":
+                    continue
                 for method in args.methods.split(","):
                     rows = failures(lawn, camera(cam_name), Looks(look, 0), VisualOdometrySettings(method=method))
                     fails.append({"camera": cam_name, "looks": look, "method": method, "cases": rows})

@@ -4,10 +4,14 @@ Cameras:
 
 * ``top``: the simulator's own view (a top-down rectangle, :class:`shared.ground.ViewModel`),
   the easy case: phase correlation of two such views recovers a step to a fraction of a mm;
-* ``tilted``: a perspective camera made here until the simulator has one — the ground in front
+* ``tilted``: a perspective camera made here before the simulator had one — the ground in front
   of the blades rendered from above at 0.6 mm/px, then warped into a 455 × 256 image through
   the homography of a camera looking down and ahead (a trapezoid 0.30 m wide at 0.20 m, 0.56 m
-  wide at 0.52 m), given to the odometry as a :class:`shared.ground.HomographyModel`.
+  wide at 0.52 m), given to the odometry as a :class:`shared.ground.HomographyModel`;
+* ``sim-real``: the simulator's own camera with its ``real`` optics (shared.lawn.optics: the
+  mount 0.22 m up tilted 50°, sun, clouds, the body's shadow, exposure and white-balance drift,
+  sensor noise, motion blur), its model from :func:`shared.lawn.camera_model`. The looks below
+  are for ``top`` and ``tilted``; ``sim-real`` brings its own.
 
 Beyond the lawn's edge both see paving (flat grey), not the simulator's default mirrored lawn: a
 mirror moves against the ground, which no real border does, and the robot turns at the edge.
@@ -31,7 +35,8 @@ import cv2
 import numpy as np
 
 from shared.ground import HomographyModel, ViewModel
-from shared.lawn import Lawn, Pose, ViewSettings, render_view
+from shared.lawn import Lawn, Pose, SimCamera, ViewSettings, camera_model, render_view
+from shared.lawn.optics import OpticsSettings
 
 FRAME = (455, 256)
 #: the tilted camera's ground under the image corners: far-left, far-right, near-right, near-left (forward, right m)
@@ -41,29 +46,36 @@ _TILTED_PX_M = 0.0006
 
 @dataclass
 class Camera:
-    """A camera over the simulated lawn: ``look(lawn, pose)`` → (h, w, 3) uint8 BGR, and the model the odometry is given."""
+    """A camera over the simulated lawn: ``look`` → (h, w, 3) uint8 BGR, and the model the odometry is given."""
 
     name: str
     model: ViewModel | HomographyModel
     view: ViewSettings
     to_image: np.ndarray | None = None  # tilted: 3×3 rendered top-down pixel → camera pixel
+    sim: SimCamera | None = None  # sim-real
 
-    def look(self, lawn: Lawn, pose: Pose) -> np.ndarray:
+    def look(self, lawn: Lawn, pose: Pose, t_s: float = 0.0, speed_mps: float = 0.0) -> np.ndarray:
+        """The frame at ``pose``, ``t_s`` into the run, driving at ``speed_mps`` (the simulator's camera's light and blur)."""
+        if self.sim is not None:
+            return self.sim.shoot(lawn, pose, t_s, speed_mps)
         top = render_view(lawn, pose, self.view)
         if self.to_image is None:
             return top
         return cv2.warpPerspective(top, self.to_image, FRAME, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
 
-def camera(name: str) -> Camera:
-    """``top`` or ``tilted`` (module docstring)."""
+def camera(name: str, seed: int = 0) -> Camera:
+    """``top``, ``tilted`` or ``sim-real`` (module docstring); ``seed``: the simulator camera's light and noise."""
     w, h = FRAME
+    if name == "sim-real":
+        view = ViewSettings(outside="paving", optics=OpticsSettings(preset="real", seed=seed))
+        return Camera(name, camera_model(view), view, sim=SimCamera(view))
     if name == "top":
         view = ViewSettings(outside="paving")
         model = ViewModel(ahead_m=view.ahead_m, width_m=view.width_m, depth_m=view.depth_m, frame_size=FRAME)
         return Camera(name, model, view)
     if name != "tilted":
-        raise ValueError(f"camera {name!r}: top or tilted")
+        raise ValueError(f"camera {name!r}: top, tilted or sim-real")
     g = np.array(TILTED_GROUND)
     far, near = g[:, 0].max(), g[:, 0].min()
     half = np.abs(g[:, 1]).max()

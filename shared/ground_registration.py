@@ -186,7 +186,7 @@ class Registrar:
                 tops[k] = self._peak(older.coarse_spectrum, newer.coarse, k * self.step, fine=False)[2]
             return tops[k]
 
-        n = max(1, int(math.ceil(span_rad / self.step)))
+        n = max(1, int(math.ceil(span_rad / self.step))) + 1  # a step beyond the span: its edge is no clamp on the peak
         k = max(-n, min(n, round(predicted / self.step)))
         for _ in range(2 * n):
             up = max((j for j in (k - 1, k + 1) if -n <= j <= n), key=top)
@@ -196,7 +196,7 @@ class Registrar:
         if top(k) < 2.5 * self._coarse_noise:
             k = max(range(-n, n + 1), key=top)
         if -n < k < n:  # a parabola through the top three: a closer start for the refinement
-            r0, r1, r2 = top(k - 1), top(k), top(k + 1)
+            r0, r1, r2 = top(k - 1), top(k), top(k + 1)  # (the climb has them all, the grid search too)
             curve = r0 - 2 * r1 + r2
             if curve < 0:
                 return (k + max(-0.5, min(0.5, 0.5 * (r0 - r2) / curve))) * self.step

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from shared.ground import HomographyModel, ViewModel
-from shared.lawn import Lawn, LawnSettings, PlantSettings, Pose, ViewSettings, render_view
+from shared.lawn import Lawn, LawnSettings, PlantSettings, Pose, ViewSettings, camera_model, render_view
+from shared.lawn.optics import OpticsSettings
 from shared.visual_odometry import VisualOdometry, VisualOdometrySettings, VisualStep, advance
 
 VIEW = ViewSettings()
@@ -29,9 +30,10 @@ def moved(pose: Pose, forward: float, right: float, turn: float) -> Pose:
     return Pose(pose.x + forward * math.cos(h) - right * math.sin(h), pose.y + forward * math.sin(h) + right * math.cos(h), h + turn)
 
 
-def two_views(lawn: Lawn, a: Pose, b: Pose, method: str = "phase", model: ViewModel | HomographyModel = MODEL,
+def two_views(lawn: Lawn, a: Pose, b: Pose, method: str | None = None, model: ViewModel | HomographyModel = MODEL,
               view: ViewSettings = VIEW) -> tuple[VisualStep | None, VisualStep | None]:
-    vo = VisualOdometry(model, VisualOdometrySettings(method=method))
+    """The steps of two views 0.1 s apart: None (the first), then a's to b's; ``method`` None: the default."""
+    vo = VisualOdometry(model, VisualOdometrySettings() if method is None else VisualOdometrySettings(method=method))
     first = vo.step(render_view(lawn, a, view), 1)
     return first, vo.step(render_view(lawn, b, view), 1 + DT_NS)
 
@@ -55,6 +57,27 @@ def test_known_motion_is_recovered(lawn: Lawn, method: str, motion: tuple[float,
     assert step.right_m == pytest.approx(right, abs=metres)
     assert step.turn_rad == pytest.approx(turn, abs=math.radians(degrees))
     assert step.mono_ns == 1 + DT_NS
+
+
+@pytest.mark.parametrize("motion", [(0.03, 0.0, 0.0), (0.0, 0.0, 0.2), (0.02, 0.0, -0.08)], ids=["straight", "turn", "curve"])
+def test_known_motion_is_recovered_through_a_perspective_camera(lawn: Lawn, motion: tuple[float, float, float]) -> None:
+    # the simulator's camera in perspective (0.22 m up, tilted 50°): the homography the odometry is given is camera_model's
+    view = ViewSettings(optics=OpticsSettings(projection="perspective"))
+    model = camera_model(view)
+    assert isinstance(model, HomographyModel)
+    _, step = two_views(lawn, START, moved(START, *motion), model=model, view=view)
+    assert step is not None and step.quality > 0.5, step
+    assert step.forward_m == pytest.approx(motion[0], abs=5e-4)
+    assert step.right_m == pytest.approx(motion[1], abs=5e-4)
+    assert step.turn_rad == pytest.approx(motion[2], abs=math.radians(0.1))
+
+
+def test_a_step_beyond_the_view_is_not_trusted(lawn: Lawn) -> None:
+    # 0.2 m in 0.5 s (frames dropped): the 0.18 m deep view shares no ground with the last, whatever peak it finds
+    vo = VisualOdometry(MODEL)
+    vo.step(render_view(lawn, START, VIEW), 1)
+    step = vo.step(render_view(lawn, moved(START, 0.2, 0.0, 0.0), VIEW), 1 + 5 * DT_NS)
+    assert step is not None and step.quality == 0 and step.reason
 
 
 def test_pose_integrated_from_steps_follows_the_truth(lawn: Lawn) -> None:
