@@ -68,6 +68,7 @@ BY_TEST: dict[str, str] = {
     "biomow season --out --weeks": "tests/test_season.py::test_a_tiny_season_end_to_end_writes_every_file_and_repeats_for_a_seed",
     "biomow season --config --out --weeks": "tests/test_season.py::test_a_tiny_season_end_to_end_writes_every_file_and_repeats_for_a_seed",
     "biomow season --out --strategies --weeks": "tests/test_season.py::test_strategies_pick_a_subset_in_their_order",
+    "biomow season --out --photos --strategies --weeks": "tests/test_season.py::test_a_season_on_a_lawn_composed_from_photos",
     "biomow season --out --seed --strategies --weeks": "tests/test_season.py::test_strategies_pick_a_subset_in_their_order",
 }
 
@@ -82,6 +83,7 @@ NOT_RUN: dict[str, str] = {
     "git": "cloning this repository onto the robot",
     "ssh": "a tunnel from a laptop to the robot",
     "python -": "first-hour's lawn folders (9 s): the test compiles it and imports its names; bench/docs_samples.py runs it",
+    "python bench/photo_lawn.py": "rebuilds the real photos from repository snapshots under /work/.mirror (bench/real_photos_sources.py), which a test machine may not have",
     "python bench/density.py": "a benchmark (minutes): run by hand, its results written up in docs/bench-density.md",
     "python bench/density.py --full": "a benchmark (about 20 minutes)",
     "python bench/density.py --alpha --full --only --sizes": "a benchmark (minutes)",
