@@ -108,8 +108,11 @@ class GroundCover:
 
     def add(self, quad: np.ndarray, t: float) -> None:
         """A view's ground (4, 2: lawn x, y, its corners in order around it) judged by a fresh mow decision captured at ``t``."""
-        quad = np.asarray(quad, np.float64).reshape(1, 4, 2)
-        self._views = np.concatenate([self._views, quad])[-self.settings.max_views:]
+        quad = np.asarray(quad, np.float64).reshape(4, 2)
+        x, y = quad.T
+        if np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y) < 0:  # clockwise: turn it, so inside is left of every edge
+            quad = quad[::-1]
+        self._views = np.concatenate([self._views, quad[None]])[-self.settings.max_views:]
         self._t = np.append(self._t, t)[-self.settings.max_views:]
         self.version += 1
 
@@ -148,8 +151,8 @@ class GroundCover:
         near = (self._views.max(axis=1) >= lo).all(axis=1) & (self._views.min(axis=1) <= hi).all(axis=1)
         if not near.any():
             return None
-        inside = _inside(self._views[near], points)  # (views, points)
-        newest = np.where(inside, self._t[near][:, None], -np.inf).max(axis=0)
+        inside = _inside(self._views[near], points)  # (points, views)
+        newest = np.where(inside, self._t[near][None, :], -np.inf).max(axis=1)
         open_ = np.isinf(newest)
         # a point no view covers lies up to a sample beyond the last one found open: a sample less, so the check errs short
         shift = float(entry[open_].min()) - self.settings.sample_m if open_.any() else math.inf
@@ -160,10 +163,15 @@ class GroundCover:
 
 
 def _inside(quads: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(v, p) whether each of (p, 2) points lies in each of (v, 4, 2) convex quadrilaterals (either winding), edges included."""
-    a = quads[:, :, None, :]  # (v, 4, 1, 2)
-    b = np.roll(quads, -1, axis=1)[:, :, None, :]
-    p = points[None, None, :, :]  # (1, 1, p, 2)
-    cross = (b[..., 0] - a[..., 0]) * (p[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (p[..., 0] - a[..., 0])  # (v, 4, p)
-    eps = 1e-12
-    return (cross >= -eps).all(axis=1) | (cross <= eps).all(axis=1)
+    """(p, v) whether each of (p, 2) points lies in each of (v, 4, 2) convex counter-clockwise quadrilaterals, edges included.
+
+    A point is inside when it lies left of (or on) all four edges: one (p, v) comparison per edge
+    (a reduction over a trailing axis of 4 costs ten times more in numpy).
+    """
+    px, py = points[:, :1], points[:, 1:]
+    inside = np.ones((len(points), len(quads)), bool)
+    for k in range(4):
+        a, b = quads[:, k], quads[:, (k + 1) % 4]
+        nx, ny = a[:, 1] - b[:, 1], b[:, 0] - a[:, 0]  # the edge's left normal
+        inside &= px * nx + py * ny >= a[:, 0] * nx + a[:, 1] * ny - 1e-12
+    return inside
