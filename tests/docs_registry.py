@@ -85,6 +85,9 @@ NOT_RUN: dict[str, str] = {
     "python -": "first-hour's lawn folders (9 s): the test compiles it and imports its names; bench/docs_samples.py runs it",
     "python bench/photo_lawn.py": "rebuilds the real photos from repository snapshots under /work/.mirror (bench/real_photos_sources.py), which a test machine may not have",
     "python bench/density.py": "a benchmark (minutes): run by hand, its results written up in docs/bench-density.md",
+    "python bench/sim_hardness.py --photos": "a benchmark (5 minutes): the simulator's cameras and lawns against the real "
+                                             "photos, written up in docs/lawn-simulator.md",
+    "python bench/sim_hardness.py --cost": "a benchmark (a minute): the sim camera's render cost per frame",
     "python bench/density.py --full": "a benchmark (about 20 minutes)",
     "python bench/density.py --alpha --full --only --sizes": "a benchmark (minutes)",
     "python bench/density.py --embeddings --only": "a benchmark on a user's own embeddings",
