@@ -43,8 +43,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from bench.lawn_variety import GRASS, PATROL_GRASS, PATROL_PLANTS, PLANTS, pick_views  # noqa: E402
-from bench.real_photos import auroc, cell_measure, lay_out, make_folds  # noqa: E402
-from bench.tau_drift import calibrated, centre  # noqa: E402
+from bench.real_photos import auroc, cell_measure  # noqa: E402
+from bench.tau_drift import calibrated, centre, photo_folds  # noqa: E402
 from shared.density import limit_threads  # noqa: E402
 
 FRAME_S, SPEED_MPS = 0.5, 0.3
@@ -113,19 +113,7 @@ def pooled(parts: list[dict[str, object]], label: str, **extra) -> dict[str, obj
 
 def photo_parts(out: Path, backbone) -> list[dict[str, object]]:
     """bench/real_photos.py's five folds, frozen, from its patch cache (the forward passes are not run again)."""
-    from bench.real_photos_sources import DEFAULT_MIRROR, rebuild
-    from services.tools.evaluate.patch_cache import patches_of
-
-    photos, _ = rebuild(DEFAULT_MIRROR, out / "photos")
-    folds, _ = make_folds(photos, 5, 0)
-    parts = []
-    for fold in folds:
-        patrol_dir, frames_dir, names = lay_out(fold, out / "photos", out / "folds" / f"f{fold.index}")
-        frame_names = sorted(names)
-        pp = patches_of(patrol_dir, sorted(p.name for p in fold.patrol), backbone, out / "cache")
-        fp = patches_of(frames_dir, frame_names, backbone, out / "cache")
-        parts.append(measure(pp, fp, np.array([names[n].role == "flower" for n in frame_names])))
-    return parts
+    return [measure(pp, fp, flower) for pp, fp, flower in photo_folds(out, backbone)]
 
 
 #: the render cost's steps: each adds one effect to the one before (the last is the real preset)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -68,24 +69,29 @@ def calibrated(patrol: list[np.ndarray]) -> tuple[PatchMemory, np.ndarray]:
     return memory, np.log(cal)
 
 
-def photo_table(out: Path) -> list[str]:
-    """Flower photos spared and grass photos mown (frozen) at each z, over bench/real_photos.py's five folds."""
+def photo_folds(out: Path, backbone=None) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """bench/real_photos.py's five folds from its patch cache: each fold's (patrol, frames) patches and which frames are flowers."""
     from services.tools.evaluate.patch_cache import patches_of
     from shared.backbones import load_backbone
     from shared.backbones.settings import BackboneSection
 
     photos, _ = rebuild(DEFAULT_MIRROR, out / "photos")
     folds, _ = make_folds(photos, 5, 0)
-    backbone = load_backbone(BackboneSection().backbone)
-    per_fold = []
+    backbone = backbone or load_backbone(BackboneSection().backbone)
     for fold in folds:
         patrol_dir, frames_dir, names = lay_out(fold, out / "photos", out / "folds" / f"f{fold.index}")
         frame_names = sorted(names)
         pp = patches_of(patrol_dir, sorted(p.name for p in fold.patrol), backbone, out / "cache")
         fp = patches_of(frames_dir, frame_names, backbone, out / "cache")
+        yield pp, fp, np.array([names[n].role == "flower" for n in frame_names])
+
+
+def photo_table(out: Path) -> list[str]:
+    """Flower photos spared and grass photos mown (frozen) at each z, over bench/real_photos.py's five folds."""
+    per_fold = []
+    for pp, fp, flower in photo_folds(out):
         memory, cal = calibrated(list(pp))
         frames = np.log(np.stack([memory.judge(v).density for v in fp]))
-        flower = np.array([names[n].role == "flower" for n in frame_names])
         per_fold.append((cal, second_rarest(frames), flower))
     lines = ["| τ by | z | flower photos spared (worst fold) | grass photos mown |", "|---|---|---|---|"]
     for rule, zs in (("grass-deviation", Z_CELLS), ("view-deviation", Z_VIEWS)):
