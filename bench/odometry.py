@@ -20,8 +20,9 @@ trusted one (constant velocity), as a pose built on the odometry alone would. Re
   in the same run: the JPEG encode + decode of the same frame (the camera's own per-frame work).
 
 Run: ``python bench/odometry.py [--frames 600] [--seeds 0] [--cameras top,tilted,sim-real] [--looks clean,hard]
-[--variety easy,real] [--methods phase-ecc] [--failures] [--json PATH]`` (about 10 s per run of
-600 frames on one core). Written up in docs/odometry.md.
+[--variety easy,real] [--methods phase-lk] [--failures] [--json PATH]`` (10-20 s per run of
+600 frames on one core); ``--tables PATH`` prints a ``--json`` file as markdown; ``--cost N`` times the methods alone on N
+pre-rendered frames per camera. Written up in docs/odometry.md.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -235,6 +237,43 @@ def failures(lawn: Lawn, cam: Camera, looks: Looks, settings: VisualOdometrySett
     return rows
 
 
+def cost_table(cameras: list[str], methods: list[str], frames: int, reps: int = 3) -> list[dict]:
+    """CPU of ``step`` on the same pre-rendered frames (a drive on seed 0's real lawn, hard looks where a camera takes them),
+    each method and the JPEG baseline timed ``reps`` times in turn: the least and the mean of the reps, ms per frame.
+
+    The least is the cost with the least interference from the machine's other work (the estimator of choice on a shared
+    machine); the load average is recorded beside it.
+    """
+    lawn = Lawn.generate(LawnSettings(seed=0, variety="real"))
+    rows = []
+    for cam_name in cameras:
+        cam = camera(cam_name)
+        looks = Looks("clean" if cam_name == "sim-real" else "hard", 0)
+        robot = Robot(RobotSettings(seed=0, margin_m=EDGE_M), lawn.width_m, lawn.height_m)
+        images = []
+        for k in range(frames):
+            robot.step(1 / FPS)
+            images.append(looks.apply(cam.look(lawn, robot.pose, k / FPS, robot.speed_mps), 0.03, 1 / FPS))
+        times: dict[str, list[float]] = {m: [] for m in [*methods, "baseline"]}
+        for _ in range(reps):
+            for method in methods:
+                vo = VisualOdometry(cam.model, VisualOdometrySettings(method=method))
+                vo.step(images[0], 1)
+                t0 = time.process_time()
+                for k, image in enumerate(images[1:]):
+                    vo.step(image, int((k + 1) * 1e9 / FPS) + 1)
+                times[method].append((time.process_time() - t0) / (len(images) - 1) * 1e3)
+            t0 = time.process_time()
+            for image in images[1:]:
+                cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 90])[1], cv2.IMREAD_COLOR)
+            times["baseline"].append((time.process_time() - t0) / (len(images) - 1) * 1e3)
+        load = os.getloadavg()[0]
+        for name, t in times.items():
+            rows.append({"camera": cam_name, "method": name, "ms_least": min(t), "ms_mean": float(np.mean(t)), "load": load})
+            print(f"cost {cam_name} {name}: {min(t):.2f} ms/frame least of {reps}, mean {np.mean(t):.2f} (load {load:.1f})", flush=True)
+    return rows
+
+
 def cost(run: Run) -> dict:
     c, b = np.array(run.cpu_ms[1:]), np.array(run.baseline_ms[1:])
     return {"frames": len(c), "ms_mean": float(c.mean()), "ms_p95": _p95(c), "baseline_ms_mean": float(b.mean())}
@@ -247,18 +286,28 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--cameras", default="top,tilted,sim-real", help="top, tilted, sim-real (bench/odometry_scenes.py)")
     p.add_argument("--looks", default="clean,hard", help="clean, hard")
     p.add_argument("--variety", default="easy,real", help="the lawn's content: easy, real (shared.lawn.variety)")
-    p.add_argument("--methods", default="phase-ecc", help="phase, phase-ecc, ecc, orb")
+    p.add_argument("--methods", default="phase-lk", help="phase-lk, phase-ecc, phase, ecc, orb")
     p.add_argument("--failures", action="store_true", help="also the failure cases (each camera and looks, real lawn)")
     p.add_argument("--json", type=Path, default=None, help="write every figure here")
+    p.add_argument("--tables", type=Path, default=None, help="only print a --json file's figures as markdown tables")
+    p.add_argument("--cost", type=int, default=0, help="only the cost: this many pre-rendered frames per camera through each "
+                   "method and the JPEG baseline, 3 times in turn")
     args = p.parse_args(argv)
+    if args.tables is not None:
+        print(tables(json.loads(args.tables.read_text())))
+        return
     cv2.setNumThreads(1)
+    if args.cost:
+        rows = cost_table(args.cameras.split(","), args.methods.split(","), args.cost)
+        if args.json is not None:
+            args.json.write_text(json.dumps({"cost": rows}, indent=1))
+        return
     results = []
     lawns: dict[tuple[int, str], Lawn] = {}
     for seed in (int(s) for s in args.seeds.split(",")):
         for variety in args.variety.split(","):
             lawn = lawns.setdefault((seed, variety), Lawn.generate(LawnSettings(seed=seed, variety=variety)))
             for cam_name in args.cameras.split(","):
-                cam = camera(cam_name, seed)
                 for look in args.looks.split(","):
                     if cam_name == "sim-real" and look != "clean":
                         continue  # the simulator's camera brings its own light, blur and noise
@@ -283,6 +332,36 @@ def main(argv: list[str] | None = None) -> None:
                         print(f"  failure {cam_name}/{look}/{method} {r['case']}: in {r['in']} out {r['out']}", flush=True)
     if args.json is not None:
         args.json.write_text(json.dumps({"runs": results, "failures": fails}, indent=1))
+
+
+def tables(doc: dict) -> str:
+    """Markdown tables of a ``--json`` file: the drives, then the failures."""
+
+    def f(x: float | None, fmt: str = ".2f") -> str:
+        return "-" if x is None else format(x, fmt)
+
+    out = ["| seed | lawn | camera | looks | method | straight % (p95) | straight deg/m (p95) | with turns %, deg/m | per turn deg (p95) "
+           "| spot 0.4 m cm p50 / p95 / max | untrusted | trusted > 3 mm | CPU ms/frame (JPEG) |", "|" + "---|" * 13]
+    for r in doc["runs"]:
+        d, s, q, c = r["drift"], r["spots"], r["quality"], r["cost"]
+        st, tu = d["straight"], d["turn"]
+        out.append(f"| {r['seed']} | {r['variety']} | {r['camera']} | {r['looks']} | {r['method']} | {f(st['pos_pct_mean'])} "
+                   f"({f(st['pos_pct_p95'])}) | {f(st['deg_per_m_mean'])} ({f(st['deg_per_m_p95'])}) | {f(tu['pos_pct_mean'])}, "
+                   f"{f(tu['deg_per_m_mean'])} | {f(d['turns']['deg_mean'])} ({f(d['turns']['deg_p95'])}) | {f(s['cm_p50'])} / "
+                   f"{f(s['cm_p95'])} / {f(s['cm_max'])} | {q['untrusted']}/{q['steps']} | {q['steps_off_3mm']} | "
+                   f"{c['ms_mean']:.2f} ({c['baseline_ms_mean']:.2f}) |")
+    if doc["failures"]:
+        heads = [f"{x['camera']}/{x['looks']}/{x['method']}" for x in doc["failures"]]
+        out += ["", "| case | " + " | ".join(heads) + " |", "|" + "---|" * (len(heads) + 1)]
+
+        def cell(step: dict) -> str:
+            return f"{step['quality']:.2f} {step['reason']}".strip() if step["quality"] == 0 else \
+                f"{step['quality']:.2f} ({step['error_mm']:.1f} mm)"
+
+        for i, case in enumerate(doc["failures"][0]["cases"]):
+            out.append(f"| {case['case']} | " + " | ".join(f"{cell(x['cases'][i]['in'])}; {cell(x['cases'][i]['out'])}"
+                                                          for x in doc["failures"]) + " |")
+    return "\n".join(out)
 
 
 def _line(r: dict) -> str:

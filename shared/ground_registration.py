@@ -33,6 +33,7 @@ __all__ = ["Method", "Prepared", "Registration", "Registrar"]
 
 Method = Literal["phase", "phase-lk", "phase-ecc", "ecc", "orb"]
 _ORB_FULL = 40  # inliers that make full evidence for ``orb``
+_TRACKED = 0.8  # evidence of a clear match (the quality's full mark for the phase methods): no turn search after it
 _NEAR = np.arange(-3, 4)  # a correlation peak's own neighbourhood, pixels either side
 
 
@@ -215,23 +216,31 @@ class Registrar:
         return Registration(_turned(angle, self.centre, (-dx, -dy)), stands_out)
 
     def _phase_refined(self, older: Prepared, newer: Prepared, predicted: float, span_rad: float) -> Registration:
-        """The coarse turn and its shift by phase correlation, refined by Lucas–Kanade (phase-lk) or ECC (phase-ecc).
+        """The turn and shift by phase correlation, refined by Lucas–Kanade (phase-lk) or ECC (phase-ecc).
 
-        Evidence: the lower of how the phase peak stands out and the refined images' correlation
-        (where a fixed pattern, the robot's shadow, pulls the refinement off the ground's motion,
-        the correlation falls).
+        Tracks first: at the predicted turn (the last step's), one phase correlation and the
+        refinement; kept when its evidence is that of a clear match (``_TRACKED``). Otherwise
+        (a turn starts or ends, the last step was not trusted) the turn search, then the same.
+        Evidence: the lower of how the phase peak stands out and the refined images'
+        correlation (where a fixed pattern, the robot's shadow, pulls the refinement off the
+        ground's motion, the correlation falls).
         """
-        angle = self._coarse_turn(older, newer, predicted, span_rad)
+        tracked = self._refined_at(older, newer, predicted)
+        if tracked.evidence >= _TRACKED:
+            return tracked
+        return self._refined_at(older, newer, self._coarse_turn(older, newer, predicted, span_rad))
+
+    def _refined_at(self, older: Prepared, newer: Prepared, angle: float) -> Registration:
         dx, dy, _, stands_out = self._peak(older.spectrum, newer.windowed, angle)
         seed = _turned(angle, self.centre, (-dx, -dy))
-        found = (self._refiner.refine(older.image, newer.image, seed, iterations=3) if self.method == "phase-lk"
+        found = (self._refiner.refine(older.image, newer.image, seed, iterations=4) if self.method == "phase-lk"
                  else self._refine(older.image, newer.image, seed))
         if found is None:
             return Registration(seed, 0.0, "no convergence")
         refined, rho = found
         moved = np.abs(refined - seed)[:, 2].max()
         turned = abs(math.atan2(refined[1, 0], refined[0, 0]) - angle)
-        if moved > 0.3 * self.cols or turned > self.step:  # ECC left the phase peak's basin: one of the two is wrong
+        if moved > 0.3 * self.cols or turned > self.step:  # the refinement left the phase peak's basin: one of the two is wrong
             return Registration(seed, 0.0, "methods disagree")
         return Registration(refined, min(stands_out, rho))
 
