@@ -64,3 +64,19 @@ def test_wheel_odometry_from_the_source_is_fused_not_published(bus, client):
     got = poses.wait_for(20, timeout=10)
     assert {p.source for p in got} == {"visual"}  # one source on the key
     assert got[-1].x == pytest.approx(19 * STEP_M, rel=0.03)
+
+
+def test_biomow_ups_synthetic_camera_publishes_visual_poses_the_spot_guard_trusts(bus, client):
+    """The default camera (real-time drive at 0.3 m/s, frames by travel): every tick registered, not only the frames sent.
+
+    Registering only the frames by travel (up to 11 cm apart: 9 cm rounded up to a tick) failed one step in two.
+    """
+    poses = Collector(client, Keys().pose, Pose)
+    camera = ServiceThread(camera_main, CameraSettings(bus=bus)).start()
+    try:
+        got = poses.wait_for(40, timeout=60)[:40]
+    finally:
+        camera.shutdown()
+    gate = PoseGate()
+    trusted = [gate.judge_pose(p, p.mono_ns).use for p in got]
+    assert {p.source for p in got} == {"visual"} and sum(trusted) >= 36, trusted

@@ -64,11 +64,6 @@ class Pacer:
                     self.capture, self.rule.step_m, settings.floor_hz, settings.fps,
                     "—" if self._fixed else "the source" if self._own else "localisation/pose")
 
-    @property
-    def own_drive(self) -> bool:
-        """Whether the pose that paces the frames is the source's own drive (the simulated lawn's), not the bus's."""
-        return self._own
-
     def due(self, now_s: float) -> CaptureReason | None:
         """Whether this tick (at monotonic ``now_s``) takes a frame, and why."""
         if self._paced:

@@ -6,9 +6,11 @@ blade needs a fresh decision (shared/capture.py), so CPU follows metres driven, 
 A source that knows the robot's pose (the simulated lawn) has it published on
 ``localisation/pose`` with the frame's capture times, so the density service can join them; or
 the camera publishes its own, the visual odometry's on the raw frames (``publish_pose``,
-:mod:`services.camera.visual`, issue 32). A camera with a visual pose and no drive of its own
-(a real one) registers every tick's frame, so that no step is lost while no frame is published
-(standing, blade off); the pacer hears the pose on the bus like any other.
+:mod:`services.camera.visual`, issue 32). A camera with a visual pose registers every tick's
+frame (10 Hz: 3 cm at 0.3 m/s), not only the frames it publishes: frames by travel come a step
+of up to 11 cm apart (9 cm, rounded up to a tick), too little overlap with a 18 cm deep view to
+register, and none at all while standing with the blade off; the pacer hears the pose on the
+bus like any other (the simulated lawn's own drive still paces its frames).
 """
 
 from __future__ import annotations
@@ -80,7 +82,7 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
         source.attach(rt)  # a closed-loop source (sim) subscribes to what it needs here
         pacer = Pacer(settings, source, rt)
         visual = _visual(settings, describe, rt)
-        every_tick = visual is not None and not source.frame_paced and not pacer.own_drive
+        every_tick = visual is not None and not source.frame_paced  # a frame by travel is too far from the last to register
         clock = RateClock(settings.fps)
         while clock.wait(stop):
             rt.beat()
