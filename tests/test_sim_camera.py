@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import cv2
@@ -199,3 +200,20 @@ def test_the_hold_covers_the_far_edge():
     real = base.model_copy(update={"sim": base.sim.model_copy(update={"view": REAL})})
     assert real.spare_hold_frames() == pytest.approx((view_footprint(REAL)[1] + 0.1) / 0.15)
     assert base.spare_hold_frames() == pytest.approx((0.39 + 0.1) / 0.15)
+
+
+def test_a_season_through_the_real_camera_repeats_for_its_seed(tmp_path):
+    from services.tools.season.__main__ import cli
+
+    config = tmp_path / "tiny.toml"
+    config.write_text("frames = 40\nthumb_px = 64\njobs = 1\n[lawn]\nwidth_m = 1.5\nheight_m = 1.0\nresolution = 200\n"
+                      "[strategies.biomow.core.patrol]\nswitch_after_n = 15\n[view.optics]\npreset = \"real\"\n")
+    runs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        assert cli(["--weeks", "1", "--out", str(out), "--config", str(config), "--seed", "3", "--strategies", "biomow",
+                    "--no-progress"]) == 0
+        runs.append((out / "season.csv").read_text())
+    assert runs[0] == runs[1] and "biomow" in runs[0]
+    settings = json.loads((tmp_path / "a" / "season.json").read_text())["settings"]
+    assert settings["view"]["optics"]["projection"] == "perspective"
