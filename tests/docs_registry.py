@@ -85,6 +85,9 @@ NOT_RUN: dict[str, str] = {
     "python -": "first-hour's lawn folders (9 s): the test compiles it and imports its names; bench/docs_samples.py runs it",
     "python bench/photo_lawn.py": "rebuilds the real photos from repository snapshots under /work/.mirror (bench/real_photos_sources.py), which a test machine may not have",
     "python bench/density.py": "a benchmark (minutes): run by hand, its results written up in docs/bench-density.md",
+    "python bench/lawn_variety.py --seed": "a benchmark (a minute a lawn): run by hand, written up in docs/lawn-simulator.md",
+    "biomow demo --lawn --out": "a whole demo on the real lawn (8 minutes); tests/test_variety_runs.py checks that --lawn real "
+        "reaches the camera's lawn and that the summary counts the passes",
     "python bench/sim_hardness.py --photos": "a benchmark (5 minutes): the simulator's cameras and lawns against the real "
                                              "photos, written up in docs/lawn-simulator.md",
     "python bench/sim_hardness.py --cost": "a benchmark (a minute): the sim camera's render cost per frame",
