@@ -86,3 +86,4 @@ def test_a_tiny_season_with_the_visual_pose_only_logs_how_far_it_drifted(tmp_pat
     drift = json.loads((out / "state" / "biomow-spots-visual" / "visual-drift.json").read_text())
     assert len(drift) == 2 and all(d["frames"] == 80 and d["ticks"] == 79 * 5 + 1 and d["way_m"] > 5 for d in drift)
     assert all(0 <= d["end_m"] <= d["max_m"] < 1.0 and d["untrusted_frames"] < d["frames"] for d in drift)
+    assert all(0 < d["spot_p50_m"] <= d["spot_p95_m"] < 0.02 for d in drift)  # a spot's way: the 2 cm at p95

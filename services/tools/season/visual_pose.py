@@ -40,13 +40,42 @@ class DriftLog:
     frames: int = 0
     ticks: int = 0
     zero_quality: int = 0
+    spot_errors_m: list[float] = field(default_factory=list)  # a spot's misplacement over its way to the disc, per frame
+    _track: list[tuple[float, Pose, Pose]] = field(default_factory=list)  # (way, true, believed) at each frame
+
+    def add(self, way_m: float, true: Pose, believed: Pose, spot_way_m: float = 0.4) -> None:
+        """A frame: its error, and the error of where a spot seen ``spot_way_m`` of way ago (at the view's far edge's reach)
+        lies now relative to the disc: the displacement since then, believed against true, in the robot's frame then."""
+        self.errors_m.append(math.hypot(believed.x - true.x, believed.y - true.y))
+        self.heading_deg.append(math.degrees(_wrap(believed.heading - true.heading)))
+        self.way_m = way_m
+        track = self._track
+        track.append((way_m, true, believed))
+        while len(track) > 2 and way_m - track[1][0] >= spot_way_m:
+            track.pop(0)
+        way0, true0, believed0 = track[0]
+        if way_m - way0 >= spot_way_m:
+            self.spot_errors_m.append(float(np.hypot(*(_relative(believed0, believed) - _relative(true0, true)))))
 
     def summary(self) -> dict[str, float | int]:
         e = np.asarray(self.errors_m or [0.0])
+        spot = np.asarray(self.spot_errors_m or [0.0])
         return {"way_m": round(self.way_m, 2), "end_m": round(float(e[-1]), 3), "max_m": round(float(e.max()), 3),
                 "mean_m": round(float(e.mean()), 3), "per_metre": round(float(e[-1]) / max(self.way_m, 1e-9), 4),
                 "end_heading_deg": round(self.heading_deg[-1] if self.heading_deg else 0.0, 2),
+                "spot_p50_m": round(float(np.percentile(spot, 50)), 4), "spot_p95_m": round(float(np.percentile(spot, 95)), 4),
                 "frames": self.frames, "untrusted_frames": self.untrusted, "ticks": self.ticks, "zero_quality_ticks": self.zero_quality}
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _relative(a: Pose, b: Pose) -> np.ndarray:
+    """Where ``b`` lies seen from ``a``: (forward, right) in a's robot frame (y-down lawn frame), metres."""
+    dx, dy = b.x - a.x, b.y - a.y
+    c, s = math.cos(a.heading), math.sin(a.heading)
+    return np.array([c * dx + s * dy, -s * dx + c * dy])
 
 
 class VisualTrack:
@@ -110,10 +139,9 @@ class VisualTrack:
         log = self.log
         log.frames += 1
         log.untrusted += not trusted
-        log.errors_m.append(math.hypot(p.x - true.x, p.y - true.y))
-        log.heading_deg.append(math.degrees((p.heading - true.heading + math.pi) % (2 * math.pi) - math.pi))
-        log.way_m = self._shadow.odometer_m
-        return Pose(p.x, p.y, p.heading), trusted
+        believed = Pose(p.x, p.y, p.heading)
+        log.add(self._shadow.odometer_m, true, believed)
+        return believed, trusted
 
     def believed(self, true: Pose, fraction: float) -> tuple[Pose, bool]:
         """Where the robot thinks it is at ``true``, a ``fraction`` of the way through the last frame's step, and whether
