@@ -35,7 +35,7 @@ from services.tools.season.spots import oracle_stretch  # noqa: E402
 from shared.codec import decode  # noqa: E402
 from shared.density import limit_threads  # noqa: E402
 from shared.density.core import DensityCore  # noqa: E402
-from shared.density.settings import DensityCoreSettings, GrassDeviationRule, PatchSettings, TauRule  # noqa: E402
+from shared.density.settings import DensityCoreSettings, GrassDeviationRule, PatchSettings, PatchUpdateSettings, TauRule  # noqa: E402
 from shared.density.store import BankStore  # noqa: E402
 from shared.ground import CameraModel, cell_grid, spots_of_cells, to_lawn  # noqa: E402
 from shared.lawn import SimSettings, SimSourceSettings, camera_model  # noqa: E402
@@ -130,6 +130,7 @@ def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frame
                     if on:
                         planner.cut((last.x, last.y), (item.x, item.y))
                 last = frame_pose = item
+        print(f"  the memory learned {core.rarity.memory.learned} cells while mowing", flush=True)
     return score(lawn)
 
 
@@ -147,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rule", action="append", default=[], metavar="JSON",
                         help='another τ rule, e.g. \'{"rule": "capped-deviation", "z": 2, "share": 0.2}\' (repeatable; --z "" for none)')
     parser.add_argument("--learn-cut", action="store_true", help="the memory also learns cells on ground the disc cut (as the season does)")
+    parser.add_argument("--update", default="{}", metavar="JSON",
+                        help='how the memory learns while mowing (PatchUpdateSettings), e.g. \'{"gate": "tau"}\' for the old ratio gate')
     parser.add_argument("--out", type=Path, required=True, help="OUT.json and OUT.png")
     args = parser.parse_args(argv)
     limit_threads(1)
@@ -159,12 +162,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"oracle: plants {points['oracle'][0]:.1%}, grass {points['oracle'][1]:.1%}", flush=True)
     rules = {f"z {z:g}": GrassDeviationRule(z=z) for z in (float(x) for x in args.z.split(",") if x)}
     rules |= {_label(r): r for r in (TypeAdapter(TauRule).validate_json(text) for text in args.rule)}
+    update = PatchUpdateSettings.model_validate_json(args.update)
     for label, rule in rules.items():
-        points[label] = replay(Lawn.generate(lawn_settings), events, PatchSettings(tau=rule), args.patrol, model, width,
+        points[label] = replay(Lawn.generate(lawn_settings), events, PatchSettings(tau=rule, update=update), args.patrol, model, width,
                                planner, args.learn_cut)
         print(f"{label}: plants {points[label][0]:.1%}, grass {points[label][1]:.1%}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps({"seed": args.seed, "demo": str(args.demo), "points": points}, indent=1))
+    args.out.with_suffix(".json").write_text(json.dumps({"seed": args.seed, "demo": str(args.demo), "update": update.model_dump(), "points": points}, indent=1))
     import matplotlib
 
     matplotlib.use("Agg")

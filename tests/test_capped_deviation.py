@@ -29,7 +29,7 @@ def test_ground_that_drifts_from_the_patrols_look_is_spared_at_most_the_share_on
     if isinstance(rule, CappedDeviationRule):
         assert spared == pytest.approx(0.1, abs=0.03)
     else:
-        assert spared > 0.3  # the floor alone: the whole drifted lawn looks unlike the patrol's grass
+        assert spared > 0.2  # the floor alone: the drifted lawn looks unlike the patrol's grass (the memory learning it brings 0.46 down to 0.26)
 
 
 def test_a_lawn_like_its_patrol_spares_by_the_floor_not_the_share(tmp_path):

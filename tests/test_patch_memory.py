@@ -55,8 +55,8 @@ def test_the_patrols_own_flowers_stay_out_of_the_memory():
     assert kept < absorbed
 
 
-def test_the_memory_is_bounded_and_learns_only_grass_with_a_margin():
-    settings = PatchSettings(memory=300, update=PatchUpdateSettings(margin=1.2, per_view=4))
+def test_the_memory_is_bounded_and_learns_only_grass_with_a_margin_by_the_old_ratio_gate():
+    settings = PatchSettings(memory=300, update=PatchUpdateSettings(gate="tau", margin=1.2, per_view=4))
     memory = patrolled(settings)
     assert memory.size <= 300
     rng = np.random.default_rng(5)

@@ -15,9 +15,9 @@ PatchCore's, each measured on the simulator (docs/spots.md):
 * **Smoothed in log density** over the grid (σ in cells) before the threshold, as PatchCore
   smooths its anomaly map: a flower covers several cells, a lone odd cell is mostly noise.
 
-While mowing, the memory follows the grass and never the flowers: only cells the map judged
-common with a margin (ρ > ``update.margin`` · τ) may replace memory patches, at most
-``update.per_view`` of them per view. The kNN is faiss's brute force or one numpy matrix product
+While mowing, the memory follows the grass and never the flowers: only cells like the grass in
+its own unit and clear of τ (``update.gate``, :func:`~shared.density.rules.learnable`) may replace
+memory patches, at most ``update.per_view`` of them per view. The kNN is faiss's brute force or one numpy matrix product
 (``knn``), optionally in a PCA projection of the memory (``project``) fitted at calibration and
 kept with it. Pure: numpy, faiss and OpenCV; no I/O.
 """
@@ -31,7 +31,7 @@ import faiss
 import numpy as np
 
 from .errors import BankTooSmall, EmbeddingRejected, NotCalibrated
-from .rules import Action, density_from_distances, tau_from_rule
+from .rules import Action, density_from_distances, grass_spread, learnable, tau_from_rule
 from .settings import FixedRule, PatchSettings, TauRule
 
 __all__ = ["PatchMemory", "PatchState", "RarityVerdict", "fit_pca", "kcenter_greedy", "knn_matmul"]
@@ -183,6 +183,7 @@ class PatchMemory:
         self._calibration_view = np.zeros(0, np.int64)
         self.tau: float | None = None
         self._offset = np.zeros(self.grid, np.float64)  # per cell, subtracted from log ρ (by_position)
+        self._grass: tuple[float, float] | None = None  # the calibration maps' median log ρ and σ⁺ (the learning gate's unit)
         if self.settings.project is not None and self.settings.project > c:
             raise ValueError(f"patches.project = {self.settings.project} is more than the patches' {c} channels; "
                              f"set it to at most {c}, or leave it out for the exact kNN")
@@ -275,12 +276,13 @@ class PatchMemory:
         if not len(self._calibration):
             raise NotCalibrated("the patch memory has no calibration views; end the patrol first")
         self._offset = np.zeros(self.grid, np.float64)
-        maps = np.stack([self._map(v.astype(np.float32), view) for v, view in zip(self._calibration, self._calibration_view)])
+        maps = self._calibration_maps()
         if self.settings.by_position:
             log_maps = np.log(maps)
             typical = np.median(log_maps, axis=0)
             self._offset = typical - float(np.median(typical))
             maps = np.exp(log_maps - self._offset)
+        self._grass = grass_spread(np.log(maps))
         return tau_from_rule(rule, maps, min_cells=self.settings.min_cells)  # maps: (v, gh, gw)
 
     # -- mowing -------------------------------------------------------------------------
@@ -298,20 +300,28 @@ class PatchMemory:
         action: Action = "spare" if int(spared.sum()) >= self.settings.min_cells else "mow"
         return RarityVerdict(density, spared, self.tau, action)
 
-    def learn(self, patches: object, verdict: RarityVerdict, cut: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Let the memory follow the grass: cells common with a margin, or on ground the blade cut, replace random patches.
+    def learn(self, patches: object, verdict: RarityVerdict, cut: np.ndarray | None = None,
+              centre: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Let the memory follow the grass: cells like it (``update.gate``), or on ground the blade cut, replace random patches.
 
         Args:
             cut: (gh, gw) bool, cells whose ground the disc cut this session (known from the pose
                 and the blade): whatever grew there was cut, so they are grass (or stubble) however
                 rare they look — how the memory learns the look of freshly cut grass.
+            centre: the grass's median log ρ on the ground being mown (gate ``grass``; None: the calibration's).
 
         Returns:
             (slots, cells): the (j,) memory slots overwritten and the (j,) flat cell indices of
             ``patches`` written there; :meth:`put` with them replays it exactly.
         """
         u = self.settings.update
-        grass = verdict.density.ravel() > u.margin * verdict.tau
+        if u.gate == "tau" or not len(self._calibration):  # no calibration views (a restored fixed τ): the ratio
+            grass = verdict.density.ravel() > u.margin * verdict.tau
+        else:
+            if self._grass is None:  # a restored memory: its unit read again, as the maps are judged now
+                self._grass = grass_spread(np.log(self._calibration_maps()))
+            median, sigma = self._grass
+            grass = learnable(verdict.density.ravel(), verdict.tau, median if centre is None else centre, sigma, u.below, u.guard)
         if cut is not None:
             grass |= np.asarray(cut, bool).ravel()
         common = np.flatnonzero(grass)
@@ -378,6 +388,10 @@ class PatchMemory:
         return mem
 
     # -- internals ----------------------------------------------------------------------
+    def _calibration_maps(self) -> np.ndarray:
+        """(v, gh, gw) the calibration views' maps against the memory as it is now, over today's offsets."""
+        return np.stack([self._map(v.astype(np.float32), view) for v, view in zip(self._calibration, self._calibration_view)])
+
     def _map(self, patches: np.ndarray, view: int | None) -> np.ndarray:
         """(gh, gw) smoothed ρ of one view's patches against the memory (leaving out ``view``'s own patches), over the cells' offsets."""
         q = self._project(patches.reshape(self.cells, self.dim))

@@ -98,7 +98,7 @@ class RarityCore:
             self.last_t = t
         verdict = self.memory.judge(patches)
         self._follow_the_share(verdict)
-        slots, cells = self.memory.learn(patches, verdict, cut)
+        slots, cells = self.memory.learn(patches, verdict, cut, self._ground_centre())
         if len(slots):
             self.store.learned(slots, np.asarray(patches, np.float32).reshape(self.memory.cells, self.memory.dim)[cells])
         c = self.counts
@@ -183,13 +183,13 @@ class RarityCore:
         rarer once cut, and a τ set on the patrol spared a third more than the aim in a first session.
         The view just judged was decided with the τ before it.
         """
+        if self.settings.share_window == 0:
+            return
+        self.recent.append(verdict.density.ravel())  # the learning gate's ground too (:meth:`_ground_centre`)
         rule = self._rule() or self.settings.tau
-        if not isinstance(rule, (SpareShareRule, CappedDeviationRule)) or self.settings.share_window == 0:
+        if not isinstance(rule, (SpareShareRule, CappedDeviationRule)) or len(self.recent) < self.settings.share_window:
             return
         assert self.memory is not None
-        self.recent.append(verdict.density.ravel())
-        if len(self.recent) < self.settings.share_window:
-            return
         tau = tau_from_rule(SpareShareRule(share=rule.share), np.concatenate(self.recent))
         if isinstance(rule, CappedDeviationRule):
             if self.floor is None:  # after a restart: the floor is not kept, read it again
@@ -197,6 +197,13 @@ class RarityCore:
             assert self.floor is not None
             tau = min(self.floor, tau)
         self.memory.tau = tau
+
+    def _ground_centre(self) -> float | None:
+        """The median log ρ of the last ``share_window`` views' cells, once that many were judged: where the
+        learning gate reads the grass, so it follows the lawn's look as it is mown (docs/spots.md)."""
+        if self.settings.update.gate != "grass" or len(self.recent) < self.settings.share_window or not self.recent:
+            return None
+        return float(np.median(np.log(np.maximum(np.concatenate(self.recent), np.finfo(np.float64).tiny))))
 
     def _metadata(self) -> dict:
         return {"last_t": self.last_t, "tau_share": self.tau_share, "counts": dict(self.counts), "session": dict(self.session)}

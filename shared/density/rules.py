@@ -12,7 +12,7 @@ from .settings import (
     CappedDeviationRule, FixedRule, GrassDeviationRule, PatrolMeanRule, SpareShareRule, TauRule, ViewDeviationRule,
 )
 
-__all__ = ["Action", "action_for", "density_from_distances", "tau_from_rule", "view_statistic"]
+__all__ = ["Action", "action_for", "density_from_distances", "grass_spread", "learnable", "tau_from_rule", "view_statistic"]
 
 
 
@@ -64,11 +64,27 @@ def view_statistic(densities: np.ndarray, min_cells: int = 1) -> np.ndarray:
     return np.partition(flat, rank, axis=1)[:, rank]
 
 
-def _robust_below(log_rho: np.ndarray, z: float) -> float:
-    """exp(median − z · σ⁺): σ⁺ = 1.4826 · the median deviation above the median (the grass's side)."""
+def grass_spread(log_rho: np.ndarray) -> tuple[float, float]:
+    """The grass's median log ρ and σ⁺ = 1.4826 · the median deviation above it (flowers only ever lie below)."""
+    log_rho = np.asarray(log_rho, np.float64).ravel()
     median = float(np.median(log_rho))
-    above = log_rho[log_rho >= median] - median  # flowers only ever lie below
-    return float(np.exp(median - z * 1.4826 * float(np.median(above))))
+    return median, 1.4826 * float(np.median(log_rho[log_rho >= median] - median))
+
+
+def _robust_below(log_rho: np.ndarray, z: float) -> float:
+    """exp(median − z · σ⁺) (:func:`grass_spread`)."""
+    median, sigma = grass_spread(log_rho)
+    return float(np.exp(median - z * sigma))
+
+
+def learnable(density: np.ndarray, tau: float, centre: float, sigma: float, below: float, guard: float) -> np.ndarray:
+    """Cells the memory may learn (``PatchUpdateSettings.gate = "grass"``): bool of ``density``'s shape.
+
+    log ρ ≥ ``centre`` − ``below`` · σ and log ρ > log τ + ``guard`` · σ: like the grass in the grass's
+    own unit, and never a cell spared (ρ ≤ τ) whatever the unit.
+    """
+    log_rho = np.log(np.maximum(np.asarray(density, np.float64), np.finfo(np.float64).tiny))
+    return (log_rho >= centre - below * sigma) & (log_rho > np.log(tau) + guard * sigma)
 
 
 def tau_from_rule(rule: TauRule, patrol_densities: np.ndarray | None, min_cells: int = 1) -> float:

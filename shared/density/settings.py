@@ -282,9 +282,19 @@ class NormBounds(_Frozen):
 
 
 class PatchUpdateSettings(_Frozen):
-    """How the patch memory follows the lawn while mowing: grass only, a few cells a view."""
+    """How the patch memory follows the lawn while mowing: grass only, a few cells a view (docs/spots.md, "The learning gate").
 
-    margin: float = Field(1.5, ge=1.0, description="a cell may enter the memory only if ρ > margin · τ (common with a margin)")
+    ``gate = "grass"``: a cell may enter when its log ρ is at least the grass's median − ``below`` σ⁺
+    (σ⁺ the calibration's robust spread; the median the last ``share_window`` views' cells, so it
+    follows the ground as it is mown, the calibration's before) and ``guard`` σ⁺ above log τ (never a
+    cell spared or near it). ``gate = "tau"``, the rule before: ρ > ``margin`` · τ, a ratio that is
+    7 σ⁺ of the simulator's grass and 2 of the photos', so the simulator's memory learned nothing.
+    """
+
+    gate: Literal["grass", "tau"] = "grass"
+    below: float = Field(1.0, ge=0, le=10, description="gate grass: the cell's log ρ ≥ the grass median − below · σ⁺")
+    guard: float = Field(1.0, ge=0, le=10, description="gate grass: and log ρ > log τ + guard · σ⁺")
+    margin: float = Field(1.5, ge=1.0, description="gate tau: a cell may enter the memory only if ρ > margin · τ")
     per_view: int = Field(4, ge=0, description="cells of one view that may enter (0: the memory stays as the patrol left it)")
 
 
