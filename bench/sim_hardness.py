@@ -48,6 +48,13 @@ from bench.tau_drift import calibrated, centre, photo_folds  # noqa: E402
 from shared.density import limit_threads  # noqa: E402
 
 FRAME_S, SPEED_MPS = 0.5, 0.3
+#: the cameras: the two presets, and each half of real alone (which of the geometry and the light does what)
+CAMERAS = {
+    "easy": {"preset": "easy"},
+    "real": {"preset": "real"},
+    "perspective": {"projection": "perspective"},
+    "light": {"preset": "real", "projection": "top-down"},
+}
 
 
 def sim_views(seed: int, camera: str, lawn_look: str, backbone, frame_s: float = FRAME_S) -> dict[str, object]:
@@ -58,7 +65,7 @@ def sim_views(seed: int, camera: str, lawn_look: str, backbone, frame_s: float =
     from services.tools.season.settings import SeasonSettings
     from shared.lawn import Lawn, LawnSettings, OpticsSettings, SimCamera, VarietySettings, ViewSettings
 
-    view = ViewSettings(optics=OpticsSettings(preset=camera, seed=seed))
+    view = ViewSettings(optics=OpticsSettings(seed=seed, **CAMERAS[camera]))
     t0 = time.perf_counter()
     lawn = Lawn.generate(LawnSettings(seed=seed, variety=VarietySettings.model_validate(lawn_look)))
     drawn_s = time.perf_counter() - t0
@@ -174,7 +181,9 @@ def contact_sheet(images: dict[str, list[np.ndarray]], path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0, help="seed of the lawn, the views and the camera")
-    parser.add_argument("--camera", nargs="+", default=["easy", "real"], choices=["easy", "real"], help="camera presets to run")
+    parser.add_argument("--camera", nargs="+", default=["easy", "real"], choices=list(CAMERAS),
+                        help="cameras to run: the presets easy and real; perspective: real's mount only; light: real's light, "
+                        "blur and noise on the top-down view")
     parser.add_argument("--lawn", nargs="+", default=["easy", "real"], choices=["easy", "real"], help="lawn variety presets to run")
     parser.add_argument("--photos", action="store_true", help="measure bench/real_photos.py's photos the same way (needs its --out)")
     parser.add_argument("--photos-out", type=Path, default=ROOT / "out" / "real-photos", help="bench/real_photos.py's --out")
