@@ -340,6 +340,11 @@ def tables(doc: dict) -> str:
     def f(x: float | None, fmt: str = ".2f") -> str:
         return "-" if x is None else format(x, fmt)
 
+    if "cost" in doc:
+        out = ["| camera | method | ms a frame, least of 3 | mean of 3 | load average |", "|---|---|---|---|---|"]
+        out += [f"| {r['camera']} | {'JPEG encode + decode (baseline)' if r['method'] == 'baseline' else r['method']} | "
+                f"{r['ms_least']:.2f} | {r['ms_mean']:.2f} | {r['load']:.1f} |" for r in doc["cost"]]
+        return "\n".join(out)
     out = ["| seed | lawn | camera | looks | method | straight % (p95) | straight deg/m (p95) | with turns %, deg/m | per turn deg (p95) "
            "| spot 0.4 m cm p50 / p95 / max | untrusted | trusted > 3 mm | CPU ms/frame (JPEG) |", "|" + "---|" * 13]
     for r in doc["runs"]:

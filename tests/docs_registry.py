@@ -94,6 +94,12 @@ NOT_RUN: dict[str, str] = {
     "python bench/density.py --full": "a benchmark (about 20 minutes)",
     "python bench/density.py --alpha --full --only --sizes": "a benchmark (minutes)",
     "python bench/density.py --embeddings --only": "a benchmark on a user's own embeddings",
+    "python bench/odometry.py --cameras --failures --frames --json --looks --methods --seeds --variety":
+        "a benchmark (about 10 minutes): visual odometry against the simulator's true pose, written up in docs/odometry.md",
+    "python bench/odometry.py --cameras --failures --frames --json --looks --methods --variety":
+        "a benchmark (about 10 minutes): the registration methods side by side (docs/odometry.md)",
+    "python bench/odometry.py --cost --json --methods": "a benchmark (about 2 minutes): CPU a frame beside a JPEG baseline",
+    "python bench/odometry.py --tables": "prints the JSON of a run of the benchmark above (out/odometry/, not committed) as tables",
     "biomow embed --set=backbone.type --set=backbone.weights": "needs the user's Pl@ntNet-300K weights file (ARCHITECTURE §5); "
         "tests/test_backbones.py loads a checkpoint of its shape, tests/test_checks_first.py the refusal without one",
     "biomow analyze --set=backbone.type --set=backbone.weights": "needs the user's Pl@ntNet-300K weights file, as biomow embed's",
