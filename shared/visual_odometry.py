@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from shared.ground import HomographyModel, LawnAxes, ViewModel, to_lawn
 from shared.ground_image import GroundImage
@@ -92,6 +92,19 @@ class VisualOdometrySettings(BaseModel):
     min_quality: float = Field(default=0.2, ge=0, le=1, description="quality below this is set to 0")
     axes: LawnAxes = Field(default="y-down", description="the lawn frame's handedness (shared.ground): sets turn_rad's sign")
 
+    @model_validator(mode="after")
+    def _evidence_ordered(self) -> VisualOdometrySettings:
+        floor, full = self.evidence()
+        if full <= floor:
+            raise ValueError(f"evidence_full ({full}) must be above evidence_floor ({floor}) for method {self.method}")
+        return self
+
+    def evidence(self) -> tuple[float, float]:
+        """(floor, full) of the evidence: as set, or the method's own."""
+        floor, full = _EVIDENCE[self.method]
+        return (floor if self.evidence_floor is None else self.evidence_floor,
+                full if self.evidence_full is None else self.evidence_full)
+
 
 class VisualOdometry:
     """Steps of the robot from consecutive frames of one camera.
@@ -99,19 +112,18 @@ class VisualOdometry:
     Args:
         model: the camera model; its ``frame_size`` (when set) is the only frame size taken.
         settings: method, resolution, which steps are trusted.
+    Raises:
+        ValueError: the model sees no ground within ``max_ahead_m`` (checked here when it names its frame size).
     """
 
     def __init__(self, model: ViewModel | HomographyModel, settings: VisualOdometrySettings = VisualOdometrySettings()) -> None:
-        floor, full = _EVIDENCE[settings.method]
-        self._floor = floor if settings.evidence_floor is None else settings.evidence_floor
-        self._full = full if settings.evidence_full is None else settings.evidence_full
-        if self._full <= self._floor:
-            msg = f"evidence_full ({self._full}) must be above evidence_floor ({self._floor}) for method {settings.method}"
-            raise ValueError(msg)
+        self._floor, self._full = settings.evidence()
         self.model = model
         self.settings = settings
         self._ground: GroundImage | None = None
         self._registrar: Registrar | None = None
+        if model.frame_size is not None:
+            self._build(tuple(model.frame_size))
         self.reset()
 
     def reset(self) -> None:
@@ -122,7 +134,7 @@ class VisualOdometry:
 
     @property
     def ground(self) -> GroundImage | None:
-        """The warp to the ground (None before the first frame when the model names no frame size)."""
+        """The warp to the ground (made with the model when it names its frame size, else at the first frame)."""
         return self._ground
 
     def step(self, image_bgr: np.ndarray, mono_ns: int) -> VisualStep | None:
@@ -173,10 +185,14 @@ class VisualOdometry:
             msg = f"frames changed size from {self._ground.size[0]}x{self._ground.size[1]} to {w}x{h}; give the camera's model for them"
             raise ValueError(msg)
         if self._ground is None:
-            s = self.settings
-            self._ground = GroundImage(self.model, (w, h), s.resolution_m, s.max_ahead_m, s.detail_m, s.max_ground_px)
-            self._registrar = Registrar(s.method, self._ground.valid, math.radians(s.search_step_deg))
+            self._build((w, h))
+        assert self._ground is not None
         return self._ground
+
+    def _build(self, size: tuple[int, int]) -> None:
+        s = self.settings
+        self._ground = GroundImage(self.model, size, s.resolution_m, s.max_ahead_m, s.detail_m, s.max_ground_px)
+        self._registrar = Registrar(s.method, self._ground.valid, math.radians(s.search_step_deg))
 
     def _predicted(self, dt: float) -> np.ndarray:
         """The last trusted step's pixel motion, its turn scaled to ``dt`` (ECC's seed)."""

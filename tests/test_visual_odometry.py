@@ -162,6 +162,14 @@ def test_size_change_without_a_model_size_is_refused(lawn: Lawn) -> None:
         vo.step(render_view(lawn, START, VIEW, out_w=300, out_h=170), 2)
 
 
-def test_settings_refuse_unknown_fields() -> None:
+def test_settings_refuse_unknown_fields_and_disordered_evidence() -> None:
     with pytest.raises(ValueError, match="extra"):
         VisualOdometrySettings(mthod="phase")
+    with pytest.raises(ValueError, match="evidence_full"):
+        VisualOdometrySettings(evidence_floor=0.9)
+
+
+def test_a_camera_that_sees_no_ground_near_enough_is_refused_at_once() -> None:
+    far = ViewModel(ahead_m=3.0, width_m=0.32, depth_m=0.18, frame_size=(455, 256))
+    with pytest.raises(ValueError, match="no ground within"):
+        VisualOdometry(far, VisualOdometrySettings(max_ahead_m=1.0))
