@@ -80,3 +80,32 @@ def test_biomow_ups_synthetic_camera_publishes_visual_poses_the_spot_guard_trust
     gate = PoseGate()
     trusted = [gate.judge_pose(p, p.mono_ns).use for p in got]
     assert {p.source for p in got} == {"visual"} and sum(trusted) >= 36, trusted
+
+
+def test_a_real_cameras_frames_by_travel_follow_its_own_visual_pose(bus, client, tmp_path):
+    """A camera without a drive of its own (here a folder holding a drive's frames, 3 cm apart at 10 fps): every frame
+    registered, frames published by travel — the pacer hears the camera's own pose on the bus like any localiser's."""
+    import cv2
+
+    from services.camera.sources import FolderSettings
+    from services.camera.sources.sim import LawnDrive
+    from shared.lawn import ViewSettings
+
+    drive = LawnDrive(SimSettings(lawn=LawnSettings(width_m=4.0, height_m=3.0, seed=2, plants=PlantSettings(count=(6, 6))),
+                                  robot=RobotSettings(seed=2, start=(0.5, 1.5, 0.0))), 0.03)
+    for i in range(60):
+        if i:
+            drive.advance()
+        cv2.imwrite(str(tmp_path / f"{i:03d}.png"), drive.look())
+    v = ViewSettings()
+    (tmp_path / "model.toml").write_text(f'[camera]\ntype = "view"\nahead_m = {v.ahead_m}\nwidth_m = {v.width_m}\n'
+                                         f'depth_m = {v.depth_m}\nframe_size = [{v.out_w}, {v.out_h}]\n')
+    frames = Collector(client, Keys().frame, Frame)
+    poses = Collector(client, Keys().pose, Pose)
+    settings = CameraSettings(bus=bus, fps=10, source=FolderSettings(path=tmp_path), model_file=tmp_path / "model.toml",
+                              publish_pose="visual", heartbeat_hz=10)
+    ServiceThread(camera_main, settings).start().join(timeout=60)  # the folder ends: the camera stops
+    got = poses.wait_for(60, timeout=10)
+    assert {p.source for p in got} == {"visual"} and got[-1].x == pytest.approx(59 * 0.03, rel=0.03)
+    sent = len(frames.messages)
+    assert 59 * 0.03 / 0.12 <= sent < 45  # by travel (a frame each 9 cm, and the 4 Hz floor: no actuator heard), not all 60
