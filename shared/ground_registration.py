@@ -127,7 +127,8 @@ class Registrar:
         if self.method in ("phase", "phase-lk", "phase-ecc"):
             windowed = image * self.window
             coarse = cv2.pyrDown(image) * self.coarse_window
-            return Prepared(image, windowed, coarse, _dft(windowed), _dft(coarse), image * self.taper)
+            tapered = image * self.taper if self.method == "phase" else None  # only the halves' turn reads it
+            return Prepared(image, windowed, coarse, _dft(windowed), _dft(coarse), tapered)
         if self.method == "orb":
             grey = np.clip(128 + 40 * image, 0, 255).astype(np.uint8)
             keypoints, descriptors = self._orb.detectAndCompute(grey, self.mask)
