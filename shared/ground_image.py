@@ -102,7 +102,7 @@ class GroundImage:
         local = cv2.GaussianBlur(ground, (0, 0), self._sigma) * self._inv_cover  # the mean over the ground seen only
         ground -= local
         ground *= self._mask
-        spread = math.sqrt(float(np.square(ground).sum()) / self._count)
+        spread = cv2.norm(ground) / math.sqrt(self._count)
         if spread > 0:
             ground *= 1.0 / spread
         return ground, spread

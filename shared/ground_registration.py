@@ -71,13 +71,14 @@ def _turned(angle: float, centre: tuple[float, float], shift: tuple[float, float
     return np.array([[c, -s, cx - c * cx + s * cy + shift[0]], [s, c, cy - s * cx - c * cy + shift[1]]])
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Prepared:
     """A ground image and what each method computes of it once (it is the newer image, then the older).
 
     Attributes:
         image: (rows, cols) float32, zero mean, unit spread.
-        windowed, coarse: the image and its half-resolution copy, each times its window (phase).
+        windowed, coarse: the image and its half-resolution copy, each times its window (phase; the
+            copy made only when a turn search needs it, in a few frames in a hundred).
         spectrum, coarse_spectrum: their DFTs (phase).
         tapered: the image faded to 0 at the edge of the ground seen (phase's halves).
         keypoints, descriptors: ORB's (orb).
@@ -126,9 +127,8 @@ class Registrar:
         """What this method needs of a (rows, cols) float32 ground image, computed once."""
         if self.method in ("phase", "phase-lk", "phase-ecc"):
             windowed = image * self.window
-            coarse = cv2.pyrDown(image) * self.coarse_window
             tapered = image * self.taper if self.method == "phase" else None  # only the halves' turn reads it
-            return Prepared(image, windowed, coarse, _dft(windowed), _dft(coarse), tapered)
+            return Prepared(image, windowed, spectrum=_dft(windowed), tapered=tapered)
         if self.method == "orb":
             grey = np.clip(128 + 40 * image, 0, 255).astype(np.uint8)
             keypoints, descriptors = self._orb.detectAndCompute(grey, self.mask)
@@ -181,6 +181,10 @@ class Registrar:
         searches the whole grid only where the peak it reaches does not stand out of the noise
         (a random surface's top is about √(2 ln n / n) for n pixels).
         """
+        for p in (older, newer):
+            if p.coarse is None:
+                p.coarse = cv2.pyrDown(p.image) * self.coarse_window
+                p.coarse_spectrum = _dft(p.coarse)
         tops: dict[int, float] = {}
 
         def top(k: int) -> float:
