@@ -1,8 +1,8 @@
 """Visual odometry's accuracy against the simulator's true pose, its failures, and its cost (issue 32 items 3 and 4).
 
 A random-bounce robot drives a simulated lawn at 0.3 m/s, turning 0.7 m from its edge so that
-the camera sees lawn, not what the simulator draws beyond it (a mirror of the lawn or flat
-paving: neither is ground a real camera would see there); the camera takes a frame each 0.1 s
+the camera sees lawn only, not what the simulator draws beyond it (the lawn mirrored, or flat
+paving: neither is a real border); the camera takes a frame each 0.1 s
 (10 fps: 3 cm of travel) and :class:`shared.visual_odometry.VisualOdometry` turns each into a
 step. The steps are integrated from the true start; a step of quality 0 is replaced by the last
 trusted one (constant velocity), as a pose built on the odometry alone would. Reported:

@@ -13,8 +13,9 @@ Cameras:
   sensor noise, motion blur), its model from :func:`shared.lawn.camera_model`. The looks below
   are for ``top`` and ``tilted``; ``sim-real`` brings its own.
 
-Beyond the lawn's edge both see paving (flat grey), not the simulator's default mirrored lawn: a
-mirror moves against the ground, which no real border does, and the robot turns at the edge.
+Beyond the lawn's edge all three see paving (flat grey) rather than the simulator's default mirrored
+lawn (the same patterns twice across the mirror line); bench/odometry.py's drives keep the views
+on the lawn anyway.
 
 Looks (per run, seeded): ``clean``; ``hard`` — a slow drift of exposure (±25 %) and white
 balance (±10 % per channel), sensor noise (σ 3 grey levels), a motion blur along the travel
