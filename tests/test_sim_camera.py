@@ -94,6 +94,12 @@ def test_presets_set_switches_and_a_given_switch_wins():
     easy = OpticsSettings()
     assert easy.projection == "top-down" and not any((easy.sun, easy.cloud, easy.shadow, easy.drift, easy.noise, easy.motion_blur))
     assert OpticsSettings.model_validate(real.model_dump(mode="json")) == real  # a settings file holds what was run
+    from services.camera.settings import CameraSettings
+    from shared.config import load_settings
+
+    # a preset named over the defaults (biomow camera --set source.optics.preset=real) brings its switches
+    camera = load_settings(CameraSettings, overrides={"source": {"optics": {"preset": "real"}}})
+    assert camera.source.optics.projection == "perspective" and camera.source.optics.noise
 
 
 def test_frames_are_seeded_and_reproducible(lawn):
@@ -217,3 +223,13 @@ def test_a_season_through_the_real_camera_repeats_for_its_seed(tmp_path):
     assert runs[0] == runs[1] and "biomow" in runs[0]
     settings = json.loads((tmp_path / "a" / "season.json").read_text())["settings"]
     assert settings["view"]["optics"]["projection"] == "perspective"
+
+
+def test_the_synthetic_source_takes_the_real_camera_too():
+    from services.camera.sources.sim import SyntheticSettings
+
+    sim = SyntheticSettings(optics={"preset": "real", "seed": 2}).sim()
+    assert sim.view.optics.projection == "perspective" and sim.view.optics.seed == 2
+    assert camera_model(sim.view).frame_size == (455, 256) and camera_model(sim.view).type == "homography"
+    with pytest.raises(ValueError, match="below the horizon"):  # a frame too tall for the mount: refused with the fix
+        SyntheticSettings(width=256, height=455, optics={"preset": "real"})

@@ -94,17 +94,13 @@ class OpticsSettings(BaseModel):
                               "(sunny-16 at f/2, ISO 100, grass ~1 stop below grey)")
     max_exposure_s: float = Field(default=1 / 60, gt=0, le=1, description="longest exposure before the sensor's gain rises")
 
-    @model_validator(mode="before")
-    @classmethod
-    def _apply_preset(cls, data: Any) -> Any:
-        if isinstance(data, dict):
-            name = data.get("preset", "easy")
-            if name in OPTICS_PRESETS:
-                return {**OPTICS_PRESETS[name], **data}
-        return data
-
     @model_validator(mode="after")
     def _sees_the_ground(self) -> OpticsSettings:
+        # the preset sets each switch not given; those stay unset, so a layer naming another preset over
+        # these settings (--set ...optics.preset=real) gets that preset's switches, not these
+        for name, value in OPTICS_PRESETS[self.preset].items():
+            if name not in self.model_fields_set:
+                object.__setattr__(self, name, value)
         lo, hi = self.sun_elevation_deg
         if not 0 < lo <= hi < 90:
             raise ValueError(f"sun_elevation_deg must be (min, max) with 0 < min <= max < 90, got {self.sun_elevation_deg}")

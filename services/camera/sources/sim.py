@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from services.camera.sources.base import Source, SourceSettingsBase
 from shared.codec import DecodeError, decode
@@ -34,6 +34,7 @@ from shared.ground import HomographyModel, ViewModel
 from shared.lawn import (
     Lawn,
     LawnSettings,
+    OpticsSettings,
     PlantSettings,
     Pose,
     Robot,
@@ -80,6 +81,13 @@ class SyntheticSettings(SourceSettingsBase):
         f"lock-step: {_SYNTHETIC_STEP_M} m per frame, whatever the rate (the same frames on every machine); standing: parked",
     )
     speed_mps: float = Field(default=0.3, gt=0, le=5, description="the robot's speed (a Landroid-class mower drives ~0.3 m/s)")
+    optics: OpticsSettings = Field(default_factory=OpticsSettings, description="the simulated camera: preset easy (top-down) "
+                                   "or real (its mount in perspective, light, blur, noise); shared.lawn.optics")
+
+    @model_validator(mode="after")
+    def _mount_sees_the_frame(self) -> SyntheticSettings:
+        self.optics.check_frame(self.width, self.height)  # a frame too tall for the mount's tilt looks at the sky
+        return self
 
     def sim(self) -> SimSettings:
         """The lawn, robot and view these settings stand for.
@@ -93,7 +101,8 @@ class SyntheticSettings(SourceSettingsBase):
         default = ViewSettings()
         area, aspect = default.width_m * default.depth_m, self.width / self.height
         view = default.model_copy(
-            update={"width_m": math.sqrt(area * aspect), "depth_m": math.sqrt(area / aspect), "out_w": self.width, "out_h": self.height}
+            update={"width_m": math.sqrt(area * aspect), "depth_m": math.sqrt(area / aspect), "out_w": self.width, "out_h": self.height,
+                    "optics": self.optics}
         )
         return SimSettings(lawn=lawn, robot=RobotSettings(seed=self.seed, speed_mps=self.speed_mps), view=view)
 
