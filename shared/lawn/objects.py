@@ -186,9 +186,12 @@ class ObjectLayer:
     def stamp(self, texture: np.ndarray, region: tuple[int, int, int, int] | None = None) -> None:
         """Draw the objects back into ``texture`` (those whose box meets ``region`` (y0, y1, x0, x1); all when None)."""
         for (y0, y1, x0, x1), mask, look in zip(self.boxes, self.masks, self.looks):
-            if region is not None and (y1 <= region[0] or y0 >= region[1] or x1 <= region[2] or x0 >= region[3]):
+            a0, a1, b0, b1 = (y0, y1, x0, x1) if region is None else (
+                max(y0, region[0]), min(y1, region[1]), max(x0, region[2]), min(x1, region[3]))
+            if a1 <= a0 or b1 <= b0:
                 continue
-            np.copyto(texture[y0:y1, x0:x1], look, where=mask[..., None])
+            part = np.s_[a0 - y0 : a1 - y0, b0 - x0 : b1 - x0]  # only where the region meets the box (a hose's box is metres)
+            np.copyto(texture[a0:a1, b0:b1], look[part], where=mask[part][..., None])
 
 
 def place_objects(texture: np.ndarray, cell_px: int, v: VarietySettings, px_per_m: float, rng: np.random.Generator) -> ObjectLayer:
