@@ -67,8 +67,13 @@ class StepNoise(BaseModel):
         math.radians(1.0), gt=0, le=1, allow_inf_nan=False,
         description="1-σ heading error of a step, radians per √metre of it: a random walk, 1 deg after a metre (the issue's 1 deg/m)",
     )
-    step_sd_m: float = Field(0.0005, ge=0, le=0.1, allow_inf_nan=False, description="1-σ of any step, standing or not (a registration's own noise), m")
-    step_turn_sd_rad: float = Field(math.radians(0.1), ge=0, le=0.5, allow_inf_nan=False, description="likewise for the turn, radians")
+    step_sd_m: float = Field(
+        0.0002, ge=0, le=0.1, allow_inf_nan=False,
+        description="1-σ of any step, standing or not (a registration's own noise), m: the issue's 0.2 mm of phase correlation "
+        "on the sim's top-down view; a floor per step, so a faster camera gathers more of it (at 0.3 m/s the drift over "
+        "0.4 m is 6.8 / 7.0 / 8.1 mm at 5 / 10 / 30 fps, under the gate's 1 cm)",
+    )
+    step_turn_sd_rad: float = Field(math.radians(0.05), ge=0, le=0.5, allow_inf_nan=False, description="likewise for the turn, radians")
     quality_floor: float = Field(0.05, gt=0, le=1, allow_inf_nan=False, description="a step's quality counts at least this (its sd / quality)")
     max_speed_mps: float = Field(
         0.6, gt=0, le=10, allow_inf_nan=False,

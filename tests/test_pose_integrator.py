@@ -70,7 +70,7 @@ def test_the_covariance_grows_with_the_way_and_more_for_a_step_it_could_not_see(
     good = integ.visual(step(0.09, quality=0.9, t_ns=21 * 300 * MS))
     blind = integ.visual(step(0.0, quality=0.0, t_ns=21 * 300 * MS))  # a lift: the registration saw nothing
     assert sum(blind.variance[:2]) > 100 * sum(good.variance[:2])
-    assert math.sqrt(blind.variance[0]) == pytest.approx(0.3 * 0.6 + 0.0005 / 0.05)  # the way it could have gone in 0.3 s, and its floor
+    assert math.sqrt(blind.variance[0]) == pytest.approx(0.3 * 0.6 + 0.0002 / 0.05)  # the way it could have gone in 0.3 s, and its floor
 
 
 def test_fusing_takes_each_component_by_its_weight_and_either_alone_is_itself():
@@ -176,3 +176,17 @@ def test_a_visual_step_moves_the_pose_as_the_estimator_says_it_should(axes):
         p = integ.add(integ.visual(step))
         pose = advance(pose, step, axes)
     assert (p.x, p.y, p.heading) == pytest.approx(pose)
+
+
+@pytest.mark.parametrize("fps", [5, 10, 30])
+def test_a_camera_meeting_the_targets_at_any_rate_states_a_drift_the_gate_trusts(fps):
+    """The drift a visual pose states over a spot's way comes from its noise model, whose floors are per step: a faster
+    camera gathers more of them, yet stays under the gate's 1 cm at 0.3 m/s up to 30 fps."""
+    from shared.pose import PoseGate, TimedPose
+
+    step_m = 0.3 / fps
+    integ, gate = PoseIntegrator(), PoseGate()
+    for i in range(1, round(3.0 / step_m)):
+        t = round(i * 1e9 / fps)
+        p = integ.add(integ.visual(step(step_m, t_ns=t)))
+        assert gate.judge(TimedPose(t, p.x, p.y, p.heading), "visual", t, p.quality, (p.drift_sd_m, p.drift_way_m)).use
