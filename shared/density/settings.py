@@ -314,7 +314,7 @@ class PatchSettings(_Frozen):
             views). Chosen by measurement on both (issue 31, docs/spots.md): on the real photos
             (bench/real_photos.py) 99 % of the flower photos spared and 79 % of the grass photos
             mown frozen, 93 % / 87 % sequential; on the demo's seeds 0–2 (bench/spots_curve.py)
-            97.8–99.3 % of the plants kept and 47–52 % of the grass mown. The old default,
+            98.8–99.5 % of the plants kept and 48–52 % of the grass mown (learning gate grass). The old default,
             ``grass-deviation`` z 6, was chosen on the simulator and spares 14 % of the flower
             photos; ``spare-share`` is a share of the ground (cells); ``view-deviation`` reads z in
             the patrol views' deviations (loses seed 1's plants on the simulator).
