@@ -88,3 +88,18 @@ def test_the_old_ratio_gate_stays_selectable(tmp_path):
     assert PatchSettings().update.gate == "grass"
     learned, _ = mown(tmp_path, "tau", shift=0.0, views=20)
     assert learned > 0  # the ratio still learns grass like the patrol's
+
+
+def test_a_restored_memory_reads_its_unit_again_and_learns_the_drifted_grass(tmp_path):
+    learned, _ = mown(tmp_path, "grass", shift=0.6, views=12)
+    patches = PatchSettings(memory=600, min_patrol_views=10, tau=RULE, share_window=10)
+    settings = DensityCoreSettings(patrol=PatrolSettings(switch_after_n=20), recalibrate="never", patches=patches,
+                                   density=DensitySettings(k=5, update="none"))
+    rng = np.random.default_rng(9)
+    with BankStore(tmp_path) as store:
+        again = DensityCore(settings, store)
+        assert not again.restore()
+        assert again.rarity.memory._grass is None and again.rarity.memory.learned == learned
+        for i in range(12):
+            again.accept(rng.normal(5, 1, 4).astype(np.float32), "bb", "h", 4, t=200.0 + i, patches=view(rng) + 0.6)
+        assert again.rarity.memory._grass is not None and again.rarity.memory.learned >= learned + 4 * 2
