@@ -31,7 +31,12 @@ the services' code from DIR (a checkout of the old revision, e.g. ``git worktree
 with its own configs/) and once from this tree, back to back, so a change is measured against
 its reference under the same load. ``--priority both`` runs each row also with the niceness the
 shipped systemd units give each service (``Nice=`` in deploy/systemd, applied with ``nice``);
-the busy loops stay at niceness 0, as navigation would on the robot. ``--frame 1920x1080`` sets
+the busy loops stay at niceness 0, as navigation would on the robot. ``--path shipped,ground,frame``
+runs each row on each decision path: ``shipped`` the configs/ as they are (spots, the camera's
+visual pose), ``ground`` the same with the actuator's ground rule on (``spots.ground``, issue 34),
+``frame`` per-frame decisions with no pose on the bus (the issue's reference); each row says the
+share of the window the blade was on and judged by the ground rule (its blade/state), and the
+poses a second on ``localisation/pose``. ``--frame 1920x1080`` sets
 the synthetic camera's frame size (the shipped 455x256 needs no resize in the embedder).
 
 Run: ``python bench/pipeline.py [--fps 10] [--window 20] [--baseline DIR] [--out FILE]``; the tables in
@@ -63,12 +68,20 @@ from shared.codec import decode  # noqa: E402
 from shared.keys import Keys  # noqa: E402
 from shared.messages import Stats  # noqa: E402
 from shared.launcher import START_ORDER, ProcessGroup, service_env  # noqa: E402
+from bench.pipeline_table import markdown  # noqa: E402
 from bench.pipeline_watch import Watch  # noqa: E402
 from shared.procfs import niceness, tree_cpu_s, tree_rss_mib  # noqa: E402
 
 KEYS = Keys()
 SERVICES = START_ORDER  # router, actuator, density, embedder, camera, recorder
 BUSY_LOOP = [sys.executable, "-c", "while True: pass"]
+# --path: each decision path's --set overrides per service, on top of the shipped configs/
+PATHS: dict[str, dict[str, list[str]]] = {
+    "shipped": {},
+    "ground": {"actuator": ["spots.ground={}"]},  # the ground rule with its defaults (docs/safety.md)
+    "frame": {"embedder": ["view=centre-crop", "patches=false"], "density": ["patches=false"], "actuator": ["spots=null"],
+              "camera": ["publish_pose=off"]},
+}
 
 
 class BenchError(RuntimeError):
@@ -145,6 +158,10 @@ class Result:
     metres: float = float("nan")
     floor_frames: int = 0  # of the frames, those the floor took (the blade may be on, little travel)
     code: str = "current"
+    path: str = "shipped"  # the decision path (PATHS)
+    blade_on: float = float("nan")  # share of the window the blade was on
+    by_ground: float = float("nan")  # share of the window it was judged by the ground rule
+    poses: int = 0  # received on localisation/pose in the window
     priority: str = "default"
     cpu_s: dict[str, float] = field(default_factory=dict)
     rss_mib: dict[str, float] = field(default_factory=dict)
@@ -183,11 +200,13 @@ def busy_loops(n: int) -> Iterator[None]:
 
 
 def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path | None, tree: Path = ROOT,
-                 drive: tuple[str, float] | None = None) -> list[str]:
-    """The shipped settings file of ``name`` (in ``tree``'s configs/) plus the bench's few overrides."""
+                 drive: tuple[str, float] | None = None, path: str = "shipped") -> list[str]:
+    """The shipped settings file of ``name`` (in ``tree``'s configs/) plus the bench's few overrides and the path's."""
     if name == "router":
         return []
     argv = ["--config", str(tree / "configs" / f"{name}.toml")]
+    for pair in PATHS[path].get(name, []):
+        argv += ["--set", pair]
     if name == "density":
         argv += ["--set", f'state_dir="{work / "state"}"', "--set", f"patrol.switch_after_n={args.patrol}"]
     elif name == "recorder":
@@ -233,7 +252,8 @@ def travel(session) -> tuple[float, int]:
 
 
 def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | None, competitors: int,
-             camera: bool = True, variant: Variant | None = None, drive: tuple[str, float] | None = None) -> Result:
+             camera: bool = True, variant: Variant | None = None, drive: tuple[str, float] | None = None,
+             path: str = "shipped") -> Result:
     """Start the process set, wait for the mow stage (standing: the first frame; without camera, a quiet bus), measure one window."""
     variant = variant or Variant("current", ROOT)
     work.mkdir(parents=True)
@@ -242,7 +262,7 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
     names = [s for s in SERVICES if camera or s != "camera"]
     kind = "idle" if not camera else "standing" if drive is not None and drive[1] == 0 else "driving"
     result = Result(label, "plantnet-resnet50" if weights else "efficientnet-lite0", competitors, args.window, kind, code=variant.code,
-                    priority=variant.priority, capture=drive[0] if drive else "clock", speed=drive[1] if drive else 0.0)
+                    path=path, priority=variant.priority, capture=drive[0] if drive else "clock", speed=drive[1] if drive else 0.0)
     with TreeGroup(endpoint, logs, variant.tree, variant.nice) as group:
         group.start("router")
         session = open_session(BusSettings(connect=[endpoint], open_timeout_s=30))
@@ -250,10 +270,10 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
             watch = Watch(session)
             upstream = [s for s in names if s not in {"router", "camera"}]
             for name in upstream:
-                group.start(name, *service_args(name, work, args, weights, variant.tree))
+                group.start(name, *service_args(name, work, args, weights, variant.tree, path=path))
             wait_for("liveliness of every service", lambda: set(upstream) <= watch.alive, group, logs, 120)
             if camera:
-                group.start("camera", *service_args("camera", work, args, weights, variant.tree, drive))
+                group.start("camera", *service_args("camera", work, args, weights, variant.tree, drive, path))
                 if kind == "standing":  # one view, then nothing while the blade is off
                     wait_for("the first frame", lambda: watch.counter("camera", "processed") >= 1, group, logs, 120)
                 else:
@@ -269,7 +289,10 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
                 t0 = time.monotonic()
                 time.sleep(args.window)
                 cpu1 = {name: tree_cpu_s(group.procs[name].pid) for name in names}
-                result.window_s = time.monotonic() - t0
+                t1 = time.monotonic()
+                result.window_s = t1 - t0
+                result.blade_on, result.by_ground = watch.blade_shares(t0, t1)
+                result.poses = watch.poses_between(t0, t1)
                 result.metres, result.floor_frames = (a - b for a, b in zip(travel(session) if camera else (m0, 0), (m0, floor0)))
                 result.frames = watch.counter("camera", "processed") - frames0
                 result.embedded = watch.counter("embedder", "processed") - embedded0
@@ -281,45 +304,6 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
         finally:
             session.close()
     return result
-
-
-# -- output ---------------------------------------------------------------------------------------
-def _f(x: float, digits: int = 1) -> str:
-    return "n/a" if x != x else f"{x:.{digits}f}"
-
-
-def markdown(results: list[Result], args: argparse.Namespace, notes: list[str]) -> str:
-    loaded = [r for r in results if r.kind != "idle"]
-    idle = [r for r in results if r.kind in ("idle", "standing")]
-    frame = f"{args.frame[0]}x{args.frame[1]}" if args.frame else "455x256"
-    lines = [f"# Pipeline at {args.fps:g} fps, {frame} frames: CPU per frame, RSS, camera→blade latency "
-             f"({args.window:g} s windows, {os.cpu_count()} cores)", ""]
-    if loaded:
-        head = " | ".join(f"{s} ms/frame" for s in SERVICES)
-        lines += [f"| code | priority | backbone | busy loops | capture | m/s | frames (by floor) | metres | embedded | {head} | "
-                  "**total ms/frame** | **CPU s/m** | total % of a core (CPU per s) | RSS total (MiB) | camera→blade p50 (ms) | p99 (ms) |",
-                  "|" + "---|" * (len(SERVICES) + 16)]
-        for r in loaded:
-            per = " | ".join(_f(r.ms_per_frame(s), 2) for s in SERVICES)
-            lines.append(f"| {r.code} | {r.priority} | {r.backbone} | {r.competitors} | {r.capture} | {r.speed:g} | {r.frames} ({r.floor_frames}) | "
-                         f"{_f(r.metres, 2)} | {r.embedded} | {per} | **{_f(r.ms_per_frame(), 1)}** | **{_f(r.s_per_metre(), 3)}** | "
-                         f"{_f(r.core_pct())} | {_f(sum(r.rss_mib.values()), 0)} | {_f(r.p(50))} | {_f(r.p(99))} |")
-        lines += ["", "RSS per process at the end of each window (MiB, process tree summed):", "",
-                  "| code | priority | backbone | busy loops | " + " | ".join(SERVICES) + " |",
-                  "|" + "---|" * (len(SERVICES) + 4)]
-        for r in loaded:
-            lines.append(f"| {r.code} | {r.priority} | {r.backbone} | {r.competitors} | "
-                         + " | ".join(_f(r.rss_mib[s], 0) for s in SERVICES) + " |")
-    if idle:
-        names = [s for s in SERVICES if s in idle[0].cpu_s]
-        lines += ["", f"Idle (camera not started) and standing (robot parked, density in patrol: blade off), "
-                  f"{idle[0].window_s:.0f} s windows: % of a core per process (RSS MiB in brackets)", "",
-                  "| run | code | " + " | ".join(SERVICES) + " | total |", "|" + "---|" * (len(SERVICES) + 3)]
-        for r in idle:
-            lines.append(f"| {r.kind} | {r.code} | " + " | ".join(
-                f"{r.core_pct(s):.2f} % ({r.rss_mib[s]:.0f})" if s in r.cpu_s else "—" for s in SERVICES) + f" | {r.core_pct():.2f} % |")
-    lines += ["", *notes] if notes else []
-    return "\n".join(lines) + "\n"
 
 
 def variants(args: argparse.Namespace) -> list[Variant]:
@@ -338,6 +322,11 @@ def main(args: argparse.Namespace) -> int:
     if args.baseline:
         notes.append(f"code: baseline = the services, shared/ and configs/ of {args.baseline}; current = this tree; "
                      "each row runs both back to back.")
+    if args.path != "shipped":
+        notes.append("path: shipped = configs/ as they are; " + "; ".join(
+            f"{name} = shipped with --set {' '.join(f'{svc}:{pair}' for svc, pairs in sets.items() for pair in pairs)}"
+            for name, sets in PATHS.items() if sets and name in args.path.split(",")) + ". Blade on / by ground: shares of "
+            "the window by the actuator's blade/state (each held until the next).")
     if args.priority != "default":
         notes.append("priority: deploy = each service at the Nice= of its systemd unit "
                      f"({', '.join(f'{k} {v}' for k, v in deploy_niceness().items())}), busy loops at 0; default = all at 0.")
@@ -356,23 +345,25 @@ def main(args: argparse.Namespace) -> int:
             notes.append("plantnet-resnet50: the ResNet50 structure with random weights (timing only), "
                          "written as a Pl@ntNet-300K checkpoint to a temporary file.")
         drives = [(c, float(v)) for v in filter(None, args.speed.split(",")) for c in args.capture.split(",")]
-        runs = [(b, c, v, d) for b in backbones for c in competitors for v in variants(args) for d in drives]
-        standing = [] if args.no_standing or args.idle_only else [v for v in variants(args) if not v.nice]
+        paths = args.path.split(",")
+        runs = [(b, c, v, p, d) for b in backbones for c in competitors for v in variants(args) for d in drives for p in paths]
+        standing = [] if args.no_standing or args.idle_only else [(v, p) for v in variants(args) if not v.nice for p in paths]
         idle_runs = [] if args.no_idle else [v for v in variants(args) if not v.nice]
         total = len(runs) + len(standing) + len(idle_runs)
-        for i, (backbone, n, variant, drive) in enumerate(runs):
-            label = f"{backbone}-{n}-{variant.code}-{variant.priority}-{drive[0]}-{drive[1]:g}"
+        for i, (backbone, n, variant, path, drive) in enumerate(runs):
+            label = f"{backbone}-{n}-{variant.code}-{variant.priority}-{path}-{drive[0]}-{drive[1]:g}"
             print(f"[{i + 1}/{total}] {backbone}, {n} busy loop(s), {variant.code} code, {variant.priority} priority, "
-                  f"capture {drive[0]} at {drive[1]:g} m/s ...", flush=True)
+                  f"{path} path, capture {drive[0]} at {drive[1]:g} m/s ...", flush=True)
             r = run_once(label, args, tmp_path / label, weights if backbone == "plantnet-resnet50" else None, n,
-                         variant=variant, drive=drive)
-            print(f"    {r.frames} frames over {r.metres:.2f} m, total {r.ms_per_frame():.1f} ms/frame, {r.s_per_metre():.3f} s/m, "
-                  f"{r.core_pct():.1f} % of a core, p50 {r.p(50):.1f} ms, p99 {r.p(99):.1f} ms", flush=True)
+                         variant=variant, drive=drive, path=path)
+            print(f"    {r.frames} frames ({r.floor_frames} by floor) over {r.metres:.2f} m, total {r.ms_per_frame():.1f} ms/frame, "
+                  f"{r.s_per_metre():.3f} s/m, {r.core_pct():.1f} % of a core, blade on {100 * r.blade_on:.0f} % (by ground "
+                  f"{100 * r.by_ground:.0f} %), p50 {r.p(50):.1f} ms, p99 {r.p(99):.1f} ms", flush=True)
             results.append(r)
-        for j, variant in enumerate(standing):
-            print(f"[{len(runs) + j + 1}/{total}] standing, blade off, {variant.code} code ...", flush=True)
-            r = run_once(f"standing-{variant.code}", args, tmp_path / f"standing-{variant.code}", None, 0, variant=variant,
-                         drive=("travel", 0.0))
+        for j, (variant, path) in enumerate(standing):
+            print(f"[{len(runs) + j + 1}/{total}] standing, blade off, {variant.code} code, {path} path ...", flush=True)
+            r = run_once(f"standing-{variant.code}-{path}", args, tmp_path / f"standing-{variant.code}-{path}", None, 0,
+                         variant=variant, drive=("travel", 0.0), path=path)
             print(f"    {r.frames} frames, " + ", ".join(f"{s} {r.core_pct(s):.2f} %" for s in r.cpu_s), flush=True)
             results.append(r)
         for j, variant in enumerate(idle_runs):
@@ -414,6 +405,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="also run every row with the code and configs/ of this checkout (the old revision), side by side")
     parser.add_argument("--priority", choices=("default", "deploy", "both"), default="default",
                         help="niceness of the services: all 0 (default), the systemd units' Nice= (deploy), or each row both ways")
+    parser.add_argument("--path", default="shipped", help="decision paths, comma-separated: shipped (configs/ as they are), "
+                        "ground (with the actuator's ground rule), frame (per-frame decisions, no pose) (default shipped)")
     parser.add_argument("--no-idle", action="store_true", help="skip the idle run")
     parser.add_argument("--idle-only", action="store_true", help="only the idle run(s)")
     parser.add_argument("--out", type=Path, help="write the Markdown table here")
@@ -426,6 +419,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.baseline is not None and not (args.baseline / "services" / "__init__.py").exists():
         parser.error(f"--baseline: {args.baseline} is not a biomow checkout (no services/__init__.py); "
                      "make one with `git worktree add DIR REV`")
+    if not set(args.path.split(",")) <= set(PATHS):
+        parser.error(f"--path: give {', '.join(PATHS)}, comma-separated, got {args.path!r}")
     if args.idle_only and args.no_idle:
         parser.error("--idle-only and --no-idle exclude each other")
     return args

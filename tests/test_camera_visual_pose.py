@@ -11,9 +11,12 @@ import math
 import numpy as np
 import pytest
 
+from services.actuator.settings import ActuatorSettings
+from services.actuator.spots import SpotSettings
 from services.camera.service import main as camera_main
 from services.camera.settings import CameraSettings
 from services.camera.visual import publishing
+from shared.config import load_settings
 from shared.ground import ViewModel
 from shared.keys import Keys
 from shared.lawn import LawnSettings, PlantSettings, RobotSettings, SimSettings, SimSourceSettings
@@ -67,9 +70,11 @@ def test_wheel_odometry_from_the_source_is_fused_not_published(bus, client):
 
 
 def test_biomow_ups_synthetic_camera_publishes_visual_poses_the_spot_guard_trusts(bus, client):
-    """The default camera (real-time drive at 0.3 m/s, frames by travel): every tick registered, not only the frames sent.
+    """The default camera (real-time drive at 0.3 m/s, frames by travel): every tick registered and published, not only the frames sent.
 
-    Registering only the frames by travel (up to 11 cm apart: 9 cm rounded up to a tick) failed one step in two.
+    Registering only the frames by travel (up to 11 cm apart: 9 cm rounded up to a tick) failed one step in two; and
+    a pose only with each frame came 0.4 s apart, older than the actuator's pose_max_age_s (0.3 s) most of the time,
+    so the ground rule (issue 34) was never in force (bench/pipeline.py --path ground: by ground 0 % of the window).
     """
     poses = Collector(client, Keys().pose, Pose)
     camera = ServiceThread(camera_main, CameraSettings(bus=bus)).start()
@@ -80,6 +85,17 @@ def test_biomow_ups_synthetic_camera_publishes_visual_poses_the_spot_guard_trust
     gate = PoseGate()
     trusted = [gate.judge_pose(p, p.mono_ns).use for p in got]
     assert {p.source for p in got} == {"visual"} and sum(trusted) >= 36, trusted
+    gaps = np.diff([p.mono_ns for p in got]) * 1e-9  # one a tick (0.1 s), the capture's clock
+    max_age = SpotSettings().pose_max_age_s  # the spot guard's: an older pose places no disc and ends the ground rule
+    assert np.median(gaps) <= max_age / 2 and np.mean(gaps <= max_age) >= 0.9, np.round(gaps, 3)
+
+
+def test_the_shipped_camera_publishes_its_visual_pose_within_the_actuators_pose_age():
+    """configs/: a pose each camera tick, so one lost on the bus still leaves the next within spots.pose_max_age_s."""
+    camera = load_settings(CameraSettings, "configs/camera.toml", environ={})
+    actuator = load_settings(ActuatorSettings, "configs/actuator.toml", environ={})
+    assert publishing(camera.publish_pose, camera.source.type, ViewModel()) == "visual"
+    assert 2 / camera.fps <= actuator.spots.pose_max_age_s
 
 
 def test_a_real_cameras_frames_by_travel_follow_its_own_visual_pose(bus, client, tmp_path):
