@@ -31,12 +31,9 @@ the services' code from DIR (a checkout of the old revision, e.g. ``git worktree
 with its own configs/) and once from this tree, back to back, so a change is measured against
 its reference under the same load. ``--priority both`` runs each row also with the niceness the
 shipped systemd units give each service (``Nice=`` in deploy/systemd, applied with ``nice``);
-the busy loops stay at niceness 0, as navigation would on the robot. ``--path shipped,ground,frame``
-runs each row on each decision path: ``shipped`` the configs/ as they are (spots, the camera's
-visual pose), ``ground`` the same with the actuator's ground rule on (``spots.ground``, issue 34),
-``frame`` per-frame decisions with no pose on the bus (the issue's reference); each row says the
-share of the window the blade was on and judged by the ground rule (its blade/state), and the
-poses a second on ``localisation/pose``. ``--frame 1920x1080`` sets
+the busy loops stay at niceness 0, as navigation would on the robot. ``--path`` runs each row on
+each decision path of ``PATHS`` (shipped, ground: the actuator's ground rule, frame: per frame, no
+pose); a speed above the planner's ``speed_max_mps`` raises it and the visual odometry's to 4/3 of it. ``--frame 1920x1080`` sets
 the synthetic camera's frame size (the shipped 455x256 needs no resize in the embedder).
 
 Run: ``python bench/pipeline.py [--fps 10] [--window 20] [--baseline DIR] [--out FILE]``; the tables in
@@ -47,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import re
 import signal
@@ -54,6 +52,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -77,8 +76,7 @@ SERVICES = START_ORDER  # router, actuator, density, embedder, camera, recorder
 BUSY_LOOP = [sys.executable, "-c", "while True: pass"]
 # --path: each decision path's --set overrides per service, on top of the shipped configs/
 PATHS: dict[str, dict[str, list[str]]] = {
-    "shipped": {},
-    "ground": {"actuator": ["spots.ground={}"]},  # the ground rule with its defaults (docs/safety.md)
+    "shipped": {}, "ground": {"actuator": ["spots.ground={}"]},  # the ground rule with its defaults (docs/safety.md)
     "frame": {"embedder": ["view=centre-crop", "patches=false"], "density": ["patches=false"], "actuator": ["spots=null"],
               "camera": ["publish_pose=off"]},
 }
@@ -159,8 +157,8 @@ class Result:
     floor_frames: int = 0  # of the frames, those the floor took (the blade may be on, little travel)
     code: str = "current"
     path: str = "shipped"  # the decision path (PATHS)
-    blade_on: float = float("nan")  # share of the window the blade was on
-    by_ground: float = float("nan")  # share of the window it was judged by the ground rule
+    blade_on: float = float("nan")  # shares of the window the blade was on, and judged by the ground rule
+    by_ground: float = float("nan")
     poses: int = 0  # received on localisation/pose in the window
     priority: str = "default"
     cpu_s: dict[str, float] = field(default_factory=dict)
@@ -199,20 +197,28 @@ def busy_loops(n: int) -> Iterator[None]:
             proc.wait()
 
 
+def fitted_max(tree: Path) -> float:
+    """The shipped planner's top speed: a faster drive runs with it and the visual odometry's at 4/3 of its speed."""
+    return tomllib.loads((tree / "configs" / "actuator.toml").read_text()).get("spots", {}).get("planner", {}).get("speed_max_mps", math.inf)
+
+
 def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path | None, tree: Path = ROOT,
                  drive: tuple[str, float] | None = None, path: str = "shipped") -> list[str]:
     """The shipped settings file of ``name`` (in ``tree``'s configs/) plus the bench's few overrides and the path's."""
     if name == "router":
         return []
     argv = ["--config", str(tree / "configs" / f"{name}.toml")]
-    for pair in PATHS[path].get(name, []):
-        argv += ["--set", pair]
+    argv += [arg for pair in PATHS[path].get(name, []) for arg in ("--set", pair)]
+    if name == "actuator" and drive is not None and drive[1] > fitted_max(tree) and path != "frame":  # configured for its speed
+        argv += ["--set", f"spots.planner.speed_max_mps={drive[1] * 4 / 3:g}"]
     if name == "density":
         argv += ["--set", f'state_dir="{work / "state"}"', "--set", f"patrol.switch_after_n={args.patrol}"]
     elif name == "recorder":
         argv += ["--set", f'directory="{work / "recordings"}"']
     elif name == "camera":
         argv += ["--set", f"fps={args.fps}"]
+        if drive is not None and drive[1] > fitted_max(tree) and (tree / "services" / "camera" / "visual.py").exists():
+            argv += ["--set", f"visual.odometry.max_speed_mps={drive[1] * 4 / 3:g}"]  # faster: a bump, not the mower
         if drive is not None and (tree / "shared" / "capture.py").exists():  # a tree from before issue 22 has neither
             capture, speed = drive
             argv += ["--set", f"capture={capture}"]
@@ -270,7 +276,7 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
             watch = Watch(session)
             upstream = [s for s in names if s not in {"router", "camera"}]
             for name in upstream:
-                group.start(name, *service_args(name, work, args, weights, variant.tree, path=path))
+                group.start(name, *service_args(name, work, args, weights, variant.tree, drive, path))
             wait_for("liveliness of every service", lambda: set(upstream) <= watch.alive, group, logs, 120)
             if camera:
                 group.start("camera", *service_args("camera", work, args, weights, variant.tree, drive, path))
@@ -289,10 +295,8 @@ def run_once(label: str, args: argparse.Namespace, work: Path, weights: Path | N
                 t0 = time.monotonic()
                 time.sleep(args.window)
                 cpu1 = {name: tree_cpu_s(group.procs[name].pid) for name in names}
-                t1 = time.monotonic()
-                result.window_s = t1 - t0
-                result.blade_on, result.by_ground = watch.blade_shares(t0, t1)
-                result.poses = watch.poses_between(t0, t1)
+                result.window_s = (t1 := time.monotonic()) - t0
+                result.blade_on, result.by_ground, result.poses = *watch.blade_shares(t0, t1), watch.poses_between(t0, t1)
                 result.metres, result.floor_frames = (a - b for a, b in zip(travel(session) if camera else (m0, 0), (m0, floor0)))
                 result.frames = watch.counter("camera", "processed") - frames0
                 result.embedded = watch.counter("embedder", "processed") - embedded0
@@ -326,7 +330,8 @@ def main(args: argparse.Namespace) -> int:
         notes.append("path: shipped = configs/ as they are; " + "; ".join(
             f"{name} = shipped with --set {' '.join(f'{svc}:{pair}' for svc, pairs in sets.items() for pair in pairs)}"
             for name, sets in PATHS.items() if sets and name in args.path.split(",")) + ". Blade on / by ground: shares of "
-            "the window by the actuator's blade/state (each held until the next).")
+            "the window by the actuator's blade/state (each held until the next). A drive faster than the shipped planner's "
+            f"speed_max_mps ({fitted_max(ROOT):g}) sets it and the camera's visual.odometry.max_speed_mps to 4/3 of its speed.")
     if args.priority != "default":
         notes.append("priority: deploy = each service at the Nice= of its systemd unit "
                      f"({', '.join(f'{k} {v}' for k, v in deploy_niceness().items())}), busy loops at 0; default = all at 0.")
