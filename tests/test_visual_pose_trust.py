@@ -38,14 +38,16 @@ def test_a_visual_pose_round_trips_with_its_covariance_and_quality():
     assert msgpack.unpackb(encode(p))["version"] == Pose.VERSION == 2
 
 
-@pytest.mark.parametrize("field, value", [("quality", 1.5), ("quality", -0.1), ("covariance", (-1.0, 0.0, 0.0)),
-                                          ("covariance", (math.nan, 0.0, 0.0)), ("covariance", (0.0, 1e30, 0.0)),
-                                          ("drift_sd_m", 0.01), ("drift_sd_m", -0.01)],
+@pytest.mark.parametrize("bad", [{"quality": 1.5}, {"quality": -0.1}, {"covariance": (-1.0, 0.0, 0.0)},
+                                 {"covariance": (math.nan, 0.0, 0.0)}, {"covariance": (0.0, 1e30, 0.0)},
+                                 {"drift_sd_m": 0.01}, {"drift_sd_m": -0.01, "drift_way_m": 0.4},
+                                 {"drift_sd_m": 0.01, "drift_way_m": -0.4}],
                          ids=["quality-high", "quality-low", "variance-negative", "variance-nan", "variance-huge", "drift-without-way",
-                              "drift-negative"])
-def test_a_pose_with_a_quality_or_covariance_out_of_range_is_refused_at_decoding(field, value):
+                              "drift-negative", "way-negative"])
+def test_a_pose_with_a_quality_or_covariance_out_of_range_is_refused_at_decoding(bad):
+    # each with its pair where it has one, so only the value named is out of range
     with pytest.raises(ValueError):
-        Pose(robot_id="mower", seq=0, time_ns=0, mono_ns=0, x=0.0, y=0.0, heading=0.0, source="visual", **{field: value})
+        Pose(robot_id="mower", seq=0, time_ns=0, mono_ns=0, x=0.0, y=0.0, heading=0.0, source="visual", **bad)
 
 
 def drive(gate: PoseGate, n: int, drift_sd: float, quality: float = 0.9, t0: int = NS, x0: float = 0.0, way: float = 0.4):
