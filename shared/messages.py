@@ -216,6 +216,8 @@ class Decision(Message):
                                       or not np.all(np.isfinite(self.view))):
             raise ValueError(f"view must be finite float32 of shape (4, 2) beside lawn_spots, got {self.view.dtype}{list(self.view.shape)}"
                              + ("" if self.lawn_spots is not None else " without lawn_spots"))
+        if self.view is not None and np.abs(self.view).max() > POSE_LIMIT_M:  # a view that huge would cover any ground
+            raise ValueError(f"view corners must lie within {POSE_LIMIT_M:g} m of the lawn's origin (a pose's bound)")
         return self
 
 

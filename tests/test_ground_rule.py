@@ -224,6 +224,8 @@ def test_a_view_travels_with_its_lawn_spots_and_a_version_2_decision_or_blade_st
     for bad, why in ((view[:3], "shape"), (view.astype(np.float64), "float32"), (np.full((4, 2), np.nan, np.float32), "finite")):
         with pytest.raises(ValueError, match="view must be finite float32"):
             Decision(frame=ref, stage="mow", action="mow", reason=why, spots=NONE, lawn_spots=NONE, view=bad)
+    with pytest.raises(ValueError, match="view corners must lie within"):  # it would cover every pose's ground
+        Decision(frame=ref, stage="mow", action="mow", reason="huge", spots=NONE, lawn_spots=NONE, view=view * np.float32(1e30))
     with pytest.raises(ValueError, match="without lawn_spots"):
         Decision(frame=ref, stage="mow", action="mow", reason="r", spots=NONE, view=view)
     for message, cls in ((Decision(frame=ref, stage="mow", action="mow", reason="r"), Decision),
