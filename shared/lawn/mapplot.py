@@ -117,7 +117,7 @@ def save_map(
     ]
     if objects:
         handles.append(Line2D([], [], marker="o", markersize=10, markerfacecolor="none", markeredgewidth=2, lw=0,
-                              markeredgecolor=_LOST, label="no plant (hedgehog, toy, ...): red where run over, ×passes"))
+                              markeredgecolor=_LOST, label="no plant (hedgehog, toy, ...): black ring, red where run over, ×passes"))
     if _has_bare_soil(lawn):
         handles.append(Patch(facecolor=_SOIL, edgecolor="none", label="brown: thin grass on bare soil (grass, not a plant)"))
     fig.legend(handles=handles, loc="lower center", ncol=4, frameon=True, facecolor="0.55", framealpha=1.0, fontsize=10)
