@@ -211,6 +211,20 @@ def test_a_gap_between_views_as_narrow_as_a_missed_frame_is_seen():
     assert cover.reach(0.36, 1.0, 0.0, 1.0 + GroundSettings().cover_s + 0.01) is None  # the older views ran out
 
 
+def test_a_non_convex_or_crossed_view_never_covers_ground_outside_it():
+    """A stranger's quadrilateral that is not convex: the left-of-every-edge check covers at most its kernel (it errs short)."""
+    cover = GroundCover(GroundSettings(), radius_m=0.12, lead_m=0.06, shift_m=0.0)
+    arrow = np.array([[-5, -5], [5, 0], [-5, 5], [-2, 0]], np.float32)  # its notch, x -5..-2 about y 0, is outside it
+    for quad in (arrow, arrow[::-1]):
+        cover.clear()
+        cover.add(quad, 1.0)
+        assert cover.reach(1.0, 0.0, 0.0, 1.0) is not None  # well inside the arrow
+        assert cover.reach(-4.0, 0.0, 0.0, 1.0) is None  # in the notch
+    cover.clear()
+    cover.add(np.array([[-5, -5], [5, 5], [5, -5], [-5, 5]], np.float32), 1.0)  # a bow tie crossing at the disc
+    assert cover.reach(0.0, 0.0, 0.0, 1.0) is None
+
+
 def test_a_view_travels_with_its_lawn_spots_and_a_version_2_decision_or_blade_state_still_reads():
     import msgpack
 
