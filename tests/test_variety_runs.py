@@ -15,6 +15,7 @@ from services.tools.demo.watch import DecisionCounts
 from services.tools.season.__main__ import cli
 from services.tools.season.settings import load_season_settings
 from shared.lawn import LawnMetrics, LawnSettings, VarietySettings
+from tests.test_season import TINY as SEASON_TINY
 
 LAWN = LawnMetrics(
     plant_preserved=0.9, grass_mown=0.5, coverage=0.6, path_length_m=12.4, plant_preserved_visited=0.8,
@@ -43,13 +44,8 @@ def test_demo_summary_counts_the_passes_over_hedgehogs_and_toys(tmp_path):
     assert "run over" not in summary(DemoMetrics.of(LawnReport(**asdict(LAWN), frames=6), seen, wall_time_s=1.0), tmp_path)
 
 
-TINY = """\
-frames = 60
-thumb_px = 64
-[lawn]
-width_m = 1.5
-height_m = 1.0
-resolution = 200
+# test_season's tiny season (its patrol tables touch only paper/biomow, not run here) on a real lawn with things on it
+TINY = SEASON_TINY + """\
 [lawn.variety]
 preset = "real"
 objects_per_m2 = { hedgehog = 2.0, toy = 2.0 }
