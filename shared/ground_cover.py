@@ -26,7 +26,7 @@ the disc may have moved since its pose (the robot's top speed times the pose's a
 sample beyond the first point found open); a sliver of ground no view covered that is narrower
 than the sampling, between two views, lies within the slack. Views are convex ground quadrilaterals (a camera model's image of the frame).
 
-Pure: numpy only, times in seconds on the caller's clock.
+Pure: numpy (and shared.ground's to_lawn), times in seconds on the caller's clock.
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from shared.ground import to_lawn
 
 __all__ = ["GroundCover", "GroundSettings", "Reach", "footprint"]
 
@@ -144,9 +146,8 @@ class GroundCover:
             local, entry = self._round, self._round_entry
             points = local + [x, y]
         else:
-            c, s = math.cos(heading), math.sin(heading)
             local, entry = self._heading, self._heading_entry
-            points = np.column_stack([x + local[:, 0] * c - local[:, 1] * s, y + local[:, 0] * s + local[:, 1] * c])
+            points = to_lawn(local, (x, y, heading))  # the footprint is symmetric: the lawn's handedness does not matter
         lo, hi = points.min(axis=0), points.max(axis=0)
         near = (self._views.max(axis=1) >= lo).all(axis=1) & (self._views.min(axis=1) <= hi).all(axis=1)
         if not near.any():
