@@ -139,14 +139,8 @@ def view_truth(
         In [0, 1]; 0.0 when the whole view lies beyond the lawn.
     """
     o, f, r = _frame(pose)
-    nu, nv = samples
-    if _top_down(view):
-        s = ((np.arange(nu) + 0.5) / nu - 0.5) * view.width_m
-        d = view.ahead_m + ((np.arange(nv) + 0.5) / nv - 0.5) * view.depth_m
-        ss, dd = np.meshgrid(s, d)
-    else:
-        ground = ground_of_pixels(view, nu, nv)
-        dd, ss = ground[..., 0], ground[..., 1]
+    ground = ground_of_pixels(view, *samples)
+    dd, ss = ground[..., 0], ground[..., 1]
     x = o[0] + dd * f[0] + ss * r[0]
     y = o[1] + dd * f[1] + ss * r[1]
     col = np.floor(x / lawn.cell_m).astype(np.int64)
