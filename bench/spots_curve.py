@@ -139,6 +139,40 @@ def _label(rule: TauRule) -> str:
     return " ".join([rule.rule] + [f"{k} {v:g}" for k, v in rule.model_dump().items() if k != "rule"])
 
 
+def draw(points: dict[str, tuple[float, float]], seed: int, path: Path) -> None:
+    """Plants kept against grass mown: grass-deviation as z moves (a line), other τ rules (points), the oracle (a star)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 5.0), dpi=120)
+    curve = [(k, p) for k, p in points.items() if k.startswith("z ")]  # one rule as its z moves: a line
+    others = [(k, p) for k, p in points.items() if k != "oracle" and not k.startswith("z ")]  # other rules: points alone
+    if curve:
+        ax.plot([p[1] * 100 for _, p in curve], [p[0] * 100 for _, p in curve], "o-", color="#1b7f3b",
+                label="spots, grass-deviation at z")
+    if others:
+        ax.plot([p[1] * 100 for _, p in others], [p[0] * 100 for _, p in others], "s", color="#1f5fbf", label="spots, other τ rules")
+    for k, p in curve:
+        ax.annotate(k, (p[1] * 100, p[0] * 100), textcoords="offset points", xytext=(5, 4), fontsize=8)
+    for k, p in others:  # below their point, so a rule beside a z of the curve keeps both labels readable
+        ax.annotate(k, (p[1] * 100, p[0] * 100), textcoords="offset points", xytext=(5, -11), fontsize=8, color="#1f5fbf")
+    ax.margins(0.12)
+    o = points["oracle"]
+    ax.plot([o[1] * 100], [o[0] * 100], "*", ms=14, color="#333333", label="oracle (truth, one 0.2 m disc)")
+    ax.axhline(95, color="#999999", lw=0.8, ls="--", label="the spare-the-spot issue's target: plants ≥ 95 %, grass ≥ 62 %")
+    ax.axvline(62, color="#999999", lw=0.8, ls="--")
+    ax.set_xlabel("grass mown, % of the lawn's grass")
+    ax.set_ylabel("plants kept, % of the lawn's plants")
+    ax.set_title(f"biomow demo, seed {seed}: plants kept against grass mown as τ moves", fontsize=10)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=7.5)  # below the axes: never over a point
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("demo", type=Path, help="a biomow demo --out folder (its recording)")
@@ -169,33 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{label}: plants {points[label][0]:.1%}, grass {points[label][1]:.1%}", flush=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps({"seed": args.seed, "demo": str(args.demo), "update": update.model_dump(), "points": points}, indent=1))
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
-    curve = [(k, p) for k, p in points.items() if k.startswith("z ")]  # one rule as its z moves: a line
-    others = [(k, p) for k, p in points.items() if k != "oracle" and not k.startswith("z ")]  # other rules: points alone
-    if curve:
-        ax.plot([p[1] * 100 for _, p in curve], [p[0] * 100 for _, p in curve], "o-", color="#1b7f3b",
-                label="spots, grass-deviation at z")
-    if others:
-        ax.plot([p[1] * 100 for _, p in others], [p[0] * 100 for _, p in others], "s", color="#1f5fbf", label="spots, other τ rules")
-    for k, p in curve + others:
-        ax.annotate(k, (p[1] * 100, p[0] * 100), textcoords="offset points", xytext=(5, 4), fontsize=8)
-    ax.margins(0.12)
-    o = points["oracle"]
-    ax.plot([o[1] * 100], [o[0] * 100], "*", ms=14, color="#333333", label="oracle (truth, one 0.2 m disc)")
-    ax.axhline(95, color="#999999", lw=0.8, ls="--")
-    ax.axvline(62, color="#999999", lw=0.8, ls="--")
-    ax.set_xlabel("grass mown, % of the lawn's grass")
-    ax.set_ylabel("plants kept, % of the lawn's plants")
-    ax.set_title(f"biomow demo, seed {args.seed}: plants kept against grass mown as τ moves", fontsize=10)
-    ax.legend(loc="lower left", fontsize=8)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(args.out.with_suffix(".png"))
+    draw(points, args.seed, args.out.with_suffix(".png"))
     print(f"wrote {args.out.with_suffix('.json')} and {args.out.with_suffix('.png')}")
     return 0
 
