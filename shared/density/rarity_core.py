@@ -46,6 +46,7 @@ class RarityCore:
         self.counts = {"judged": 0, "spared": 0, "spared_cells": 0, "cells": 0}
         self.session = {"spared_cells": 0, "cells": 0}  # this session's ground, since its start or the aim's change
         self.recent: deque[np.ndarray] = deque(maxlen=max(settings.share_window, 1))  # (cells,) maps the share's τ follows
+        self._window: np.ndarray | None = None  # self.recent joined, made when first needed after a change
         self.floor: float | None = None  # capped-deviation's floor, the grass-deviation τ of the session's calibration
 
     @property
@@ -88,6 +89,7 @@ class RarityCore:
         if t is not None and self.last_t is not None and t - self.last_t > self.session_gap_s:
             self.session = dict.fromkeys(self.session, 0)
             self.recent.clear()  # last session's ground has grown since
+            self._window = None
             if self.each_session:
                 old = self.memory.tau
                 self.memory.recalibrate(self._rule())
@@ -117,7 +119,7 @@ class RarityCore:
             assert self.memory is not None
             tau = self.memory.recalibrate(SpareShareRule(share=share))
             if len(self.recent) == self.settings.share_window > 0:  # the ground being mown is known: its quantile at once
-                tau = self.memory.tau = tau_from_rule(SpareShareRule(share=share), np.concatenate(self.recent))
+                tau = self.memory.tau = tau_from_rule(SpareShareRule(share=share), self._window_cells())
         if self.memory is not None:
             self.store.snapshot(self.memory, self._metadata())
         return tau
@@ -130,6 +132,7 @@ class RarityCore:
         self.store.discard()
         self.memory, self.last_t, self.tau_share = None, None, None
         self.recent.clear()
+        self._window = None
         self.floor = None
         self.counts = dict.fromkeys(self.counts, 0)
         self.session = dict.fromkeys(self.session, 0)
@@ -186,11 +189,12 @@ class RarityCore:
         if self.settings.share_window == 0:
             return
         self.recent.append(verdict.density.ravel())  # the learning gate's ground too (:meth:`_ground_centre`)
+        self._window = None
         rule = self._rule() or self.settings.tau
         if not isinstance(rule, (SpareShareRule, CappedDeviationRule)) or len(self.recent) < self.settings.share_window:
             return
         assert self.memory is not None
-        tau = tau_from_rule(SpareShareRule(share=rule.share), np.concatenate(self.recent))
+        tau = tau_from_rule(SpareShareRule(share=rule.share), self._window_cells())
         if isinstance(rule, CappedDeviationRule):
             if self.floor is None:  # after a restart: the floor is not kept, read it again
                 self._set_floor()
@@ -203,7 +207,13 @@ class RarityCore:
         learning gate reads the grass, so it follows the lawn's look as it is mown (docs/spots.md)."""
         if self.settings.update.gate != "grass" or len(self.recent) < self.settings.share_window or not self.recent:
             return None
-        return float(np.median(np.log(np.maximum(np.concatenate(self.recent), np.finfo(np.float64).tiny))))
+        return float(np.median(np.log(np.maximum(self._window_cells(), np.finfo(np.float64).tiny))))
+
+    def _window_cells(self) -> np.ndarray:
+        """The last ``share_window`` views' cells in one array, joined once per view for the share's τ and the gate."""
+        if self._window is None:
+            self._window = np.concatenate(self.recent)
+        return self._window
 
     def _metadata(self) -> dict:
         return {"last_t": self.last_t, "tau_share": self.tau_share, "counts": dict(self.counts), "session": dict(self.session)}
