@@ -33,7 +33,7 @@ its reference under the same load. ``--priority both`` runs each row also with t
 shipped systemd units give each service (``Nice=`` in deploy/systemd, applied with ``nice``);
 the busy loops stay at niceness 0, as navigation would on the robot. ``--path`` runs each row on
 each decision path of ``PATHS`` (shipped, ground: the actuator's ground rule, frame: per frame, no
-pose); a speed above the planner's ``speed_max_mps`` raises it and the visual odometry's to 4/3 of it. ``--frame 1920x1080`` sets
+pose); a speed above the planner's ``speed_max_mps`` raises it to 4/3 of the speed (a robot configured for its speed). ``--frame 1920x1080`` sets
 the synthetic camera's frame size (the shipped 455x256 needs no resize in the embedder).
 
 Run: ``python bench/pipeline.py [--fps 10] [--window 20] [--baseline DIR] [--out FILE]``; the tables in
@@ -197,8 +197,14 @@ def busy_loops(n: int) -> Iterator[None]:
             proc.wait()
 
 
+def old_odometry_limit(tree: Path) -> bool:
+    """Whether ``tree``'s visual odometry refuses steps above 0.6 m/s (before 2026-12-24: a 0.6 m/s drive then lost a third)."""
+    code = tree / "shared" / "visual_odometry.py"
+    return (tree / "services" / "camera" / "visual.py").exists() and "max_speed_mps: float = Field(default=0.6" in code.read_text()
+
+
 def fitted_max(tree: Path) -> float:
-    """The shipped planner's top speed: a faster drive runs with it and the visual odometry's at 4/3 of its speed."""
+    """The shipped planner's top speed: a faster drive runs with its margins at 4/3 of its speed."""
     return tomllib.loads((tree / "configs" / "actuator.toml").read_text()).get("spots", {}).get("planner", {}).get("speed_max_mps", math.inf)
 
 
@@ -217,8 +223,8 @@ def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path 
         argv += ["--set", f'directory="{work / "recordings"}"']
     elif name == "camera":
         argv += ["--set", f"fps={args.fps}"]
-        if drive is not None and drive[1] > fitted_max(tree) and (tree / "services" / "camera" / "visual.py").exists():
-            argv += ["--set", f"visual.odometry.max_speed_mps={drive[1] * 4 / 3:g}"]  # faster: a bump, not the mower
+        if drive is not None and drive[1] > fitted_max(tree) and old_odometry_limit(tree):
+            argv += ["--set", f"visual.odometry.max_speed_mps={drive[1] * 4 / 3:g}"]  # a tree whose odometry stopped at 0.6 m/s
         if drive is not None and (tree / "shared" / "capture.py").exists():  # a tree from before issue 22 has neither
             capture, speed = drive
             argv += ["--set", f"capture={capture}"]
@@ -331,7 +337,7 @@ def main(args: argparse.Namespace) -> int:
             f"{name} = shipped with --set {' '.join(f'{svc}:{pair}' for svc, pairs in sets.items() for pair in pairs)}"
             for name, sets in PATHS.items() if sets and name in args.path.split(",")) + ". Blade on / by ground: shares of "
             "the window by the actuator's blade/state (each held until the next). A drive faster than the shipped planner's "
-            f"speed_max_mps ({fitted_max(ROOT):g}) sets it and the camera's visual.odometry.max_speed_mps to 4/3 of its speed.")
+            f"speed_max_mps ({fitted_max(ROOT):g}) sets it to 4/3 of its speed (the margins of a robot configured for it).")
     if args.priority != "default":
         notes.append("priority: deploy = each service at the Nice= of its systemd unit "
                      f"({', '.join(f'{k} {v}' for k, v in deploy_niceness().items())}), busy loops at 0; default = all at 0.")

@@ -74,8 +74,9 @@ class VisualOdometrySettings(BaseModel):
                             "before registering: the robot's shadow, clouds and vignetting do not move with the ground")
     max_ahead_m: float = Field(default=1.0, gt=0.05, le=10, description="ground beyond this from the blade centre is left out")
     search_step_deg: float = Field(default=3.0, gt=0.1, le=20, description="the coarse turn search's step (phase)")
-    max_speed_mps: float = Field(default=0.6, gt=0, le=5, description="faster than this the step is not the mower's (a bump, a "
-                                 "wrong match): twice a Landroid-class mower's 0.3 m/s")
+    max_speed_mps: float = Field(default=1.0, gt=0, le=5, description="faster than this the step is not the mower's (a bump, a "
+                                 "wrong match): above every mower's 0.2-0.6 m/s with its tick jitter, as the pose checks' "
+                                 "1.0 (at 0.6 a mower driving 0.6 m/s lost a third of its steps)")
     max_turn_deg_s: float = Field(default=150.0, gt=0, le=1000, description="turns faster than this are not the mower's; the "
                                   "phase method searches this turn either side of none")
     max_side_mps: float = Field(default=0.05, ge=0, le=5, description="sideways speed of the blade centre the mower can have "
