@@ -173,3 +173,19 @@ def test_a_camera_that_sees_no_ground_near_enough_is_refused_at_once() -> None:
     far = ViewModel(ahead_m=3.0, width_m=0.32, depth_m=0.18, frame_size=(455, 256))
     with pytest.raises(ValueError, match="no ground within"):
         VisualOdometry(far, VisualOdometrySettings(max_ahead_m=1.0))
+
+
+def test_a_fast_mower_with_tick_jitter_keeps_its_steps(lawn: Lawn) -> None:
+    # 0.6 m/s, a mower's top speed, ticks drawn 20 % late or early: the frames' stamps say 0.08-0.12 s while the ground moved
+    # 6 cm each (the capture's moment drifts against the stamp) — no step may be refused as too fast (at 0.6 m/s a third were)
+    vo = VisualOdometry(MODEL)
+    rng = np.random.default_rng(0)
+    pose, t = START, 1
+    vo.step(render_view(lawn, pose, VIEW), t)
+    steps = []
+    for _ in range(12):
+        pose = moved(pose, 0.06, 0.0, 0.0)
+        t += round(DT_NS * rng.uniform(0.8, 1.2))
+        steps.append(vo.step(render_view(lawn, pose, VIEW), t))
+    assert all(s is not None and s.quality > 0.5 and s.reason == "" for s in steps), [s and s.reason for s in steps]
+    assert sum(s.forward_m for s in steps) == pytest.approx(0.72, abs=0.01)
