@@ -81,7 +81,7 @@ class Pacer:
             log("capture: %s (%s)", capture, why)
             self.capture = capture
         self._tick_pose = pose
-        may_be_on = self._blade_may_be_on(now_s)
+        may_be_on = self.blade_may_be_on(now_s)
         return self.rule.due(pose, now_s, may_be_on, self._ground_floor_s if self._by_ground(now_s) else None)
 
     def took(self, reason: CaptureReason, now_s: float) -> None:
@@ -102,7 +102,18 @@ class Pacer:
             self._pose, self._pose_rx_s = (pose.x, pose.y, pose.heading), item.recv_mono_ns * _NS
         return self._pose if now_s - self._pose_rx_s <= self.settings.pose_timeout_s else None
 
-    def _blade_may_be_on(self, now_s: float) -> bool:
+    @property
+    def rests(self) -> bool:
+        """Whether ticks may go unread while parked (:mod:`services.camera.rest`): travel capture only, where a tick with
+        nothing driven takes no frame; a clock's or a lock-step drive's every tick is a frame."""
+        return self._fixed is None
+
+    def resting_allowed(self, now_s: float) -> bool:
+        """This tick may go unread as far as the frames go: frames by travel (a pose heard) and the blade off."""
+        return self.capture == "travel" and not self.blade_may_be_on(now_s)
+
+    def blade_may_be_on(self, now_s: float) -> bool:
+        """Its last ``blade/state`` said on, or none was heard for ``blade_timeout_s``."""
         assert self._blades is not None
         for item in self._blades.get_batch(self._blades.maxsize, timeout=0):
             state = self._decoded(item, BladeState)
@@ -111,7 +122,7 @@ class Pacer:
         return self._blade_on or now_s - self._blade_rx_s > self.settings.blade_timeout_s
 
     def _by_ground(self, now_s: float) -> bool:
-        """The latest blade state, still fresh, says the actuator judges by ground (after :meth:`_blade_may_be_on`)."""
+        """The latest blade state, still fresh, says the actuator judges by ground (after :meth:`blade_may_be_on`)."""
         return self._blade_ground and now_s - self._blade_rx_s <= self.settings.blade_timeout_s
 
     def _decoded(self, item, model):

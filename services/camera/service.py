@@ -22,6 +22,7 @@ import cv2
 
 from services.camera.model import CameraDescription
 from services.camera.pacing import Pacer
+from services.camera.rest import Rest
 from services.camera.settings import CameraSettings
 from services.camera.sources import SourceError, SourceExhausted, make_source
 from services.camera.visual import VisualPose, publishing
@@ -83,10 +84,14 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
         pacer = Pacer(settings, source, rt)
         visual = _visual(settings, describe, rt)
         every_tick = visual is not None and not source.frame_paced  # a frame by travel is too far from the last to register
+        rest = Rest(settings.visual.rest) if every_tick and pacer.rests and settings.visual.rest.on else None
         clock = RateClock(settings.fps)
         while clock.wait(stop):
             rt.beat()
             tick_s = time.monotonic()
+            if rest is not None and rest.skip(tick_s, not pacer.resting_allowed(tick_s)):
+                rt.counters.inc("rest_ticks")  # parked, the blade off: this tick unread (services/camera/rest.py)
+                continue
             reason = None if every_tick else pacer.due(tick_s)
             if reason is None and not every_tick:
                 continue
@@ -95,6 +100,10 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
                 capture_ns, capture_mono_ns = time.time_ns(), time.monotonic_ns()
                 if visual is not None:
                     _publish_visual(visual, image, capture_mono_ns, capture_ns, source.pose(), publish_pose, rt)
+                    if rest is not None:
+                        step = visual.last
+                        rest.step(None if step is None else (step.forward_m, step.right_m, step.turn_rad),
+                                  0.0 if step is None else step.quality, tick_s, not pacer.resting_allowed(tick_s))
                 if every_tick and (reason := pacer.due(tick_s)) is None:
                     continue
                 t0 = time.perf_counter()

@@ -23,10 +23,11 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.camera.rest import RestSettings
 from shared.ground import HomographyModel, ViewModel
 from shared.messages import POSE_VARIANCE_LIMIT, Pose
 from shared.pose_integrator import IntegratorSettings, PoseIntegrator, Step, fuse, wheel_step
-from shared.visual_odometry import VisualOdometry, VisualOdometrySettings
+from shared.visual_odometry import VisualOdometry, VisualOdometrySettings, VisualStep
 
 __all__ = ["PosePublishing", "VisualPose", "VisualPoseSettings", "publishing"]
 
@@ -40,6 +41,8 @@ class VisualPoseSettings(BaseModel):
     odometry: VisualOdometrySettings = Field(default_factory=VisualOdometrySettings, description="the registration (docs/odometry.md)")
     integrator: IntegratorSettings = Field(default_factory=IntegratorSettings, description="the steps' noise, the lawn frame's axes")
     fuse_wheels: bool = Field(True, description="fuse the source's wheel odometry (the sim's pose = 'odometry') with the visual steps")
+    rest: RestSettings = Field(default_factory=RestSettings, description="parked with the blade off, register every tick_s only "
+                               "(services/camera/rest.py)")
 
 
 def publishing(choice: PosePublishing, source_type: str, model: ViewModel | HomographyModel | None) -> Literal["source", "visual", "off"]:
@@ -71,6 +74,7 @@ class VisualPose:
         self._seq = 0
         self.untrusted = 0  # steps of quality 0 (the heartbeat counts them by reason too)
         self.step_ms = 0.0  # the last frame's registration, for the stats
+        self.last: VisualStep | None = None  # the last frame's step (None: the first, or a frame it could not take)
 
     def frame(self, image_bgr, mono_ns: int, time_ns: int, wheels: tuple[float, float, float] | None = None) -> tuple[Pose, str]:
         """The pose at this frame's capture, and why its step could not be trusted ("" when it could).
@@ -78,7 +82,8 @@ class VisualPose:
         ``wheels``: the source's wheel-odometry pose at the same capture (x, y, heading in its own frame), or None.
         """
         t0 = time.perf_counter()
-        step = self.odometry.step(image_bgr, mono_ns)
+        self.last = None
+        step = self.last = self.odometry.step(image_bgr, mono_ns)
         self.step_ms = (time.perf_counter() - t0) * 1e3
         integ = self.integrator
         wheel = None
