@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import os
 import re
 import signal
@@ -52,7 +51,6 @@ import subprocess
 import sys
 import tempfile
 import time
-import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,6 +66,7 @@ from shared.keys import Keys  # noqa: E402
 from shared.messages import Stats  # noqa: E402
 from shared.launcher import START_ORDER, ProcessGroup, service_env  # noqa: E402
 from bench.pipeline_table import markdown  # noqa: E402
+from bench.pipeline_trees import fitted_max, old_odometry_limit  # noqa: E402
 from bench.pipeline_watch import Watch  # noqa: E402
 from shared.procfs import niceness, tree_cpu_s, tree_rss_mib  # noqa: E402
 
@@ -195,17 +194,6 @@ def busy_loops(n: int) -> Iterator[None]:
             proc.kill()
         for proc in procs:
             proc.wait()
-
-
-def old_odometry_limit(tree: Path) -> bool:
-    """Whether ``tree``'s visual odometry refuses steps above 0.6 m/s (before 2026-12-24: a 0.6 m/s drive then lost a third)."""
-    code = tree / "shared" / "visual_odometry.py"
-    return (tree / "services" / "camera" / "visual.py").exists() and "max_speed_mps: float = Field(default=0.6" in code.read_text()
-
-
-def fitted_max(tree: Path) -> float:
-    """The shipped planner's top speed: a faster drive runs with its margins at 4/3 of its speed."""
-    return tomllib.loads((tree / "configs" / "actuator.toml").read_text()).get("spots", {}).get("planner", {}).get("speed_max_mps", math.inf)
 
 
 def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path | None, tree: Path = ROOT,

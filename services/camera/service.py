@@ -10,7 +10,8 @@ the camera publishes its own, the visual odometry's on the raw frames (``publish
 frame (10 Hz: 3 cm at 0.3 m/s), not only the frames it publishes: frames by travel come a step
 of up to 11 cm apart (9 cm, rounded up to a tick), too little overlap with a 18 cm deep view to
 register, and none at all while standing with the blade off; the pacer hears the pose on the
-bus like any other (the simulated lawn's own drive still paces its frames).
+bus like any other (the simulated lawn's own drive still paces its frames). Parked with the blade
+off, it registers every 0.4 s only (:mod:`services.camera.rest`).
 """
 
 from __future__ import annotations
