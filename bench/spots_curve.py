@@ -7,7 +7,10 @@ patrol's views build the patch memory, each mowing view's spared cells become sp
 frame at its pose, and at each pose the planner says whether the disc runs over the stretch to
 the next one. It reproduces the live demo (seed 0: 99.5 / 50.5 replayed against 99.5 / 50.2 live).
 Beside it the **oracle** on the same path: off exactly while the disc's sweep over a stretch
-would touch an intact plant, the best one disc can do there.
+would touch an intact plant, the best one disc can do there; and the **perfect map**: each mowing
+view's cells that touch an intact plant, spared through the same planner — what the map's grid,
+the spots and the planner's margins leave of the grass whatever τ, so a rule's gap to the oracle
+splits into the map's part and theirs.
 
 Writes ``OUT.json`` (the points) and ``OUT.png`` (plants kept against grass mown, a point per τ,
 the oracle's point).
@@ -134,6 +137,47 @@ def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frame
     return score(lawn)
 
 
+#: the point of the truth's cells through the planner (:func:`replay_truth`)
+PERFECT = "perfect map"
+
+
+def truth_cells(lawn: Lawn, model: CameraModel, grid: tuple[int, int], pose: Pose) -> np.ndarray:
+    """(gh, gw) bool: the cells a perfect map spares at ``pose`` — those whose footprint (its centre ± 0.7 of its radius,
+    3 × 3 samples) touches an intact plant now. The best the map's grid can do: no grass cell spared, no plant missed."""
+    centres, radii = cell_grid(model, grid)
+    offsets = np.array([-0.7, 0.0, 0.7])
+    ox, oy = np.meshgrid(offsets, offsets)
+    ahead = centres[..., None, :] + np.stack([ox.ravel(), oy.ravel()], axis=-1) * radii[..., None, None]
+    xy = to_lawn(ahead.reshape(-1, 2), pose).reshape(*grid, 9, 2)
+    cols = np.clip(np.floor(xy[..., 0] / lawn.cell_m).astype(np.int64), 0, lawn.cols - 1)
+    rows = np.clip(np.floor(xy[..., 1] / lawn.cell_m).astype(np.int64), 0, lawn.rows - 1)
+    intact = (lawn.kind > 0) & (lawn.state == CellState.INTACT)
+    return intact[rows, cols].any(axis=-1)
+
+
+def replay_truth(lawn: Lawn, events: list[tuple], patrol_frames: int, model: CameraModel, width: float,
+                 planner_settings: PlannerSettings, grid: tuple[int, int]) -> tuple[float, float]:
+    """The planner and the disc as :func:`replay`, fed each mowing view's :func:`truth_cells`: where the map's grid, the
+    spots' radii and the planner leave the grass, whatever τ (between the oracle's point and any τ rule's)."""
+    planner = SpotPlanner(planner_settings)
+    last, frame_pose, t, seen = None, None, 0.0, 0
+    for kind, _, item in events:
+        if kind == "embedding":
+            t, seen = item.frame.seq / 10.0, seen + 1
+            if seen > patrol_frames and frame_pose is not None:
+                spared = truth_cells(lawn, model, grid, frame_pose)
+                if spared.any():
+                    planner.add_lawn(spots_of_cells(model, spared, frame_pose)[1], t)
+        else:
+            if last is not None and seen > patrol_frames:
+                on = planner.clear_at(last.x, last.y, t, last.heading)
+                cut_along(lawn, [last, item], width, on)
+                if on:
+                    planner.cut((last.x, last.y), (item.x, item.y))
+            last = frame_pose = item
+    return score(lawn)
+
+
 def _label(rule: TauRule) -> str:
     """``capped-deviation z 2 share 0.2``: a rule's name and its numbers, for the points and the plot."""
     return " ".join([rule.rule] + [f"{k} {v:g}" for k, v in rule.model_dump().items() if k != "rule"])
@@ -148,7 +192,7 @@ def draw(points: dict[str, tuple[float, float]], seed: int, path: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(6, 5.0), dpi=120)
     curve = [(k, p) for k, p in points.items() if k.startswith("z ")]  # one rule as its z moves: a line
-    others = [(k, p) for k, p in points.items() if k != "oracle" and not k.startswith("z ")]  # other rules: points alone
+    others = [(k, p) for k, p in points.items() if k not in ("oracle", PERFECT) and not k.startswith("z ")]  # other rules: points
     if curve:
         ax.plot([p[1] * 100 for _, p in curve], [p[0] * 100 for _, p in curve], "o-", color="#1b7f3b",
                 label="spots, grass-deviation at z")
@@ -161,6 +205,9 @@ def draw(points: dict[str, tuple[float, float]], seed: int, path: Path) -> None:
     ax.margins(0.12)
     o = points["oracle"]
     ax.plot([o[1] * 100], [o[0] * 100], "*", ms=14, color="#333333", label="oracle (truth, one 0.2 m disc)")
+    if PERFECT in points:  # JSON of a run before it has none
+        m = points[PERFECT]
+        ax.plot([m[1] * 100], [m[0] * 100], "D", ms=8, color="#b5651d", label="perfect map (truth cells, the planner)")
     ax.axhline(95, color="#999999", lw=0.8, ls="--", label="the spare-the-spot issue's target: plants ≥ 95 %, grass ≥ 62 %")
     ax.axvline(62, color="#999999", lw=0.8, ls="--")
     ax.set_xlabel("grass mown, % of the lawn's grass")
@@ -169,7 +216,7 @@ def draw(points: dict[str, tuple[float, float]], seed: int, path: Path) -> None:
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=2, fontsize=7.5)  # below the axes: never over a point
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(path)
+    fig.savefig(path, bbox_inches="tight")  # the legend below the axes whole
     plt.close(fig)
 
 
@@ -194,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
     planner = PlannerSettings(**DEMO_PLANNER)  # the demo's: the sim's exact pose, lock-step
     points = {"oracle": oracle(Lawn.generate(lawn_settings), events, patrol_poses, width)}
     print(f"oracle: plants {points['oracle'][0]:.1%}, grass {points['oracle'][1]:.1%}", flush=True)
+    grid = next(np.asarray(item.patches).shape[:2] for kind, _, item in events if kind == "embedding")
+    points[PERFECT] = replay_truth(Lawn.generate(lawn_settings), events, args.patrol, model, width, planner, grid)
+    print(f"perfect map: plants {points[PERFECT][0]:.1%}, grass {points[PERFECT][1]:.1%}", flush=True)
     rules = {f"z {z:g}": GrassDeviationRule(z=z) for z in (float(x) for x in args.z.split(",") if x)}
     rules |= {_label(r): r for r in (TypeAdapter(TauRule).validate_json(text) for text in args.rule)}
     update = PatchUpdateSettings.model_validate_json(args.update)
