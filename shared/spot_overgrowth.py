@@ -8,7 +8,9 @@ cell can be told again from one view to the next, and nothing here applies):
 
 * a cell's clock starts at its first spare since the disc last cut it;
 * once it has run ``max_spared_days``, a spot on that cell is dropped (the disc cuts it) for
-  ``pass_s`` — unless the cell looks like a flower now: rarer than ``flower_ratio`` · τ;
+  ``pass_s`` — unless the spot looks like a flower now (``flower``: ``patrol-tail``, the spot's
+  cell is nearer the patrol's rare tail than its grass, :meth:`PatchMemory.flower_like`; or
+  ``ratio``, rarer than ``flower_ratio`` · τ, which cut most flowers in week 5 of a season);
 * cutting the cell stops its clock.
 
 Pure: numpy, no I/O, no clock (times in seconds, passed in). Off by default (``max_spared_days``
@@ -17,7 +19,7 @@ None): not yet judged on the season (docs/season.md, "No grass trapped for ever"
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -32,14 +34,17 @@ class SpotOvergrowthSettings(BaseModel):
         max_spared_days: days a ground cell may stay spared before it is cut once.
         cell_m: side of a ground cell, metres (about a plant's size: the map's cells are 2-3 cm).
         pass_s: once due, the cell's spots are dropped this long (the rest of the pass).
-        flower_ratio: a spot whose cell is rarer than this share of τ (ρ < flower_ratio · τ)
-            looks like a flower and is kept even when due; 0: nothing is kept. Not measured yet.
+        flower: how a due spot is told to be a flower (kept): ``patrol-tail`` (like the patrol's
+            rarest patches rather than its grass), ``ratio`` (ρ < ``flower_ratio`` · τ).
+        flower_ratio: with ``flower = "ratio"`` (or a memory without a rare tail): a spot whose
+            cell is rarer than this share of τ looks like a flower; 0: nothing is kept.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     max_spared_days: float | None = Field(None, gt=0, allow_inf_nan=False)
     cell_m: float = Field(0.1, gt=0, le=2)
     pass_s: float = Field(3600.0, ge=0, allow_inf_nan=False)
+    flower: Literal["patrol-tail", "ratio"] = "patrol-tail"
     flower_ratio: float = Field(0.5, ge=0, le=1)
 
 
@@ -60,8 +65,15 @@ class SpotOvergrowth:
         cells = np.floor(np.asarray(xy, np.float64).reshape(-1, 2) / self.settings.cell_m).astype(np.int64)
         return [(int(a), int(b)) for a, b in cells]
 
-    def keep(self, xy: np.ndarray, ratio: np.ndarray, t: float) -> np.ndarray:
-        """Which of the spots at ``xy`` (n, 2) lawn metres, each with its cell's ρ/τ ``ratio`` (n,), stay spared at ``t``.
+    def flowers(self, ratio: np.ndarray, like_tail: np.ndarray | None) -> np.ndarray:
+        """(n,) bool: which spots look like a flower now, by ``flower`` — their cells' ρ/τ ``ratio`` (n,) and
+        :meth:`PatchMemory.flower_like`'s ``like_tail`` (n,) (None: no rare tail kept, the ratio decides)."""
+        if self.settings.flower == "patrol-tail" and like_tail is not None:
+            return np.asarray(like_tail, bool).reshape(-1)
+        return np.asarray(ratio, np.float64).reshape(-1) < self.settings.flower_ratio
+
+    def keep(self, xy: np.ndarray, flower: np.ndarray, t: float) -> np.ndarray:
+        """Which of the spots at ``xy`` (n, 2) lawn metres stay spared at ``t``; ``flower`` (n,) bool, each looks like one (:meth:`flowers`).
 
         Returns:
             (n,) bool; every spot when the rule is off.
@@ -72,8 +84,8 @@ class SpotOvergrowth:
         s = self.settings
         assert s.max_spared_days is not None
         out = np.ones(n, bool)
-        for i, (key, r) in enumerate(zip(self.keys(xy), np.asarray(ratio, np.float64).reshape(-1))):
-            if r < s.flower_ratio:  # a flower now: spared, its clock running
+        for i, (key, bloom) in enumerate(zip(self.keys(xy), np.asarray(flower, bool).reshape(-1))):
+            if bloom:  # a flower now: spared, its clock running
                 self.since.setdefault(key, t)
                 continue
             until = self.forced_until.get(key)

@@ -308,3 +308,41 @@ def test_the_projection_survives_a_snapshot_and_learns_consistently(tmp_path):
     exact_settings = settings.model_copy(update={"project": None})
     with pytest.raises(ValueError, match="patches.project"):
         PatchMemory.from_state(memory.state(), exact_settings)
+
+
+def test_a_cell_like_the_patrols_rare_tail_looks_like_a_flower_and_long_grass_does_not():
+    """flower_like: the overgrowth rule's check (issue 33 item 4). The patrol's flowers make its rare tail; grass grown
+    long beside them is rare too (a look the patrol never met) but nearer the grass than the flowers."""
+    settings = PatchSettings(memory=800, tau=SpareShareRule(share=0.05), leave_out=0.1)
+    rng = np.random.default_rng(3)
+
+    def flowered(view: np.ndarray, r: int, c: int) -> np.ndarray:  # a 3 × 3-cell flower: one look, less varied than grass
+        view[r : r + 3, c : c + 3] = 0.5 * view[r : r + 3, c : c + 3] + np.eye(C)[0] * 8.0
+        return view
+
+    memory = PatchMemory(GRID, C, settings)
+    for v in range(40):  # two views of the 40 hold a flower: rare enough for the leave-out (a look in many views is not)
+        memory.add_patrol(flowered(grass(rng), 4, 4) if v % 20 == 0 else grass(rng))
+    memory.calibrate()
+    view = flowered(grass(rng), 2, 2)  # a flower of the patrol's look
+    view[8:11, 8:11, 1] += 3.0  # long grass: off the grass, not towards the flowers
+    cells = np.zeros(GRID, bool)
+    cells[3, 3] = cells[9, 9] = cells[12, 0] = True  # the flower, the long grass, plain grass (row-major order)
+    np.testing.assert_array_equal(memory.flower_like(view, cells), [True, False, False])
+    assert memory.flower_like(view, np.zeros(GRID, bool)).shape == (0,)
+    # kept through a snapshot; a memory with no rare tail cannot tell (the ratio decides then)
+    restored = PatchMemory.from_state(memory.state(), settings)
+    np.testing.assert_array_equal(restored.flower_like(view, cells), [True, False, False])
+    assert patrolled(settings.model_copy(update={"leave_out": 0.0}), flowers_every=8).flower_like(view, cells) is None
+
+
+def test_the_rare_tail_survives_the_store(tmp_path):
+    settings = PatchSettings(memory=800, tau=SpareShareRule(share=0.05), leave_out=0.1)
+    memory = patrolled(settings, flowers_every=4)
+    store = PatchStore(tmp_path)
+    store.snapshot(memory, {})
+    store.close()
+    again = PatchStore(tmp_path).restore(settings).memory
+    assert again is not None
+    np.testing.assert_array_equal(again.state().rare, memory.state().rare)
+    assert len(memory.state().rare) > 0

@@ -9,7 +9,7 @@ import pytest
 
 from shared.spot_overgrowth import DAY_S, SpotOvergrowth, SpotOvergrowthSettings
 
-GRASS, FLOWER = 0.8, 0.1  # ρ/τ of a spared cell: just rare, and far rarer than τ
+GRASS, FLOWER = False, True  # whether a spared spot looks like a flower now (SpotOvergrowth.flowers)
 
 
 def ledger(**settings) -> SpotOvergrowth:
@@ -51,3 +51,14 @@ def test_a_cut_stops_the_clock_and_the_ledger_survives_a_restart():
 def test_the_settings_validate(bad):
     with pytest.raises(ValueError):
         SpotOvergrowthSettings(**bad)
+
+
+def test_a_flower_is_told_by_the_patrol_tail_or_by_the_ratio():
+    tail = ledger()  # flower = patrol-tail, the default
+    np.testing.assert_array_equal(tail.flowers(np.array([0.1, 0.9]), np.array([False, True])), [False, True])
+    # a memory without a rare tail (leave_out 0, an old snapshot): the ratio decides
+    np.testing.assert_array_equal(tail.flowers(np.array([0.1, 0.9]), None), [True, False])
+    ratio = ledger(flower="ratio", flower_ratio=0.5)
+    np.testing.assert_array_equal(ratio.flowers(np.array([0.1, 0.9]), np.array([False, True])), [True, False])
+    with pytest.raises(ValueError):
+        SpotOvergrowthSettings(flower="colour")

@@ -79,6 +79,7 @@ class PatchStore:
                     calibration_view=z["calibration_view"], tau=None if np.isnan(z["tau"]) else float(z["tau"]),
                     views=int(z["views"]), learned=int(z["learned"]), offset=z["offset"] if "offset" in z.files else None,
                     centre=z["centre"] if "centre" in z.files else None, basis=z["basis"] if "basis" in z.files else None,
+                    rare=z["rare"] if "rare" in z.files else None,
                 )
             memory = PatchMemory.from_state(state, settings)
         except (SnapshotError, OSError, KeyError, ValueError) as exc:

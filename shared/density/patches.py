@@ -31,6 +31,7 @@ import faiss
 import numpy as np
 
 from .errors import BankTooSmall, EmbeddingRejected, NotCalibrated
+from .patch_knn import fit_pca, kcenter_greedy, knn_matmul
 from .rules import Action, density_from_distances, grass_spread, learnable, tau_from_rule
 from .settings import FixedRule, PatchSettings, TauRule
 
@@ -80,6 +81,8 @@ class PatchState:
         offset: (gh, gw) float64 each cell's typical log ρ against the view's (``by_position``; zeros: none).
         centre: (c,) float32 the projection's mean (``project``; None: no projection or not calibrated).
         basis: (c, d) float32 the projection's components, columns by falling variance.
+        rare: (r, c) float16 the patrol's rarest patches, the ``leave_out`` kept out of the memory
+            (:meth:`PatchMemory.flower_like`; None: a snapshot from before it was kept).
     """
 
     grid: tuple[int, int]
@@ -95,68 +98,7 @@ class PatchState:
     offset: np.ndarray | None = None
     centre: np.ndarray | None = None
     basis: np.ndarray | None = None
-
-
-def fit_pca(x: np.ndarray, d: int) -> tuple[np.ndarray, np.ndarray]:
-    """PCA of ``x`` (n, c): its (c,) float32 mean and (c, d) float32 top-``d`` components.
-
-    Each component's sign is fixed (its largest entry positive) so the same patches give the same
-    basis on any machine.
-    """
-    x = np.asarray(x, np.float64)
-    centre = x.mean(0)
-    z = x - centre
-    _, vectors = np.linalg.eigh(z.T @ z)  # ascending eigenvalues
-    basis = vectors[:, ::-1][:, :d]
-    basis *= np.sign(basis[np.abs(basis).argmax(0), np.arange(basis.shape[1])])
-    return centre.astype(np.float32), np.ascontiguousarray(basis, np.float32)
-
-
-def knn_matmul(q: np.ndarray, mem: np.ndarray, mem_sq: np.ndarray, k: int, indices: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
-    """Exact kNN by one matrix product: ‖q‖² − 2 q·m + ‖m‖², the ``k`` smallest by a partial sort.
-
-    Args:
-        q: (n, c) float32 queries.
-        mem: (m, c) float32 memory.
-        mem_sq: (m,) float32 ‖m‖².
-        indices: also return the neighbours' indices (a slower partial sort).
-
-    Returns:
-        (n, k) squared distances, ascending, and (n, k) int64 indices (None unless ``indices``).
-    """
-    d2 = q @ mem.T  # (n, m)
-    d2 *= -2.0
-    d2 += mem_sq
-    q_sq = np.einsum("ij,ij->i", q, q)[:, None]
-    if not indices:
-        part = np.partition(d2, k - 1, axis=1)[:, :k] if k < d2.shape[1] else d2
-        return np.sort(part, axis=1) + q_sq, None
-    idx = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < d2.shape[1] else np.broadcast_to(np.arange(d2.shape[1]), d2.shape)
-    part = np.take_along_axis(d2, idx, 1)
-    order = np.argsort(part, axis=1, kind="stable")
-    return np.take_along_axis(part, order, 1) + q_sq, np.take_along_axis(idx, order, 1).astype(np.int64)
-
-
-def kcenter_greedy(x: np.ndarray, m: int, seed: int = _SEED, dim: int = 64) -> np.ndarray:
-    """PatchCore's coreset: ``m`` indices of ``x`` (n, c) that cover it, farthest point first.
-
-    Distances are taken in a random ``dim``-dimensional projection (as anomalib's sparse random
-    projection does) so a 40 000-patch patrol takes seconds, not minutes.
-
-    Returns:
-        (m,) int64 indices, the first drawn at random.
-    """
-    rng = np.random.default_rng(seed)
-    n = len(x)
-    if m >= n:
-        return np.arange(n)
-    z = np.ascontiguousarray(x, np.float32) @ (rng.standard_normal((x.shape[1], dim)).astype(np.float32) / np.sqrt(dim))
-    picked = [int(rng.integers(n))]
-    nearest = ((z - z[picked[0]]) ** 2).sum(1)
-    for _ in range(m - 1):
-        picked.append(int(np.argmax(nearest)))
-        nearest = np.minimum(nearest, ((z - z[picked[-1]]) ** 2).sum(1))
-    return np.asarray(picked, np.int64)
+    rare: np.ndarray | None = None
 
 
 class PatchMemory:
@@ -181,6 +123,7 @@ class PatchMemory:
         self._patrol_view: list[int] = []
         self._calibration = np.zeros((0, *self.grid, c), np.float16)
         self._calibration_view = np.zeros(0, np.int64)
+        self._rare = np.zeros((0, c), np.float16)  # the patrol's rarest patches, left out of the memory (flower_like)
         self.tau: float | None = None
         self._offset = np.zeros(self.grid, np.float64)  # per cell, subtracted from log ρ (by_position)
         self._grass: tuple[float, float] | None = None  # the calibration maps' median log ρ and σ⁺ (the learning gate's unit)
@@ -253,6 +196,7 @@ class PatchMemory:
             z = self._project(cand)
             rho = self._densities(z, z, cand_view, cand_view, np.einsum("ij,ij->i", z, z))
             keep = rho > np.quantile(rho, s.leave_out)
+            self._rare = cand[~keep].astype(np.float16)
             cand, cand_view = cand[keep], cand_view[keep]
         self._memory, self._memory_view = np.ascontiguousarray(cand), cand_view
         self._reindex()
@@ -299,6 +243,33 @@ class PatchMemory:
         spared = density <= self.tau
         action: Action = "spare" if int(spared.sum()) >= self.settings.min_cells else "mow"
         return RarityVerdict(density, spared, self.tau, action)
+
+    def flower_like(self, patches: object, cells: np.ndarray) -> np.ndarray | None:
+        """Which of a view's ``cells`` ((gh, gw) bool) look like the patrol's rare tail rather than its grass.
+
+        The patrol's rarest ``leave_out`` patches, kept out of the memory, are what the lawn itself
+        held apart from its grass when the patrol met it: its plants, most in flower. A cell is
+        like them when its k-th-neighbour density among them is higher than among the grass
+        memory (both unsmoothed, no offsets): a spared plant in flower is, grass left to grow
+        long beside it is not (it was in neither, and is nearer the grass). No constant of its own.
+
+        Returns:
+            (n,) bool, one per True of ``cells`` in row-major order; None without a rare tail
+            (``leave_out`` 0, a snapshot from before it was kept, or not calibrated).
+        """
+        if not len(self._rare) or self.tau is None:
+            return None
+        k = self.settings.k
+        if len(self._rare) < k:
+            return None
+        q = self._project(self.check(patches).reshape(self.cells, self.dim)[np.asarray(cells, bool).ravel()])
+        if not len(q):
+            return np.zeros(0, bool)
+        rare = self._project(self._rare.astype(np.float32))
+        none = np.full(len(q), -2, np.int64)
+        among_rare = self._densities(q, rare, none, np.full(len(rare), -1, np.int64), np.einsum("ij,ij->i", rare, rare))
+        among_grass = self._densities(q, self._search, none, self._memory_view, self._search_sq)
+        return among_rare > among_grass
 
     def learn(self, patches: object, verdict: RarityVerdict, cut: np.ndarray | None = None,
               centre: float | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -354,6 +325,7 @@ class PatchMemory:
             calibration_view=self._calibration_view.copy(), tau=self.tau, views=self.views, learned=self.learned,
             offset=self._offset.copy(),
             centre=None if self._centre is None else self._centre.copy(), basis=None if self._basis is None else self._basis.copy(),
+            rare=self._rare.copy(),
         )
 
     @classmethod
@@ -369,6 +341,11 @@ class PatchMemory:
         mem._calibration = np.asarray(state.calibration, np.float16)
         mem._calibration_view = np.asarray(state.calibration_view, np.int64)
         mem.tau, mem.views, mem.learned = state.tau, int(state.views), int(state.learned)
+        if state.rare is not None:
+            rare = np.asarray(state.rare, np.float16)
+            if rare.ndim != 2 or rare.shape[1] != mem.dim:
+                raise ValueError(f"patch state: rare patches of shape {rare.shape} for {mem.dim} channels")
+            mem._rare = rare
         if state.offset is not None:
             offset = np.asarray(state.offset, np.float64)
             if offset.shape != mem.grid:

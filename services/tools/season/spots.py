@@ -134,7 +134,7 @@ class SpotBlades(SessionCore):
             return
         spotted = verdict.rarity is not None
         if spotted:
-            self._plan(verdict.rarity, pose if placed else None, now / NS, t_s)
+            self._plan(verdict.rarity, patches, pose if placed else None, now / NS, t_s)
         frame = FrameRef(robot_id="season", camera_id="sim", seq=seq, capture_ns=now, capture_mono_ns=now)
         rule.decision(Decision(frame=frame, stage=verdict.stage, density=verdict.density, tau=verdict.tau,
                                action=verdict.action, reason=verdict.reason), now, spotted=spotted)
@@ -154,14 +154,17 @@ class SpotBlades(SessionCore):
         ground = to_lawn(cell_grid(self._model, grid)[0], pose)
         return self.planner.cut_ground.holds(ground.reshape(-1, 2)).reshape(grid)
 
-    def _plan(self, rarity: RarityVerdict, pose: Pose | None, t: float, season_t: float) -> None:
+    def _plan(self, rarity: RarityVerdict, patches: np.ndarray, pose: Pose | None, t: float, season_t: float) -> None:
         spared = rarity.spared
         if not spared.any():
             return
         ahead, lawn = spots_of_cells(self._model, spared, pose)
         if lawn is not None:
             if self.overgrowth.on:
-                lawn = lawn[self.overgrowth.keep(lawn[:, :2], rarity.density[spared] / rarity.tau, season_t)]
+                assert self.core is not None and self.core.rarity is not None and self.core.rarity.memory is not None
+                tail = self.core.rarity.memory.flower_like(patches, spared) if self.overgrowth.settings.flower == "patrol-tail" else None
+                flower = self.overgrowth.flowers(rarity.density[spared] / rarity.tau, tail)
+                lawn = lawn[self.overgrowth.keep(lawn[:, :2], flower, season_t)]
             self.planner.add_lawn(lawn, t)
             if self.strategy.pose_source == "visual":  # the guard's fallback windows, for when the pose goes untrusted
                 self.planner.add_ahead(ahead, t, fallback=True)
