@@ -27,6 +27,10 @@ from pydantic import BaseModel, ConfigDict, Field
 DAY_S = 86_400.0
 
 
+#: due spots tallied against the truth (:meth:`SpotOvergrowth.tally`): on a plant in flower or not, kept as a flower or cut.
+JUDGED = ("flower_kept", "flower_cut", "other_kept", "other_cut")
+
+
 class SpotOvergrowthSettings(BaseModel):
     """The rule's settings; ``max_spared_days`` None switches it off.
 
@@ -56,6 +60,8 @@ class SpotOvergrowth:
         self.since: dict[tuple[int, int], float] = {}  # first spare since the last cut, seconds
         self.forced_until: dict[tuple[int, int], float] = {}
         self.dropped = 0  # spots dropped by the rule (counted for the stats)
+        self.last_due = np.zeros(0, bool)  # which spots of the last keep() were due (kept as flowers or dropped)
+        self.judged = dict.fromkeys(JUDGED, 0)  # due spots by the check's word and the truth, where one is known (the season)
 
     @property
     def on(self) -> bool:
@@ -80,24 +86,33 @@ class SpotOvergrowth:
         """
         n = len(np.asarray(xy).reshape(-1, 2))
         if not self.on or n == 0:
+            self.last_due = np.zeros(n, bool)
             return np.ones(n, bool)
         s = self.settings
         assert s.max_spared_days is not None
-        out = np.ones(n, bool)
+        out, due = np.ones(n, bool), np.zeros(n, bool)
         for i, (key, bloom) in enumerate(zip(self.keys(xy), np.asarray(flower, bool).reshape(-1))):
-            if bloom:  # a flower now: spared, its clock running
-                self.since.setdefault(key, t)
-                continue
-            until = self.forced_until.get(key)
-            if until is not None and t <= until:
-                out[i] = False
-                continue
             since = self.since.setdefault(key, t)
-            if t - since > s.max_spared_days * DAY_S:
-                self.forced_until[key] = t + s.pass_s
+            until = self.forced_until.get(key)
+            forced = until is not None and t <= until
+            due[i] = forced or t - since > s.max_spared_days * DAY_S
+            if bloom:  # a flower now: spared, its clock running
+                continue
+            if due[i]:
+                if not forced:
+                    self.forced_until[key] = t + s.pass_s
                 out[i] = False
+        self.last_due = due
         self.dropped += int((~out).sum())
         return out
+
+    def tally(self, flower: np.ndarray, in_flower: np.ndarray) -> None:
+        """The last :meth:`keep`'s due spots against the truth: ``flower`` its (n,) word, ``in_flower`` (n,) whether a plant
+        in flower is on each (a simulator knows; the counts say how well the check tells, docs/season.md)."""
+        due = self.last_due
+        word, truth = np.asarray(flower, bool)[due], np.asarray(in_flower, bool)[due]
+        for key, hit in zip(JUDGED, (truth & word, truth & ~word, ~truth & word, ~truth & ~word)):
+            self.judged[key] += int(hit.sum())
 
     def cut(self, holds: Any) -> int:
         """Stop the clock of every cell the disc cut: ``holds`` maps (m, 2) cell centres to (m,) bool; how many."""
@@ -113,7 +128,7 @@ class SpotOvergrowth:
         return int(cut.sum())
 
     def to_json(self) -> dict[str, Any]:
-        return {"cell_m": self.settings.cell_m, "dropped": self.dropped,
+        return {"cell_m": self.settings.cell_m, "dropped": self.dropped, "judged": self.judged,
                 "cells": [[k[0], k[1], v, self.forced_until.get(k)] for k, v in self.since.items()]}
 
     def load(self, data: dict[str, Any]) -> None:
@@ -121,6 +136,7 @@ class SpotOvergrowth:
         if data.get("cell_m") != self.settings.cell_m:
             return
         self.dropped = int(data.get("dropped", 0))
+        self.judged |= {k: int(v) for k, v in data.get("judged", {}).items() if k in JUDGED}
         for ix, iy, since, until in data.get("cells", []):
             self.since[(int(ix), int(iy))] = float(since)
             if until is not None:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import json
 
+import pytest
+
 from services.tools.season.__main__ import cli
 from services.tools.season.session import week_robot
 from services.tools.season.settings import OracleStrategy, SeasonSettings
@@ -61,16 +63,23 @@ def test_a_tiny_season_with_spots_and_the_oracle_writes_their_rows(tmp_path):
         assert any((out / "state" / name / "patches").iterdir()), name
 
 
-def test_the_spots_overgrowth_rule_cuts_ground_spared_since_last_week_and_keeps_its_ledger(tmp_path):
+@pytest.mark.parametrize("check", ['flower = "ratio"\nflower_ratio = 0', 'flower = "patrol-tail"'], ids=["no-flower-kept", "patrol-tail"])
+def test_the_spots_overgrowth_rule_cuts_ground_spared_since_last_week_and_keeps_its_ledger(tmp_path, check):
     import json
 
     config = tmp_path / "tiny.toml"
-    config.write_text(TINY + "[strategies.biomow.overgrowth]\nmax_spared_days = 3\nflower_ratio = 0\n")
+    config.write_text(TINY + f"[strategies.biomow.overgrowth]\nmax_spared_days = 3\n{check}\n")
     out = tmp_path / "out"
     assert cli(["--weeks", "2", "--out", str(out), "--config", str(config), "--seed", "1", "--no-progress",
                 "--strategies", "biomow"]) == 0  # seed 1: this tiny lawn's map spares some ground in week 1
     ledger = json.loads((out / "state" / "biomow" / "ground-overgrowth.json").read_text())
-    assert ledger["dropped"] > 0  # week 2 cut ground spared since week 1, 7 days > 3
+    judged = ledger["judged"]  # every due spot, by the check's word and the lawn's truth
+    assert judged["flower_cut"] + judged["other_cut"] == ledger["dropped"]
+    if "ratio" in check:
+        assert ledger["dropped"] > 0  # week 2 cut ground spared since week 1, 7 days > 3
+        assert judged["flower_kept"] == judged["other_kept"] == 0  # nothing is a flower at ratio 0
+    else:
+        assert sum(judged.values()) > 0
 
 
 def test_a_tiny_season_with_the_visual_pose_only_logs_how_far_it_drifted(tmp_path):

@@ -88,6 +88,7 @@ class SpotBlades(SessionCore):
         self.rule: BladeRule | None = None
         self.planner = SpotPlanner(strategy.planner)
         self.overgrowth = SpotOvergrowth(strategy.overgrowth)  # its ledger kept beside the bank, in ground-overgrowth.json
+        self.lawn: Lawn | None = None  # the session's lawn, for the truth the overgrowth rule's check is tallied against
         self.counts = CameraCounts()
 
     def __enter__(self) -> SpotBlades:
@@ -164,7 +165,10 @@ class SpotBlades(SessionCore):
                 assert self.core is not None and self.core.rarity is not None and self.core.rarity.memory is not None
                 tail = self.core.rarity.memory.flower_like(patches, spared) if self.overgrowth.settings.flower == "patrol-tail" else None
                 flower = self.overgrowth.flowers(rarity.density[spared] / rarity.tau, tail)
-                lawn = lawn[self.overgrowth.keep(lawn[:, :2], flower, season_t)]
+                kept = self.overgrowth.keep(lawn[:, :2], flower, season_t)
+                if self.lawn is not None:  # the truth: how well the check told the due spots on a flower
+                    self.overgrowth.tally(flower, in_flower(self.lawn, lawn[:, :2]))
+                lawn = lawn[kept]
             self.planner.add_lawn(lawn, t)
             if self.strategy.pose_source == "visual":  # the guard's fallback windows, for when the pose goes untrusted
                 self.planner.add_ahead(ahead, t, fallback=True)
@@ -192,6 +196,14 @@ class SpotBlades(SessionCore):
         return s.sigma_d, s.tau, s.n
 
 
+def in_flower(lawn: Lawn, xy: np.ndarray) -> np.ndarray:
+    """(n,) bool: a plant in flower, still standing, at each lawn point ``xy`` (n, 2) (its truth cell)."""
+    cols = np.clip(np.floor(xy[:, 0] / lawn.cell_m).astype(np.int64), 0, lawn.cols - 1)
+    rows = np.clip(np.floor(xy[:, 1] / lawn.cell_m).astype(np.int64), 0, lawn.rows - 1)
+    flowering = lawn.life.flowering[rows, cols] if lawn.life is not None else True  # a lawn drawn without dynamics: all in flower
+    return (lawn.kind[rows, cols] > 0) & flowering & (lawn.state[rows, cols] == CellState.INTACT)
+
+
 def drive_spots(
     lawn: Lawn, robot: Robot, season: SeasonSettings, backbone: Backbone, blades: SpotBlades,
     progress: Progress | None = None, start_s: float = 0.0,
@@ -203,6 +215,7 @@ def drive_spots(
     switch = blades.strategy.switch_m
     on_len = total = 0.0
     camera = session_camera(season, robot)
+    blades.lawn = lawn
     track = None
     if blades.strategy.pose and blades.strategy.pose_source == "visual":  # the robot knows only what its camera registers
         track = VisualTrack(lawn, robot, season.view, camera_stream(season, robot), season.dt_s)
