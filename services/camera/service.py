@@ -140,6 +140,8 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
             describe.frame(width, height)
             rt.counters.inc("processed")
             pacer.took(reason, tick_s)
+            if rest is not None:  # a frame by travel or turn: the pacer's pose moved, whatever the registration said
+                rest.wake()
             rt.observe_latency((time.perf_counter() - t0) * 1e3)
             seq += 1
             if settings.max_frames is not None and seq >= settings.max_frames:
