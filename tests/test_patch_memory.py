@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -346,3 +348,18 @@ def test_the_rare_tail_survives_the_store(tmp_path):
     assert again is not None
     np.testing.assert_array_equal(again.state().rare, memory.state().rare)
     assert len(memory.state().rare) > 0
+
+
+def test_a_rare_tail_of_the_wrong_shape_or_not_finite_is_refused(tmp_path):
+    settings = PatchSettings(memory=800, tau=SpareShareRule(share=0.05), leave_out=0.1)
+    state = patrolled(settings, flowers_every=4).state()
+    for bad in (state.rare[:, :-1], state.rare.ravel(), np.where(np.arange(C) == 0, np.nan, state.rare)):
+        with pytest.raises(ValueError, match="rare patches"):
+            PatchMemory.from_state(replace(state, rare=bad), settings)
+    PatchStore(tmp_path).snapshot(PatchMemory.from_state(state, settings), {})  # the store moves a bad one aside
+    with np.load(tmp_path / "memory.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["rare"] = np.full_like(arrays["rare"], np.inf)
+    np.savez(tmp_path / "memory.npz", **arrays)
+    found = PatchStore(tmp_path).restore(settings)
+    assert found.memory is None and any("rare patches" in p for p in found.problems)

@@ -345,6 +345,8 @@ class PatchMemory:
             rare = np.asarray(state.rare, np.float16)
             if rare.ndim != 2 or rare.shape[1] != mem.dim:
                 raise ValueError(f"patch state: rare patches of shape {rare.shape} for {mem.dim} channels")
+            if not np.all(np.isfinite(rare)):  # NaN would make every spot "not like a flower": cut
+                raise ValueError("patch state: rare patches hold NaN or inf")
             mem._rare = rare
         if state.offset is not None:
             offset = np.asarray(state.offset, np.float64)
