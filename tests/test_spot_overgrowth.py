@@ -62,3 +62,20 @@ def test_a_flower_is_told_by_the_patrol_tail_or_by_the_ratio():
     np.testing.assert_array_equal(ratio.flowers(np.array([0.1, 0.9]), np.array([False, True])), [True, False])
     with pytest.raises(ValueError):
         SpotOvergrowthSettings(flower="colour")
+
+
+def test_the_due_spots_are_marked_and_tallied_against_the_truth():
+    rule = ledger()
+    xy = np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]])
+    rule.keep(xy, [GRASS, FLOWER, GRASS], 0.0)
+    assert not rule.last_due.any()  # nothing due yet
+    rule.keep(xy[1:], [FLOWER, GRASS], 22 * DAY_S)
+    np.testing.assert_array_equal(rule.last_due, [True, True])  # the flower kept is due too
+    rule.tally(np.array([FLOWER, GRASS]), np.array([True, True]))  # a plant in flower on both
+    assert rule.judged == {"flower_kept": 1, "flower_cut": 1, "other_kept": 0, "other_cut": 0}
+    again = ledger()
+    again.load(json.loads(json.dumps(rule.to_json())))
+    assert again.judged == rule.judged
+    off = SpotOvergrowth(SpotOvergrowthSettings())
+    off.keep(xy, [GRASS] * 3, 100 * DAY_S)
+    np.testing.assert_array_equal(off.last_due, [False] * 3)  # the rule off: nothing due
