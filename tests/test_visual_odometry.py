@@ -189,3 +189,13 @@ def test_a_fast_mower_with_tick_jitter_keeps_its_steps(lawn: Lawn) -> None:
         steps.append(vo.step(render_view(lawn, pose, VIEW), t))
     assert all(s is not None and s.quality > 0.5 and s.reason == "" for s in steps), [s and s.reason for s in steps]
     assert sum(s.forward_m for s in steps) == pytest.approx(0.72, abs=0.01)
+
+
+def test_a_mower_setting_off_from_the_cameras_rest_is_registered(lawn: Lawn) -> None:
+    # services/camera/rest.py's claim: resting, the camera looks every 0.4 s; a mower setting off at 1 m/s² has driven
+    # ½ · 1 · 0.4² = 8 cm by the next look, which must still register (10 cm already does not on this lawn: a weak match)
+    vo = VisualOdometry(MODEL)
+    vo.step(render_view(lawn, START, VIEW), 1)
+    step = vo.step(render_view(lawn, moved(START, 0.08, 0.0, 0.0), VIEW), 1 + 4 * DT_NS)
+    assert step is not None and step.quality > 0.5 and step.reason == "", step
+    assert step.forward_m == pytest.approx(0.08, abs=1e-3)
