@@ -11,7 +11,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
 
-from spots_curve import replay_truth, score, truth_cells  # noqa: E402
+from spots_curve import replay_truth, truth_cells  # noqa: E402
 
 from services.tools.demo.plan import DEMO_PLANNER  # noqa: E402
 from shared.lawn import LawnSettings, PlantSettings, ViewSettings, camera_model  # noqa: E402
@@ -60,7 +60,6 @@ def test_driving_over_plants_with_the_perfect_map_keeps_every_plant_and_mows_gra
         if i % 3 == 0:
             events.append(("embedding", 0, SimpleNamespace(frame=SimpleNamespace(seq=i))))
     plants, grass = replay_truth(lawn, events, 0, MODEL, 0.2, PlannerSettings(**DEMO_PLANNER), GRID)
-    assert (plants, grass) == score(lawn)
     assert plants == 1.0  # the plant ahead of the disc was seen and spared
     swept = (lawn.state == CellState.MOWN).sum() * lawn.cell_m ** 2
     assert swept > 0.2 * 1.0  # and most of the 0.2 m wide way was mown

@@ -1,17 +1,18 @@
 """A parked camera registers less often: the visual pose's rest (issue 34, standing with the blade off).
 
 A camera with a visual pose registers a frame every tick (10 Hz) so that no step of the drive is
-lost; parked with the blade off that is most of what the pipeline spends (8.4 % of a core, the
-camera 4.6 % of it, and each pose it publishes is decoded by the actuator, the density and the
+lost; parked with the blade off that is most of what the pipeline spends (8.2 % of a core, the
+camera 4.45 % of it, and each pose it publishes is decoded by the actuator, the density and the
 recorder). Once every step has been still for ``after_s`` while the blade is off, the camera rests:
 it reads, registers and publishes a pose only every ``tick_s``. The first step that moves, or
 any it cannot trust, wakes it, as does a blade that may be on (its state says on, or is unknown):
 the blade never runs on a resting camera's pose.
 
 Why ``tick_s`` 0.4 s is safe for the pose: a mower that sets off accelerates (≤ 1 m/s² for a
-robot mower) and has driven at most ½ · 1 · 0.4² = 8 cm by the next registered frame, within the
-overlap the registration needs (a 18 cm deep view, a ground image 32 cm long) and within the
-odometry's ``max_speed_mps`` × 0.4 s = 40 cm. Meanwhile nothing mows: with the blade off no floor
+robot mower) and has driven at most ½ · 1 · 0.4² = 8 cm by the next registered frame: the
+shipped view registers 9 cm in one step, not 10 (tests/test_visual_odometry.py), so the margin is
+a centimetre and ``tick_s`` is bounded at 0.5 s. A step lost all the same is a step of quality
+0: the pose's drift grows and the gate refuses it, as for any lost step. Meanwhile nothing mows: with the blade off no floor
 frames are taken, so no decision comes and the deadman keeps it off until the camera is awake.
 """
 
@@ -30,9 +31,9 @@ class RestSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     on: bool = Field(True, description="rest while parked with the blade off (false: register every tick)")
     after_s: float = Field(1.0, gt=0, le=60, allow_inf_nan=False, description="still this long with the blade off: rest")
-    tick_s: float = Field(0.4, gt=0, le=1.0, allow_inf_nan=False, description="while resting, a frame registered this often "
+    tick_s: float = Field(0.4, gt=0, le=0.5, allow_inf_nan=False, description="while resting, a frame registered this often "
                           "(a mower setting off at 1 m/s² drives 8 cm in 0.4 s: still registrable)")
-    still_m: float = Field(0.001, ge=0, le=0.05, allow_inf_nan=False, description="a step shorter than this is still "
+    still_m: float = Field(0.001, ge=0, le=0.005, allow_inf_nan=False, description="a step shorter than this is still "
                            "(the registration's noise is ~0.2 mm a step)")
     still_deg: float = Field(0.2, ge=0, le=10, allow_inf_nan=False, description="and turning less than this")
 
