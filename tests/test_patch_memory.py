@@ -363,3 +363,14 @@ def test_a_rare_tail_of_the_wrong_shape_or_not_finite_is_refused(tmp_path):
     np.savez(tmp_path / "memory.npz", **arrays)
     found = PatchStore(tmp_path).restore(settings)
     assert found.memory is None and any("rare patches" in p for p in found.problems)
+
+
+def test_the_rare_tail_holds_what_the_map_spares_on_the_patrol_too():
+    """The leave-out's rarest patches (89 of the 889 candidates here) and the calibration views' cells spared at τ
+    (5 % of 40 views × 196 cells, ~390): a look met in many views is not among the rarest, but the map spares it."""
+    settings = PatchSettings(memory=800, tau=SpareShareRule(share=0.05), leave_out=0.1)
+    memory = patrolled(settings, flowers_every=20)
+    rare = memory.state().rare
+    assert 89 + 300 < len(rare) < 89 + 500
+    without_share = patrolled(settings.model_copy(update={"tau": SpareShareRule(share=0.001)}), flowers_every=20)
+    assert len(without_share.state().rare) < 89 + 20  # τ spares almost nothing: the rarest patches alone

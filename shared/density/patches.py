@@ -31,13 +31,11 @@ import faiss
 import numpy as np
 
 from .errors import BankTooSmall, EmbeddingRejected, NotCalibrated
-from .patch_knn import fit_pca, kcenter_greedy, knn_matmul
+from .patch_knn import _SEED, fit_pca, kcenter_greedy, knn_matmul
 from .rules import Action, density_from_distances, grass_spread, learnable, tau_from_rule
 from .settings import FixedRule, PatchSettings, TauRule
 
 __all__ = ["PatchMemory", "PatchState", "RarityVerdict", "fit_pca", "kcenter_greedy", "knn_matmul"]
-
-_SEED = 0x5107
 
 
 @dataclass(frozen=True)
@@ -81,8 +79,8 @@ class PatchState:
         offset: (gh, gw) float64 each cell's typical log ρ against the view's (``by_position``; zeros: none).
         centre: (c,) float32 the projection's mean (``project``; None: no projection or not calibrated).
         basis: (c, d) float32 the projection's components, columns by falling variance.
-        rare: (r, c) float16 the patrol's rarest patches, the ``leave_out`` kept out of the memory
-            (:meth:`PatchMemory.flower_like`; None: a snapshot from before it was kept).
+        rare: (r, c) float16 the patrol's rare tail: the ``leave_out`` kept out of the memory and the
+            calibration cells spared at τ (:meth:`PatchMemory.flower_like`; None: a snapshot from before it was kept).
     """
 
     grid: tuple[int, int]
@@ -124,6 +122,7 @@ class PatchMemory:
         self._calibration = np.zeros((0, *self.grid, c), np.float16)
         self._calibration_view = np.zeros(0, np.int64)
         self._rare = np.zeros((0, c), np.float16)  # the patrol's rarest patches, left out of the memory (flower_like)
+        self._tail: tuple[np.ndarray, np.ndarray] | None = None  # _rare projected, and its squared norms
         self.tau: float | None = None
         self._offset = np.zeros(self.grid, np.float64)  # per cell, subtracted from log ρ (by_position)
         self._grass: tuple[float, float] | None = None  # the calibration maps' median log ρ and σ⁺ (the learning gate's unit)
@@ -196,7 +195,7 @@ class PatchMemory:
             z = self._project(cand)
             rho = self._densities(z, z, cand_view, cand_view, np.einsum("ij,ij->i", z, z))
             keep = rho > np.quantile(rho, s.leave_out)
-            self._rare = cand[~keep].astype(np.float16)
+            self._rare, self._tail = cand[~keep].astype(np.float16), None
             cand, cand_view = cand[keep], cand_view[keep]
         self._memory, self._memory_view = np.ascontiguousarray(cand), cand_view
         self._reindex()
@@ -205,7 +204,13 @@ class PatchMemory:
         self._calibration = np.stack([self._patrol[i].reshape(*self.grid, self.dim) for i in kept])
         self._calibration_view = np.asarray([self._patrol_view[i] for i in kept], np.int64)
         self._patrol, self._patrol_view = [], []
-        return self.recalibrate(rule)
+        tau = self.recalibrate(rule)
+        if s.leave_out > 0:  # the tail also holds what the map itself spares on the patrol's lawn (a look in many views too)
+            spared = self._calibration[self._calibration_maps() <= tau]
+            if len(spared) > s.memory:
+                spared = spared[np.sort(rng.choice(len(spared), s.memory, replace=False))]
+            self._rare, self._tail = np.concatenate([self._rare, spared.astype(np.float16)]), None
+        return tau
 
     def recalibrate(self, rule: TauRule | None = None) -> float:
         """τ by ``rule`` (default: the settings') over the calibration views' maps against the memory as it is now."""
@@ -247,11 +252,14 @@ class PatchMemory:
     def flower_like(self, patches: object, cells: np.ndarray) -> np.ndarray | None:
         """Which of a view's ``cells`` ((gh, gw) bool) look like the patrol's rare tail rather than its grass.
 
-        The patrol's rarest ``leave_out`` patches, kept out of the memory, are what the lawn itself
-        held apart from its grass when the patrol met it: its plants, most in flower. A cell is
-        like them when its k-th-neighbour density among them is higher than among the grass
-        memory (both unsmoothed, no offsets): a spared plant in flower is, grass left to grow
-        long beside it is not (it was in neither, and is nearer the grass). No constant of its own.
+        The tail is what the lawn itself held apart from its grass when the patrol met it: the
+        patrol's rarest ``leave_out`` patches, kept out of the memory, and the calibration views'
+        cells the map spares at τ (a flower met in many views is not among the rarest patches, but
+        the map spares it: with them 66 % of the due spots on a flower were kept in a season
+        against 42 % with the rarest alone, docs/season.md). A cell is like them when its
+        k-th-neighbour density among them is higher than among the grass memory (both unsmoothed,
+        no offsets): a spared plant in flower is, grass left to grow long beside it is not (it
+        was in neither, and is nearer the grass). No constant of its own.
 
         Returns:
             (n,) bool, one per True of ``cells`` in row-major order; None without a rare tail
@@ -265,9 +273,12 @@ class PatchMemory:
         q = self._project(self.check(patches).reshape(self.cells, self.dim)[np.asarray(cells, bool).ravel()])
         if not len(q):
             return np.zeros(0, bool)
-        rare = self._project(self._rare.astype(np.float32))
+        if self._tail is None:  # the tail as the kNN sees it, once per tail
+            rare = self._project(self._rare.astype(np.float32))
+            self._tail = rare, np.einsum("ij,ij->i", rare, rare)
+        rare, rare_sq = self._tail
         none = np.full(len(q), -2, np.int64)
-        among_rare = self._densities(q, rare, none, np.full(len(rare), -1, np.int64), np.einsum("ij,ij->i", rare, rare))
+        among_rare = self._densities(q, rare, none, np.full(len(rare), -1, np.int64), rare_sq)
         among_grass = self._densities(q, self._search, none, self._memory_view, self._search_sq)
         return among_rare > among_grass
 
