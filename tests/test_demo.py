@@ -234,3 +234,12 @@ def test_a_photo_the_camera_could_not_read_is_refused_before_launch(tmp_path):
                          cwd=REPO, capture_output=True, text=True, timeout=60)
     assert run.returncode == 2 and "1 file(s) are no image OpenCV can read, e.g." in run.stderr and "grass_01.jpg" in run.stderr
     assert not (tmp_path / "demo").exists()
+
+
+def test_the_summary_lists_services_in_start_order_whatever_order_their_heartbeats_came_in():
+    # heartbeats arrive in any order; the summary's "frames dropped" printed them so, and its docs sample test failed now and then
+    from services.tools.demo.report import _start_ordered
+
+    heard = ["recorder", "density", "camera", "router", "bridge", "embedder", "actuator"]
+    assert _start_ordered(heard) == ["router", "actuator", "density", "embedder", "camera", "recorder", "bridge"]
+    assert _start_ordered(reversed(heard)) == _start_ordered(heard)

@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, TypeAdapter
 from pydantic.dataclasses import dataclass
 
 from shared.details import RarityStats
+from shared.launcher import START_ORDER
 from shared.lawn import LawnMetrics, format_run_over, protected_run_over
 from shared.messages import DensityStats
 
@@ -73,7 +74,7 @@ class DemoMetrics(BaseModel):
             **_method(seen.density),
             decisions=seen.decisions,
             camera_to_blade_latency_ms=actuator.latency_ms if actuator else {},
-            frames_dropped={name: beat.counters.get("dropped", 0) for name, beat in seen.beats.items()},
+            frames_dropped={name: seen.beats[name].counters.get("dropped", 0) for name in _start_ordered(seen.beats)},
             frames=lawn.frames,
             late_blade_answers=lawn.late_blade_answers,
             wall_time_s=wall_time_s,
@@ -82,6 +83,13 @@ class DemoMetrics(BaseModel):
 
     def write(self, path: Path) -> None:
         path.write_text(json.dumps(self.model_dump(), indent=2))
+
+
+def _start_ordered(names) -> list[str]:
+    """Services in the order the launcher starts them, others after by name: the summary's order is the same every run
+    (the heartbeats' arrival order is not)."""
+    rank = {name: i for i, name in enumerate(START_ORDER)}
+    return sorted(names, key=lambda name: (rank.get(name, len(rank)), name))
 
 
 def _method(density: DensityStats | None) -> dict[str, object]:
