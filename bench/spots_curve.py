@@ -148,11 +148,9 @@ def truth_cells(lawn: Lawn, model: CameraModel, grid: tuple[int, int], pose: Pos
     offsets = np.array([-0.7, 0.0, 0.7])
     ox, oy = np.meshgrid(offsets, offsets)
     ahead = centres[..., None, :] + np.stack([ox.ravel(), oy.ravel()], axis=-1) * radii[..., None, None]
-    xy = to_lawn(ahead.reshape(-1, 2), pose).reshape(*grid, 9, 2)
-    cols = np.clip(np.floor(xy[..., 0] / lawn.cell_m).astype(np.int64), 0, lawn.cols - 1)
-    rows = np.clip(np.floor(xy[..., 1] / lawn.cell_m).astype(np.int64), 0, lawn.rows - 1)
+    rows, cols, inside = lawn.cell_at(to_lawn(ahead.reshape(-1, 2), pose).reshape(*grid, 9, 2))
     intact = (lawn.kind > 0) & (lawn.state == CellState.INTACT)
-    return intact[rows, cols].any(axis=-1)
+    return (intact[rows, cols] & inside).any(axis=-1)
 
 
 def replay_truth(lawn: Lawn, events: list[tuple], patrol_frames: int, model: CameraModel, width: float,

@@ -405,3 +405,13 @@ def test_photos_dir_without_images_or_with_a_broken_one(tmp_path):
     (tmp_path / "grass.jpg").write_bytes(b"not a jpeg")
     with pytest.raises(PhotoError, match="grass.jpg"):
         Lawn.generate(LawnSettings(width_m=1.0, height_m=1.0, resolution=100, photos_dir=tmp_path))
+
+
+def test_a_point_maps_to_its_truth_cell_and_a_point_beyond_the_lawn_to_none():
+    from shared.lawn import Lawn, LawnSettings
+
+    lawn = Lawn.generate(LawnSettings(width_m=1.0, height_m=0.5, seed=0))
+    rows, cols, inside = lawn.cell_at(np.array([[0.07, 0.12], [-0.01, 0.2], [0.3, 0.5], [0.999, 0.499]]))
+    assert inside.tolist() == [True, False, False, True]
+    assert (rows[0], cols[0]) == (int(0.12 / lawn.cell_m), int(0.07 / lawn.cell_m))
+    assert (0 <= rows).all() and (rows < lawn.rows).all() and (0 <= cols).all() and (cols < lawn.cols).all()  # all index

@@ -143,9 +143,7 @@ def view_truth(
     dd, ss = ground[..., 0], ground[..., 1]
     x = o[0] + dd * f[0] + ss * r[0]
     y = o[1] + dd * f[1] + ss * r[1]
-    col = np.floor(x / lawn.cell_m).astype(np.int64)
-    row = np.floor(y / lawn.cell_m).astype(np.int64)
-    inside = (col >= 0) & (col < lawn.cols) & (row >= 0) & (row < lawn.rows)
+    row, col, inside = lawn.cell_at(np.stack([x, y], axis=-1))
     if not inside.any():
         return 0.0
     row, col = row[inside], col[inside]

@@ -209,6 +209,15 @@ class Lawn:
         """Share of the lawn's cells that are plant."""
         return float(self.plant_cells.mean())
 
+    def cell_at(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The truth cell of each lawn point ``xy`` (..., 2) metres: (rows, cols, inside), same leading shape;
+        a point beyond the lawn is not inside (its row and col are clipped to the edge only so they index)."""
+        xy = np.asarray(xy, np.float64)
+        col = np.floor(xy[..., 0] / self.cell_m).astype(np.int64)
+        row = np.floor(xy[..., 1] / self.cell_m).astype(np.int64)
+        inside = (col >= 0) & (col < self.cols) & (row >= 0) & (row < self.rows)
+        return np.clip(row, 0, self.rows - 1), np.clip(col, 0, self.cols - 1), inside
+
     def cells_under(self, polygon: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(rows, cols) index arrays of the cells whose centre lies inside ``polygon``.
 

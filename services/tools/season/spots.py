@@ -197,11 +197,10 @@ class SpotBlades(SessionCore):
 
 
 def in_flower(lawn: Lawn, xy: np.ndarray) -> np.ndarray:
-    """(n,) bool: a plant in flower, still standing, at each lawn point ``xy`` (n, 2) (its truth cell)."""
-    cols = np.clip(np.floor(xy[:, 0] / lawn.cell_m).astype(np.int64), 0, lawn.cols - 1)
-    rows = np.clip(np.floor(xy[:, 1] / lawn.cell_m).astype(np.int64), 0, lawn.rows - 1)
+    """(n,) bool: a plant in flower, still standing, at each lawn point ``xy`` (n, 2) (its truth cell; none beyond the lawn)."""
+    rows, cols, inside = lawn.cell_at(xy)
     flowering = lawn.life.flowering[rows, cols] if lawn.life is not None else True  # a lawn drawn without dynamics: all in flower
-    return (lawn.kind[rows, cols] > 0) & flowering & (lawn.state[rows, cols] == CellState.INTACT)
+    return inside & (lawn.kind[rows, cols] > 0) & flowering & (lawn.state[rows, cols] == CellState.INTACT)
 
 
 def drive_spots(
