@@ -142,8 +142,8 @@ class PoseChecks(BaseModel):
     slack_m: float = Field(0.05, ge=0, le=10, allow_inf_nan=False, description="position noise allowed between two poses (a GNSS fix's jitter)")
     slack_deg: float = Field(10.0, ge=0, le=180, allow_inf_nan=False, description="heading noise allowed between two poses")
     source: PoseSource | None = Field(
-        None, description="the one source used (truth, odometry, localisation, recording); None: the first heard, "
-        "poses of any other are refused and counted (pose_source)",
+        None, description="the one source used (truth, odometry, localisation, recording, visual); None: the first heard, "
+        "poses of any other are refused and counted (pose_source): name it wherever two publishers may share the key",
     )
     bounds_m: tuple[float, float, float, float] | None = Field(
         None, description="the lawn's extent (x_min, y_min, x_max, y_max) in the pose's frame; a pose further than "
@@ -190,6 +190,11 @@ class PoseVerdict:
     use: bool
     refused: str | None = None
     why: str = ""
+
+    @property
+    def ignored(self) -> bool:
+        """A pose of another source: it says nothing of this consumer's own, which stays as it was (not stale)."""
+        return self.refused == "pose_source"
 
 
 class PoseGate:

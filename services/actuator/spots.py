@@ -122,6 +122,8 @@ class SpotGuard:
         """A pose of this robot, received at ``rx_ns``; the disc cut since the last trusted one if the blade was on."""
         self.pose_seq, self.answered_pose = pose.seq, False
         verdict = self.gate.judge_pose(pose, rx_ns)
+        if verdict.ignored:  # another publisher's pose (counted): the disc's own pose stands, ageing as it would
+            return verdict
         if not verdict.use:
             self.pose = self._pose_rx_ns = None  # a refused pose is a stale pose
             if self.cover is not None:

@@ -34,7 +34,9 @@ _NS = 1e-9
 class Pacer:
     """Decides tick by tick whether the camera takes a frame; ``capture`` says how it decides now."""
 
-    def __init__(self, settings: CameraSettings, source: Source, rt: Runtime) -> None:
+    def __init__(self, settings: CameraSettings, source: Source, rt: Runtime, own_pose: str | None = None) -> None:
+        """``own_pose``: the source of the pose this camera itself publishes (``visual``), if any: unless its settings
+        name another, the pacer's gate takes that source only (a second publisher on the key is refused, counted)."""
         self.settings, self.source, self.rt = settings, source, rt
         floor_hz = min(settings.floor_hz, settings.fps) if settings.fps > 0 else settings.floor_hz  # fps 0: clock only
         self.rule = TravelRule(step_m=settings.step_m(source.view_depth_m()), floor_s=1.0 / floor_hz,
@@ -53,7 +55,12 @@ class Pacer:
         self._blades = None if self._fixed else rt.inbox(rt.keys.blade_state, maxsize=4, overflow="drop-oldest")
         self._pose: tuple[float, float, float] | None = None
         self._pose_rx_s = -math.inf
-        self._gate = PoseGate(settings.pose)
+        checks = settings.pose
+        if own_pose is not None and checks.source is None:
+            checks = checks.model_copy(update={"source": own_pose})
+        elif own_pose is not None and checks.source != own_pose:
+            rt.log.warning("pose.source = %r, but this camera publishes the %r pose: it paces by the other's", checks.source, own_pose)
+        self._gate = PoseGate(checks)
         self._blade_on = False
         self._blade_ground = False
         self._blade_rx_s = -math.inf
@@ -95,7 +102,12 @@ class Pacer:
             pose = self._decoded(item, Pose)
             if pose is None or pose.robot_id != self.settings.robot_id:
                 continue
-            if not self._gate.check(pose, item.recv_mono_ns, self.rt.reject):
+            verdict = self._gate.judge_pose(pose, item.recv_mono_ns)
+            if verdict.refused is not None:
+                self.rt.reject(verdict.refused, f"pose {pose.seq} refused: {verdict.why}")
+            if verdict.ignored:  # another publisher's pose: this camera's own stands
+                continue
+            if not verdict.use:
                 # a stranger's jump is no travel: none until one is trusted (a frame every tick)
                 self._pose, self._pose_rx_s = None, -math.inf
                 continue

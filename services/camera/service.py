@@ -82,8 +82,8 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
         publish_pose = rt.publisher(rt.keys.pose)
         describe = CameraDescription(settings, source, rt.publisher(rt.keys.camera_model), rt.log)
         source.attach(rt)  # a closed-loop source (sim) subscribes to what it needs here
-        pacer = Pacer(settings, source, rt)
         visual = _visual(settings, describe, rt)
+        pacer = Pacer(settings, source, rt, own_pose="visual" if visual is not None else None)
         every_tick = visual is not None and not source.frame_paced  # a frame by travel is too far from the last to register
         rest = Rest(settings.visual.rest) if every_tick and pacer.rests and settings.visual.rest.on else None
         clock = RateClock(settings.fps)

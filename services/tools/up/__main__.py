@@ -18,6 +18,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 from shared.bus import DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER
@@ -32,8 +33,9 @@ def environment(run_dir: Path, configs: Path, endpoint: str, robot_id: str, cred
 
     With ``credentials`` (created there on first run), every program gets its TLS identity and
     the router its access control; without, the bus is plain TCP. ``bridge``: the OpenMower
-    bridge is one of the programs too, and the density uses its poses only (one source per key:
-    the camera publishes none; without a bridge it publishes its visual pose).
+    bridge is one of the programs too, and the density, the actuator's spots and the camera's
+    pacing use its poses only (one source per key: the camera publishes none; without a bridge it
+    publishes its visual pose, the one source configs/ name).
     """
     env = {
         **os.environ,
@@ -43,9 +45,12 @@ def environment(run_dir: Path, configs: Path, endpoint: str, robot_id: str, cred
         "BIOMOW_CONFIGS": str(configs),
     }
     state = {"density": {"state_dir": run_dir / "state" / "density"}, "recorder": {"directory": run_dir / "recordings"}}
-    if bridge:  # the mower's own localisation places the frames; the synthetic camera's drive is no pose of this robot
+    if bridge:  # the mower's own localisation places the frames and the disc; the camera's visual pose is off
+        # one source per key, named by every consumer (configs/ name "visual", the camera's, for a robot without --bridge)
         state["density"]["pose.source"] = "localisation"
-        state["camera"] = {"publish_pose": "off"}  # nor is its visual pose: one source per key (without --bridge: visual, issue 32)
+        state["camera"] = {"publish_pose": "off", "pose.source": "localisation"}
+        if _has_spots(configs / "actuator.toml"):  # an override would turn spots on in an actuator set up without them
+            state["actuator"] = {"spots.pose.source": "localisation"}
     programs = (*START_ORDER, "bridge") if bridge else START_ORDER
     for service in programs:
         env = service_env(service, endpoint, robot_id, settings=state.get(service), base=env)
@@ -54,6 +59,14 @@ def environment(run_dir: Path, configs: Path, endpoint: str, robot_id: str, cred
 
         env |= secure_environment(credentials, robot_id, (*SERVICES, "bridge") if bridge else SERVICES, endpoint=endpoint)
     return env
+
+
+def _has_spots(actuator_toml: Path) -> bool:
+    """Whether this actuator settings file lifts the blade over spots (its ``[spots]`` table); a missing or bad file: no."""
+    try:
+        return isinstance(tomllib.loads(actuator_toml.read_text()).get("spots"), dict)
+    except (OSError, tomllib.TOMLDecodeError):
+        return False
 
 
 def rust_log_note(environ: dict[str, str]) -> str | None:

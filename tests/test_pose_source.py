@@ -1,0 +1,122 @@
+"""One pose source per key, named by every consumer as shipped: the camera's visual pose, or with the bridge the mower's.
+
+A consumer that takes the first source it hears follows whichever publisher speaks first after a
+restart; with the OpenMower bridge on the board that may be a pose from an anonymous MQTT broker.
+So configs/ name ``visual`` (the camera's own, the only publisher of a robot without a localiser),
+``biomow up --bridge`` names ``localisation`` for the density, the actuator's spots and the
+camera's pacing (and turns the visual pose off), and a camera that publishes its visual pose paces
+by that source only.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from services.actuator.settings import ActuatorSettings
+from services.actuator.spots import SpotGuard
+from services.camera.service import main as camera_main
+from services.camera.settings import CameraSettings
+from services.density.settings import DensityServiceSettings
+from services.tools.up.__main__ import environment
+from shared.codec import encode
+from shared.config import load_settings
+from shared.keys import Keys
+from shared.messages import Frame, Heartbeat, Pose
+from tests.harness import REPO, Collector, ServiceThread
+
+CONFIGS = REPO / "configs"
+NS = 1_000_000_000
+
+
+def _deployed(env: dict[str, str]) -> tuple[DensityServiceSettings, ActuatorSettings, CameraSettings]:
+    """What the density, actuator and camera of configs/ resolve to with ``biomow up``'s environment."""
+    return (load_settings(DensityServiceSettings, CONFIGS / "density.toml", env_prefix="BIOMOW_DENSITY", environ=env),
+            load_settings(ActuatorSettings, CONFIGS / "actuator.toml", env_prefix="BIOMOW_ACTUATOR", environ=env),
+            load_settings(CameraSettings, CONFIGS / "camera.toml", env_prefix="BIOMOW_CAMERA", environ=env))
+
+
+def test_the_shipped_consumers_name_the_cameras_visual_pose_and_the_bridge_names_the_mowers(tmp_path):
+    density, actuator, camera = _deployed(environment(tmp_path, CONFIGS, "tcp/127.0.0.1:7447", "mower"))
+    assert density.pose.source == actuator.spots.pose.source == "visual"
+    assert camera.publish_pose == "auto" and camera.pose.source is None  # it paces by its own pose: visual (below)
+    density, actuator, camera = _deployed(environment(tmp_path, CONFIGS, "tcp/127.0.0.1:7447", "mower", bridge=True))
+    assert density.pose.source == actuator.spots.pose.source == camera.pose.source == "localisation"
+    assert camera.publish_pose == "off"
+    shipped = load_settings(ActuatorSettings, CONFIGS / "actuator.toml", environ={})
+    assert actuator.spots.planner == shipped.spots.planner  # the override names the source, the rest of [spots] stays
+
+
+def test_the_bridge_names_no_source_for_an_actuator_without_spots(tmp_path):
+    """Setting spots.pose.source in the environment would create a [spots] block and turn spots on: not done."""
+    folder = tmp_path / "configs"
+    folder.mkdir()
+    text = (CONFIGS / "actuator.toml").read_text()
+    (folder / "actuator.toml").write_text(text[:text.index("[spots]")] + text[text.index("[watchdog]"):])
+    env = environment(tmp_path, folder, "tcp/127.0.0.1:7447", "mower", bridge=True)
+    assert not any(key.startswith("BIOMOW_ACTUATOR__SPOTS") for key in env)
+    assert load_settings(ActuatorSettings, folder / "actuator.toml", env_prefix="BIOMOW_ACTUATOR", environ=env).spots is None
+
+
+def _pose(seq: int, t_ns: int, x: float, source: str) -> Pose:
+    return Pose(robot_id="mower", seq=seq, time_ns=t_ns, mono_ns=t_ns, x=x, y=1.0, heading=0.0, source=source)
+
+
+def test_the_shipped_spot_guard_refuses_a_second_source_heard_first():
+    """A restarted actuator hears the bridge's pose first: as shipped it is refused and the camera's trusted, and a
+    later one leaves the trusted pose as it was; with the source unnamed the stranger's would have been taken and
+    every visual pose refused."""
+    shipped = load_settings(ActuatorSettings, CONFIGS / "actuator.toml", environ={}).spots
+    unnamed = shipped.model_copy(update={"pose": shipped.pose.model_copy(update={"source": None})})
+    for settings, taken in ((shipped, "visual"), (unnamed, "localisation")):
+        guard = SpotGuard(settings)
+        t = 10 * NS
+        first = guard.take_pose(_pose(0, t, 50.0, "localisation"), t, blade_on=False)
+        second = guard.take_pose(_pose(1, t + NS // 10, 1.0, "visual"), t + NS // 10, blade_on=False)
+        assert guard.gate.source == taken
+        if taken == "visual":
+            assert first.refused == "pose_source" and second.use and guard.pose.source == "visual"
+            third = guard.take_pose(_pose(2, t + NS // 5, 3.0, "localisation"), t + NS // 5, blade_on=False)
+            assert third.refused == "pose_source" and guard.pose.seq == 1  # ignored: the disc's own pose stands, not stale
+        else:
+            assert first.use and second.refused == "pose_source"
+
+
+@pytest.mark.process
+def test_a_camera_with_its_visual_pose_paces_by_it_and_refuses_a_second_publisher(bus, client, tmp_path):
+    """Frames of a drive 3 cm apart in a folder; a second publisher puts 'localisation' poses that jump about:
+    the camera counts them (rejected_pose_source) and still takes its frames by its own travel."""
+    import cv2
+
+    from services.camera.sources import FolderSettings
+    from services.camera.sources.sim import LawnDrive
+    from shared.lawn import LawnSettings, PlantSettings, RobotSettings, SimSettings, ViewSettings
+
+    drive = LawnDrive(SimSettings(lawn=LawnSettings(width_m=4.0, height_m=3.0, seed=2, plants=PlantSettings(count=(6, 6))),
+                                  robot=RobotSettings(seed=2, start=(0.5, 1.5, 0.0))), 0.03)
+    for i in range(60):
+        if i:
+            drive.advance()
+        cv2.imwrite(str(tmp_path / f"{i:03d}.png"), drive.look())
+    v = ViewSettings()
+    (tmp_path / "model.toml").write_text(f'[camera]\ntype = "view"\nahead_m = {v.ahead_m}\nwidth_m = {v.width_m}\n'
+                                         f'depth_m = {v.depth_m}\nframe_size = [{v.out_w}, {v.out_h}]\n')
+    frames = Collector(client, Keys().frame, Frame)
+    heartbeats = Collector(client, Keys().heartbeat("camera"), Heartbeat)
+    stranger = client.declare_publisher(Keys().pose)
+    settings = CameraSettings(bus=bus, fps=10, source=FolderSettings(path=tmp_path), model_file=tmp_path / "model.toml",
+                              publish_pose="visual", heartbeat_hz=10)
+    camera = ServiceThread(camera_main, settings).start()
+    rng = np.random.default_rng(0)
+    seq = 0
+    while camera._thread.is_alive() and seq < 400:  # the folder ends: the camera stops
+        now = time.monotonic_ns()
+        stranger.put(encode(_pose(seq, now, float(rng.uniform(0, 4)), "localisation")))
+        seq += 1
+        time.sleep(0.02)
+    camera.join(timeout=60)
+    refused = max(h.counters.get("rejected_pose_source", 0) for h in heartbeats.messages)
+    assert refused >= 10, refused
+    assert 59 * 0.03 / 0.12 <= len(frames.messages) < 45  # by its own travel (9 cm and the floor), not a frame every tick
