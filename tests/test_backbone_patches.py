@@ -8,6 +8,7 @@ Pl@ntNet-300K format (which proves the graphs equal, not that the features mean 
 from __future__ import annotations
 
 import collections
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -105,10 +106,20 @@ def test_channels_that_do_not_divide_are_refused():
         local_patches(torch.zeros(1, 40, 28, 28), torch.zeros(1, 112, 14, 14), 100)
 
 
-@pytest.mark.parametrize("net", [EfficientNetLite0, ResNet50], ids=["lite0", "resnet50"])
-def test_the_patch_outputs_keep_onnxruntime_in_its_blocked_layout(tmp_path, net):
+def _nchwc_block() -> int:
+    """ORT's NCHWc block: 16 channels where MLAS runs its AVX-512 kernels, else 8."""
+    cpuinfo = Path("/proc/cpuinfo")
+    return 16 if cpuinfo.exists() and "avx512f" in cpuinfo.read_text().split() else 8
+
+
+@pytest.mark.parametrize("net, shallow", [(EfficientNetLite0, 40), (ResNet50, 512)], ids=["lite0", "resnet50"])
+def test_the_patch_outputs_keep_onnxruntime_in_its_blocked_layout(tmp_path, net, shallow):
     """Exporting the patches beside the embedding adds pooling in ORT's NCHWc layout and one
-    reorder per output (or per stage), never a round trip through NCHW inside the network."""
+    reorder per output (or per stage), never a round trip through NCHW inside the network.
+
+    A stage whose channels are no multiple of the block (Lite0's stride-8 stage, 40 channels,
+    on an AVX-512 CPU's 16) leaves the blocked layout for its two pools, after the network:
+    plain pools and one more transpose."""
     import onnx
     import onnxruntime as ort
 
@@ -120,25 +131,33 @@ def test_the_patch_outputs_keep_onnxruntime_in_its_blocked_layout(tmp_path, net)
     nodes = onnx.load(tmp_path / "optimised.onnx").graph.node
     ops = collections.Counter((n.domain, n.op_type) for n in nodes)
     nchwc = "com.microsoft.nchwc"
-    assert ops[("", "Conv")] == 0 and ops[("", "Pad")] == 0 and ops[("", "AveragePool")] == 0
-    assert ops[(nchwc, "AveragePool")] == 3  # 2 x 2 onto the deep grid, and 3 x 3 on each stage
-    assert ops[("", "Transpose")] == 1  # the input's; the patches leave by ReorderOutput(channels_last)
+    plain = 2 if shallow % _nchwc_block() else 0  # the shallow stage's 2 x 2 onto the deep grid and its 3 x 3
+    assert ops[("", "Conv")] == 0 and ops[("", "Pad")] == 0 and ops[("", "AveragePool")] == plain
+    assert ops[(nchwc, "AveragePool")] == 3 - plain  # 2 x 2 onto the deep grid, and 3 x 3 on each stage
+    assert ops[("", "Transpose")] == 1 + (plain > 0)  # the input's; the patches leave by ReorderOutput(channels_last)
     assert ops[(nchwc, "ReorderOutput")] <= 3 and ops[(nchwc, "ReorderInput")] == 0
 
 
 # -- every engine gives the reference's patches ---------------------------------------------------
+#: bf16's bar for the patches: the stride-8 stage's features keep fewer bits than the pooled vector (cosine 0.9955 to
+#: fp32 on an AVX-512-BF16 CPU without AMX, ≥ 0.999 with AMX); bf16 is opt-in (configs/embedder.toml), fp32 ships
+BF16_PATCH_COSINE = 0.995
+
+
 @pytest.mark.parametrize("fast", FAST_PATHS)
 def test_lite0_patches_match_the_reference_on_every_path(lite0_ref, photos, fast):
     fast_bb = load_backbone(EfficientNetLite0Settings(max_batch=2, **fast))
     g, p = fast_bb.embed_images_with_patches(photos)
     g_ref, p_ref = lite0_ref.embed_images_with_patches(photos)
-    assert _patch_cosine(p, p_ref) >= 0.999 and min_cosine(g, g_ref) >= 0.999
+    bar = BF16_PATCH_COSINE if fast.get("precision") == "bf16" else 0.999
+    assert _patch_cosine(p, p_ref) >= bar and min_cosine(g, g_ref) >= 0.999
 
 
 @pytest.mark.parametrize("fast", FAST_PATHS)
 def test_resnet_patches_match_the_reference_on_every_path(resnet_ref, plantnet_file, photos, fast):
     fast_bb = load_backbone(PlantNetResNet50Settings(weights=plantnet_file, max_batch=2, **fast))
-    assert _patch_cosine(fast_bb.embed_images_with_patches(photos)[1], resnet_ref.embed_images_with_patches(photos)[1]) >= 0.999
+    bar = BF16_PATCH_COSINE if fast.get("precision") == "bf16" else 0.999
+    assert _patch_cosine(fast_bb.embed_images_with_patches(photos)[1], resnet_ref.embed_images_with_patches(photos)[1]) >= bar
 
 
 # -- what the whole view sees ---------------------------------------------------------------------

@@ -27,11 +27,19 @@ def _lawn(variety=None, **changes) -> Lawn:
 
 
 def test_easy_is_the_lawn_as_drawn_before_variety_existed():
-    """Hashes of this lawn taken at the commit before shared.lawn.variety (numpy 2, OpenCV 5 as in .venv)."""
+    """Hashes of this lawn taken at the commit before shared.lawn.variety (numpy 2, OpenCV 5 as in .venv).
+
+    The mown look goes through OpenCV's colour conversions, whose SIMD paths round differently on
+    CPUs with and without AVX-512 (hash 0cc7488ab19f9958 on the one it was taken on): it is pinned
+    by its channels' mean and spread instead (a level of rounding on some pixels moves them by well under 0.2 and 0.1).
+    """
     assert VarietySettings() == VarietySettings.model_validate("easy") and VarietySettings().easy
     for lawn in (_lawn(), _lawn("easy")):
-        assert (_hash(lawn.texture), _hash(lawn.mown_texture), _hash(lawn.kind_px), _hash(lawn.grass_texture)) == (
-            "7b1e43d6944b02b2", "0cc7488ab19f9958", "ddb110a372ac6bd1", "742a6f8cc68ebe4c")
+        assert (_hash(lawn.texture), _hash(lawn.kind_px), _hash(lawn.grass_texture)) == (
+            "7b1e43d6944b02b2", "ddb110a372ac6bd1", "742a6f8cc68ebe4c")
+        mown = lawn.mown_texture.reshape(-1, 3).astype(float)
+        assert mown.mean(axis=0) == pytest.approx([52.684, 117.060, 79.405], abs=0.2)
+        assert mown.std(axis=0) == pytest.approx([10.464, 19.629, 20.060], abs=0.1)
         assert lawn.objects is None and lawn.clippings_texture is None
 
 
