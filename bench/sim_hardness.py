@@ -101,7 +101,24 @@ def measure(patrol: np.ndarray, frames: np.ndarray, plant: np.ndarray) -> dict[s
     rarest = logs.reshape(len(logs), -1).min(axis=1)
     held = cell_measure(patrol, frames, plant)
     return {"tau_median": m, "tau_sigma_up": s_up, "tau_below": (m - rarest) / s_up, "held_sigma": held["sigma"],
-            "held_below": held["rarest_below"], "min_rho": np.exp(rarest), "plant": plant}
+            "held_below": held["rarest_below"], "min_rho": np.exp(rarest), "plant": plant, **view_measure(logs, plant)}
+
+
+def view_measure(logs: np.ndarray, plant: np.ndarray) -> dict[str, object]:
+    """The held-out grass's spread split into within one view and between views, and each view's rarest cell in the former.
+
+    Photos of many lawns (other cameras, heights, days) differ from each other by more than one
+    lawn's views do; within a view the task is the robot's: a plant against the grass around it.
+    ``within_sigma``: the grass views' median of each view's own MAD σ of log ρ; ``between_sigma``:
+    the MAD σ of their medians; ``within_below``: each view's rarest cell below its own median, in
+    ``within_sigma`` (a plant view's median is its grass's while plants hold under half its cells).
+    """
+    cells = logs.reshape(len(logs), -1)
+    medians = np.median(cells, axis=1)
+    spread = 1.4826 * np.median(np.abs(cells - medians[:, None]), axis=1)
+    within = float(np.median(spread[~plant]))
+    between = float(1.4826 * np.median(np.abs(medians[~plant] - np.median(medians[~plant]))))
+    return {"within_sigma": within, "between_sigma": between, "within_below": (medians - cells.min(axis=1)) / within}
 
 
 def pooled(parts: list[dict[str, object]], label: str, **extra) -> dict[str, object]:
@@ -110,8 +127,10 @@ def pooled(parts: list[dict[str, object]], label: str, **extra) -> dict[str, obj
     row = {"data": label, **extra, "views": int(plant.size), "plant_views": int(plant.sum()),
            "tau_sigma_up": float(np.mean([p["tau_sigma_up"] for p in parts])),
            "held_sigma": float(np.mean([p["held_sigma"] for p in parts])),
+           "within_sigma": float(np.mean([p["within_sigma"] for p in parts])),
+           "between_sigma": float(np.mean([p["between_sigma"] for p in parts])),
            "auroc": float(np.mean([auroc(p["min_rho"][~p["plant"]], p["min_rho"][p["plant"]]) for p in parts]))}
-    for key in ("tau_below", "held_below"):
+    for key in ("tau_below", "held_below", "within_below"):
         d = np.concatenate([p[key] for p in parts])
         row[key] = {"plant_median": float(np.median(d[plant])), "plant_p10": float(np.percentile(d[plant], 10)),
                     "grass_median": float(np.median(d[~plant])), "grass_p90": float(np.percentile(d[~plant], 90))}
@@ -159,14 +178,17 @@ def render_costs(seed: int, frames: int = 300) -> list[str]:
 
 def table(rows: list[dict[str, object]]) -> str:
     head = ("| data | camera | lawn | grass σ⁺ (τ rule's) | plant view's rarest cell, σ⁺ below: median (p10) | grass view's: median (p90) "
-            "| held-out grass σ (MAD) | plant rarest, σ below: median (p10) | AUROC | render ms/frame |")
+            "| held-out grass σ (MAD) | plant rarest, σ below: median (p10) | grass σ within a view / between views "
+            "| plant rarest below its view's median, σ within: median (p10) | grass view's: median (p90) | AUROC | render ms/frame |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
-        t, h = r["tau_below"], r["held_below"]
+        t, h, w = r["tau_below"], r["held_below"], r["within_below"]
         cost = f"{r['render_ms']:.1f}" if "render_ms" in r else "–"
         lines.append(f"| {r['data']} | {r.get('camera', '–')} | {r.get('lawn', '–')} | {r['tau_sigma_up']:.3f} "
                      f"| {t['plant_median']:.1f} ({t['plant_p10']:.1f}) | {t['grass_median']:.1f} ({t['grass_p90']:.1f}) "
-                     f"| {r['held_sigma']:.3f} | {h['plant_median']:.1f} ({h['plant_p10']:.1f}) | {r['auroc']:.3f} | {cost} |")
+                     f"| {r['held_sigma']:.3f} | {h['plant_median']:.1f} ({h['plant_p10']:.1f}) "
+                     f"| {r['within_sigma']:.3f} / {r['between_sigma']:.3f} | {w['plant_median']:.1f} ({w['plant_p10']:.1f}) "
+                     f"| {w['grass_median']:.1f} ({w['grass_p90']:.1f}) | {r['auroc']:.3f} | {cost} |")
     return "\n".join(lines)
 
 
