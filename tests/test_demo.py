@@ -68,7 +68,7 @@ def test_the_real_camera_reaches_the_camera_settings_seeded_by_the_demo(tmp_path
     assert SimSource(source).settings.sim.view == source.sim.view
     assert any(a.startswith("places.view_ahead_m=0.42") for a in overrides["density"])  # the view's middle, 0.29-0.55 m
     (tmp_path / "easy").mkdir()
-    easy = service_overrides(DemoOptions(out=tmp_path / "easy"))
+    easy = service_overrides(DemoOptions(out=tmp_path / "easy", camera="easy"))
     assert json.loads((tmp_path / "easy" / "camera.json").read_text())["source"]["sim"]["view"]["optics"]["preset"] == "easy"
     assert not any(a.startswith("places.") for a in easy["density"])
 

@@ -27,7 +27,7 @@ from services.tools.season.settings import (
 from services.tools.season.strategies import CameraBlades, Zone
 from shared.config import ConfigError, load_settings
 from shared.density.settings import DensityCoreSettings, PatrolSettings
-from shared.lawn import CellState, Lawn, LawnSettings
+from shared.lawn import CellState, Lawn, LawnSettings, ViewSettings
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -193,10 +193,20 @@ def test_a_strategy_name_must_be_a_file_name(tmp_path):
 
 
 def test_the_spare_hold_covers_the_view_to_the_blades():
-    s = SeasonSettings()
+    s = SeasonSettings(view=ViewSettings())  # the easy top-down view
     # (0.3 + 0.09 + 0.1) / 0.15 + 1 frames of 0.5 s each, as biomow demo computes it in frames
     assert s.spare_hold_s(DensityStrategy()) == pytest.approx(((0.3 + 0.09 + 0.1) / 0.15 + 1) * 0.5)
     assert s.spare_hold_s(DensityStrategy(spare_hold_s=1.5)) == 1.5
+    real = SeasonSettings()  # the default real mount sees 0.29-0.55 m ahead: the hold runs to its far edge
+    assert real.view.optics.projection == "perspective"
+    assert real.spare_hold_s(DensityStrategy()) == pytest.approx(((0.55 + 0.1) / 0.15 + 1) * 0.5, abs=0.05)
+
+
+def test_a_perspective_views_frame_bank_place_is_the_middle_of_the_ground_it_shows():
+    """As the demo's: 0.42 m ahead for the real mount (0.29-0.55 m), the places' 0.3 m for the top-down view."""
+    core = DensityCoreSettings()
+    assert SeasonSettings().placed(core).places.view_ahead_m == pytest.approx(0.42, abs=0.005)
+    assert SeasonSettings(view=ViewSettings()).placed(core) == core
 
 
 # -- strategy pieces -------------------------------------------------------------------------
@@ -254,7 +264,7 @@ def test_every_strategy_drives_the_same_path_in_a_week():
 
 def _camera(tmp_path, patrol: int = 20) -> CameraBlades:
     strategy = DensityStrategy(core=DensityCoreSettings(patrol=PatrolSettings(switch_after_n=patrol)))
-    return CameraBlades(strategy, SeasonSettings(), tmp_path / "state", "test-backbone", "0" * 16)
+    return CameraBlades(strategy, SeasonSettings(view=ViewSettings()), tmp_path / "state", "test-backbone", "0" * 16)
 
 
 def test_the_camera_strategy_patrols_with_blades_off_then_mows_and_keeps_its_bank_between_weeks(tmp_path):
@@ -284,7 +294,7 @@ def test_a_spare_keeps_the_blades_off_for_the_hold(tmp_path):
         assert blades.decide(20, flower) is False
         after = [blades.decide(21 + i, grass.mean(axis=0)) for i in range(8)]  # dense: mow
     assert blades.counts.spare == 1 and blades.counts.mow == 8
-    season = SeasonSettings()
+    season = SeasonSettings(view=ViewSettings())  # _camera's easy view
     hold = season.spare_hold_s(DensityStrategy()) / season.dt_s  # in frames: 4.27
     # frame 21 + i may cut once (i + 1) frames have passed since the spare: i ≥ hold − 1
     assert after.index(True) == math.ceil(hold - 1) == 4

@@ -24,15 +24,18 @@ LAWN = LawnMetrics(
 )
 
 
-def test_demo_lawn_real_reaches_the_cameras_lawn_and_easy_stays_the_default(tmp_path):
-    assert parse_options([]).lawn == "easy"
+def test_demo_lawn_real_reaches_the_cameras_lawn_and_is_the_default_easy_on_asking(tmp_path):
+    assert parse_options([]).lawn == parse_options([]).camera == DemoOptions().lawn == DemoOptions().camera == "real"
+    assert parse_options(["--lawn", "easy", "--camera", "easy"]).lawn == "easy"
     options = parse_options(["--lawn", "real", "--out", str(tmp_path)])
     service_overrides(options)
     camera = json.loads((tmp_path / "camera.json").read_text())
     lawn = LawnSettings.model_validate(camera["source"]["sim"]["lawn"])
     assert lawn.variety == VarietySettings.model_validate("real")
     assert "(real: several grasses" in banner(options, "tcp/127.0.0.1:7447")
-    assert "(real" not in banner(DemoOptions(), "tcp/127.0.0.1:7447")
+    assert "a real camera's mount" in banner(options, "tcp/127.0.0.1:7447")
+    easy = banner(DemoOptions(lawn="easy", camera="easy"), "tcp/127.0.0.1:7447")
+    assert "(easy: one grass, open flowers; seen from straight above)" in easy
 
 
 def test_demo_summary_counts_the_passes_over_hedgehogs_and_toys(tmp_path):
@@ -68,6 +71,17 @@ def test_a_season_on_a_real_lawn_counts_the_passes_per_week_in_its_csv_json_and_
     assert "run over" in printed and f"{mow_all:>8}  " in printed
 
 
-def test_season_lawn_flag_sets_the_variety_and_easy_seasons_have_no_run_over_column_in_the_summary():
+def test_season_lawn_and_camera_flags_set_the_look_and_real_is_the_default_unless_a_file_names_it(tmp_path):
     assert load_season_settings(lawn="real").lawn.variety == VarietySettings.model_validate("real")
-    assert load_season_settings().lawn.variety.easy
+    assert load_season_settings(lawn="easy").lawn.variety.easy
+    default = load_season_settings()  # the real look, unless asked or a file names it (below)
+    assert default.lawn.variety == VarietySettings.model_validate("real") and default.view.optics.preset == "real"
+    assert load_season_settings(camera="easy").view.optics.preset == "easy"
+    named = tmp_path / "easy.toml"
+    named.write_text('[lawn]\nwidth_m = 2.0\nvariety = "easy"\n[view.optics]\npreset = "easy"\n')
+    unnamed = tmp_path / "sized.toml"
+    unnamed.write_text("[lawn]\nwidth_m = 2.0\n[view]\ndepth_m = 0.2\n")
+    easy, sized = load_season_settings(named), load_season_settings(unnamed)
+    assert easy.lawn.variety.easy and easy.view.optics.preset == "easy" and easy.lawn.width_m == 2.0
+    assert sized.lawn.variety.preset == sized.view.optics.preset == "real" and sized.view.depth_m == 0.2
+    assert load_season_settings(named, lawn="real", camera="real").view.optics.preset == "real"

@@ -54,8 +54,8 @@ class DemoOptions(BaseModel):
     spot_share: float | None = Field(None, gt=0, lt=1)
     seed: int = 0
     photos: Path | None = None
-    lawn: LawnLook = "easy"
-    camera: CameraPreset = "easy"
+    lawn: LawnLook = "real"  # as hard as a real lawn within a view (docs/lawn-simulator.md); easy: the fast look
+    camera: CameraPreset = "real"
     progress: bool = True  # a progress bar on a terminal (--no-progress: none)
 
     @model_validator(mode="after")
@@ -110,14 +110,14 @@ def parse_options(argv: list[str] | None = None) -> DemoOptions:
     parser.add_argument("--photos", type=Path, default=None,
                         help="compose the lawn from your own photos: files whose path contains 'grass' tile the ground, "
                         "the others become plant patches (see docs/lawn-simulator.md)")
-    parser.add_argument("--lawn", default="easy", choices=get_args(LawnLook),
-                        help="easy (default): the simulated lawn as before; real: several grasses, moss, soil, leaves, clippings, "
-                        "plants in bud, closed and half hidden, and hedgehogs, toys, a hose and apples, counted when run over "
-                        "(docs/lawn-simulator.md)")
-    parser.add_argument("--camera", default="easy", choices=get_args(CameraPreset),
-                        help="the simulated camera: easy (default), the ground straight from above, no light changes, blur or "
-                        "noise; real, seen in perspective from its mount in changing sun, cloud and the mower's shadow, with "
-                        "exposure and colour drift, motion blur and sensor noise, seeded by --seed (docs/lawn-simulator.md)")
+    parser.add_argument("--lawn", default="real", choices=get_args(LawnLook),
+                        help="real (default): several grasses, moss, soil, leaves, clippings, plants in bud, closed and half "
+                        "hidden, and hedgehogs, toys, a hose and apples, counted when run over; easy: one grass and open "
+                        "flowers, the fast look of earlier figures (docs/lawn-simulator.md)")
+    parser.add_argument("--camera", default="real", choices=get_args(CameraPreset),
+                        help="the simulated camera: real (default), seen in perspective from its mount in changing sun, cloud "
+                        "and the mower's shadow, with exposure and colour drift, motion blur and sensor noise, seeded by "
+                        "--seed; easy, the ground straight from above with none of these (docs/lawn-simulator.md)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (none either when stderr is not a terminal)")
     values = vars(parser.parse_args(argv))
     values["progress"] = not values.pop("no_progress")

@@ -53,8 +53,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--lawn", default=None, choices=("easy", "real"),
-        help="how varied the simulated lawn is, as biomow demo --lawn: easy (default) as before; real: several grasses, moss, "
-        "soil, leaves, clippings, plant stages, hedgehogs, toys, a hose and apples, with the passes over them counted",
+        help="how varied the simulated lawn is, as biomow demo --lawn: real (default, unless the --config names a variety): "
+        "several grasses, moss, soil, leaves, clippings, plant stages, hedgehogs, toys, a hose and apples, with the passes "
+        "over them counted; easy: one grass and open flowers, the fast look of the figures before 2026-12-24",
+    )
+    parser.add_argument(
+        "--camera", default=None, choices=("easy", "real"),
+        help="the simulated camera, as biomow demo --camera: real (default, unless the --config names the optics): its mount "
+        "in perspective, sun, cloud, the mower's shadow, exposure drift, blur and noise; easy: the ground from straight above",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (none either when stderr is not a terminal)")
     return parser.parse_args(argv)
@@ -93,7 +99,8 @@ def cli(argv: list[str] | None = None) -> int:
             return 2
     try:
         settings = load_season_settings(args.config, weeks=args.weeks, seed=args.seed, compare=compare,
-                                        photos=args.photos.resolve() if args.photos is not None else None, lawn=args.lawn)
+                                        photos=args.photos.resolve() if args.photos is not None else None, lawn=args.lawn,
+                                        camera=args.camera)
     except ConfigError as exc:
         print(f"biomow season: {exc}", file=sys.stderr)
         return 2

@@ -36,7 +36,7 @@ from shared.backbones import EfficientNetLite0Settings
 from shared.blade_rule import SafetySettings
 from shared.config import ConfigError, deep_merge, format_validation_error, read_file
 from shared.density.settings import DensityCoreSettings, DensitySettings, PatchSettings, PatrolMeanRule
-from shared.lawn import DynamicsSettings, LawnSettings, RobotSettings, ViewSettings, view_footprint
+from shared.lawn import DynamicsSettings, LawnSettings, OpticsSettings, RobotSettings, ViewSettings, view_footprint
 from shared.spot_overgrowth import SpotOvergrowthSettings
 from shared.spots import PlannerSettings
 
@@ -214,9 +214,11 @@ class SeasonSettings(_Model):
         default=2, ge=1, le=64,
         description="processes: the camera strategies run side by side (one core each with 1 thread); 1: all in this process",
     )
-    lawn: LawnSettings = Field(default_factory=LawnSettings, description="the lawn; its seed is replaced by `seed`")
+    lawn: LawnSettings = Field(default_factory=lambda: LawnSettings(variety="real"),
+                               description="the lawn; its seed is replaced by `seed`; its variety real unless given")
     robot: RobotSettings = Field(default_factory=RobotSettings, description="the robot; its seed is set per week")
-    view: ViewSettings = Field(default_factory=ViewSettings)
+    view: ViewSettings = Field(default_factory=lambda: ViewSettings(optics=OpticsSettings(preset="real")),
+                               description="the camera; its optics real unless given")
     dynamics: DynamicsSettings = Field(default_factory=DynamicsSettings)
     backbone: EfficientNetLite0Settings = Field(
         default_factory=lambda: EfficientNetLite0Settings(threads=1),
@@ -225,6 +227,19 @@ class SeasonSettings(_Model):
     strategies: dict[str, Strategy] = Field(default_factory=lambda: dict(BUILT_IN))
     compare: list[str] = Field(default_factory=lambda: list(DEFAULT_COMPARISON), min_length=1)
     thumb_px: int = Field(default=240, ge=32, le=2000, description="width of one week's map thumbnail")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _real_look_unless_given(cls, data: Any) -> Any:
+        """A ``[lawn]`` or ``[view]`` table that does not name its variety or optics gets the real look, as no table does
+        (the lawn as hard as a real one within a view, docs/lawn-simulator.md; ``easy`` stays for fast runs)."""
+        if isinstance(data, dict):
+            data = dict(data)
+            if isinstance(data.get("lawn"), dict) and "variety" not in data["lawn"]:
+                data["lawn"] = {**data["lawn"], "variety": "real"}
+            if isinstance(data.get("view"), dict) and "optics" not in data["view"]:
+                data["view"] = {**data["view"], "optics": {"preset": "real"}}
+        return data
 
     @field_validator("strategies")
     @classmethod
@@ -269,6 +284,17 @@ class SeasonSettings(_Model):
         frames = (view_footprint(self.view)[1] + self.robot.blade_width_m / 2) / self.step_m
         return (frames + 1) * self.dt_s
 
+    def placed(self, core: DensityCoreSettings) -> DensityCoreSettings:
+        """A camera strategy's core with its frame-bank place at the middle of the ground the view shows, as the demo's.
+
+        The top-down view's middle is the places' default 0.3 m ahead; a perspective view's lies further (0.42 m for
+        the real mount), and a place 0.12 m short of the ground seen would file each view under a neighbour.
+        """
+        if self.view.optics.projection == "top-down":
+            return core
+        near, far = view_footprint(self.view)
+        return core.model_copy(update={"places": core.places.model_copy(update={"view_ahead_m": round((near + far) / 2, 4)})})
+
     def camera(self) -> bool:
         """Whether a compared strategy needs the camera (and so the backbone)."""
         return any(isinstance(self.strategies[n], (DensityStrategy, SpotsStrategy)) for n in self.compare)
@@ -300,9 +326,10 @@ def _merge_strategies(given: Any) -> dict[str, Any]:
 
 def load_season_settings(
     config: Path | None = None, *, weeks: int | None = None, seed: int | None = None, compare: list[str] | None = None,
-    photos: Path | None = None, lawn: str | None = None,
+    photos: Path | None = None, lawn: str | None = None, camera: str | None = None,
 ) -> SeasonSettings:
-    """Defaults ← ``config`` (TOML or JSON) ← the command line's ``--weeks``, ``--seed``, ``--strategies``, ``--photos``, ``--lawn``.
+    """Defaults ← ``config`` (TOML or JSON) ← the command line's ``--weeks``, ``--seed``, ``--strategies``, ``--photos``, ``--lawn``,
+    ``--camera``.
 
     Raises:
         ConfigError: an unreadable file or an invalid value, naming the field and what it takes.
@@ -315,6 +342,9 @@ def load_season_settings(
         data["lawn"] = {**data.get("lawn", {}), "photos_dir": photos}
     if lawn is not None:  # the lawn's variety preset (shared.lawn.variety), over the file's
         data["lawn"] = {**data.get("lawn", {}), "variety": lawn}
+    if camera is not None:  # the camera's optics preset (shared.lawn.optics), over the file's
+        view = data.get("view", {})
+        data["view"] = {**view, "optics": {**view.get("optics", {}), "preset": camera}}
     try:
         return SeasonSettings.model_validate(data)
     except ValueError as exc:  # pydantic's ValidationError is a ValueError

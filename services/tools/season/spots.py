@@ -82,6 +82,7 @@ class SpotBlades(SessionCore):
         self.backbone, self.weights_hash = backbone, weights_hash
         self._dt_ns = round(season.dt_s * NS)
         self._threads = season.threads
+        self._core = season.placed(strategy.core)
         self._model = camera_model(season.view)
         self._store: BankStore | None = None
         self.core: DensityCore | None = None
@@ -94,7 +95,7 @@ class SpotBlades(SessionCore):
     def __enter__(self) -> SpotBlades:
         limit_threads(self._threads)
         self._store = BankStore(self.state_dir).__enter__()
-        self.core = DensityCore(self.strategy.core, self._store)
+        self.core = DensityCore(self._core, self._store)
         for problem in self.core.restore():
             log.error("%s", problem)
         safety = self.strategy.safety.model_copy(update={"spare_hold_s": 0.0})  # the planner lifts the blade, not a hold

@@ -152,6 +152,7 @@ class CameraBlades(SessionCore):
         self.backbone, self.weights_hash = backbone, weights_hash
         self._dt_ns = round(season.dt_s * NS)
         self._safety = strategy.safety.model_copy(update={"spare_hold_s": season.spare_hold_s(strategy)})
+        self._core = season.placed(strategy.core)
         self._threads = season.threads
         self._store: BankStore | None = None
         self.core: DensityCore | None = None
@@ -163,7 +164,7 @@ class CameraBlades(SessionCore):
             raise RuntimeError(f"the camera strategy on {self.state_dir} is already open")
         limit_threads(self._threads)
         self._store = BankStore(self.state_dir).__enter__()
-        self.core = DensityCore(self.strategy.core, self._store)
+        self.core = DensityCore(self._core, self._store)
         for problem in self.core.restore():
             log.error("%s", problem)
         self.rule = BladeRule(self._safety)
