@@ -53,7 +53,7 @@ from shared.density.settings import (  # noqa: E402
     SpareShareRule,
 )
 from shared.density.store import BankStore  # noqa: E402
-from shared.lawn import Lawn, Pose, view_corners, view_truth  # noqa: E402
+from shared.lawn import Lawn, LawnSettings, Pose, ViewSettings, view_corners, view_truth  # noqa: E402
 
 PATROL, PLANT_SHARE, GRASS_AFTER = 200, 0.1, 100
 #: a plant view holds at least this share of plant ground; a grass view at most the other (a speck of clover)
@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="write the table (Markdown) and JSON beside it")
     args = parser.parse_args(argv)
     t0 = time.perf_counter()
-    season = SeasonSettings()
+    season = SeasonSettings(lawn=LawnSettings(), view=ViewSettings())  # the easy look its figures were measured on
     backbone = load_backbone(season.backbone)
     poses = build_views(args.seed, args.plants, args.kind, season, args.patrol_plants == "same")
     lawn = poses.pop("lawn")

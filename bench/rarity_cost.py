@@ -39,7 +39,7 @@ from shared.density import DensitySettings, MemoryBank, limit_threads  # noqa: E
 from shared.density.patches import PatchMemory  # noqa: E402
 from shared.density.settings import PatchSettings  # noqa: E402
 from shared.ground import ViewModel, spots_of_cells  # noqa: E402
-from shared.lawn import Lawn, Robot  # noqa: E402
+from shared.lawn import Lawn, LawnSettings, Robot, ViewSettings  # noqa: E402
 from shared.spots import SpotPlanner  # noqa: E402
 
 
@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     limit_threads(1)  # faiss's and numpy's pools, as the density service sets them
-    season = SeasonSettings()
+    season = SeasonSettings(lawn=LawnSettings(), view=ViewSettings())  # the easy look its figures were measured on
     backbone = load_backbone(season.backbone)
     lawn = Lawn.generate(season.lawn)
     robot = Robot(season.robot, lawn.width_m, lawn.height_m)

@@ -91,9 +91,10 @@ def sim_set(seed: int, views: int) -> tuple[str, np.ndarray, np.ndarray]:
     from services.tools.season.session import look, week_robot
     from services.tools.season.settings import SeasonSettings
     from shared.backbones import load_backbone
+    from shared.lawn import LawnSettings, ViewSettings
 
     torch.set_num_threads(1)
-    season = SeasonSettings(seed=seed)
+    season = SeasonSettings(seed=seed, lawn=LawnSettings(), view=ViewSettings())  # the easy look its figures were measured on
     backbone = load_backbone(season.backbone)
     lawn = initial_lawn(season)
     robot = week_robot(season, 0, lawn)

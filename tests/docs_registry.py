@@ -68,7 +68,7 @@ BY_TEST: dict[str, str] = {
     "biomow season --out --weeks": "tests/test_season.py::test_a_tiny_season_end_to_end_writes_every_file_and_repeats_for_a_seed",
     "biomow season --config --out --weeks": "tests/test_season.py::test_a_tiny_season_end_to_end_writes_every_file_and_repeats_for_a_seed",
     "biomow season --out --strategies --weeks": "tests/test_season.py::test_strategies_pick_a_subset_in_their_order",
-    "biomow season --out --photos --strategies --weeks": "tests/test_season.py::test_a_season_on_a_lawn_composed_from_photos",
+    "biomow season --camera --lawn --out --photos --strategies --weeks": "tests/test_season.py::test_a_season_on_a_lawn_composed_from_photos",
     "biomow season --out --seed --strategies --weeks": "tests/test_season.py::test_strategies_pick_a_subset_in_their_order",
 }
 
@@ -86,8 +86,8 @@ NOT_RUN: dict[str, str] = {
     "python bench/photo_lawn.py": "rebuilds the real photos from repository snapshots under /work/.mirror (bench/real_photos_sources.py), which a test machine may not have",
     "python bench/density.py": "a benchmark (minutes): run by hand, its results written up in docs/bench-density.md",
     "python bench/lawn_variety.py --seed": "a benchmark (a minute a lawn): run by hand, written up in docs/lawn-simulator.md",
-    "biomow demo --lawn --out": "a whole demo on the real lawn (8 minutes); tests/test_variety_runs.py checks that --lawn real "
-        "reaches the camera's lawn and that the summary counts the passes",
+    "biomow demo --camera --lawn --out": "a whole demo on the real lawn seen from above (3 minutes); tests/test_variety_runs.py "
+        "checks that --lawn and --camera reach the camera's settings and that the summary counts the passes",
     "python bench/sim_hardness.py --photos": "a benchmark (5 minutes): the simulator's cameras and lawns against the real "
                                              "photos, written up in docs/lawn-simulator.md",
     "python bench/sim_hardness.py --cost": "a benchmark (a minute): the sim camera's render cost per frame",

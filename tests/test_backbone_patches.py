@@ -106,10 +106,14 @@ def test_channels_that_do_not_divide_are_refused():
         local_patches(torch.zeros(1, 40, 28, 28), torch.zeros(1, 112, 14, 14), 100)
 
 
+def _cpu_flags() -> list[str]:
+    cpuinfo = Path("/proc/cpuinfo")
+    return cpuinfo.read_text().split() if cpuinfo.exists() else []
+
+
 def _nchwc_block() -> int:
     """ORT's NCHWc block: 16 channels where MLAS runs its AVX-512 kernels, else 8."""
-    cpuinfo = Path("/proc/cpuinfo")
-    return 16 if cpuinfo.exists() and "avx512f" in cpuinfo.read_text().split() else 8
+    return 16 if "avx512f" in _cpu_flags() else 8
 
 
 @pytest.mark.parametrize("net, shallow", [(EfficientNetLite0, 40), (ResNet50, 512)], ids=["lite0", "resnet50"])
@@ -140,8 +144,8 @@ def test_the_patch_outputs_keep_onnxruntime_in_its_blocked_layout(tmp_path, net,
 
 # -- every engine gives the reference's patches ---------------------------------------------------
 #: bf16's bar for the patches: the stride-8 stage's features keep fewer bits than the pooled vector (cosine 0.9955 to
-#: fp32 on an AVX-512-BF16 CPU without AMX, ≥ 0.999 with AMX); bf16 is opt-in (configs/embedder.toml), fp32 ships
-BF16_PATCH_COSINE = 0.995
+#: fp32 on an AVX-512-BF16 CPU without AMX; with AMX the 0.999 of every other path holds); bf16 is opt-in, fp32 ships
+BF16_PATCH_COSINE = 0.999 if "amx_bf16" in _cpu_flags() else 0.995
 
 
 @pytest.mark.parametrize("fast", FAST_PATHS)

@@ -80,6 +80,7 @@ def test_the_shipped_spot_guard_refuses_a_second_source_heard_first():
             assert first.refused == "pose_source" and second.use and guard.pose.source == "visual"
             third = guard.take_pose(_pose(2, t + NS // 5, 3.0, "localisation"), t + NS // 5, blade_on=False)
             assert third.refused == "pose_source" and guard.pose.seq == 1  # ignored: the disc's own pose stands, not stale
+            assert guard.pose_seq == 1  # and it is not answered: a blade state carries the camera's seq, not the stranger's
         else:
             assert first.use and second.refused == "pose_source"
 

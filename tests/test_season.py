@@ -44,6 +44,15 @@ switch_after_n = 20
 [strategies.biomow.core.patrol]
 switch_after_n = 20
 """
+#: the easy look (one grass, the top-down view): fast, and the seeds' cases these tests assert were chosen on it;
+#: the default real look runs in tests/test_variety_runs.py
+EASY_LOOK = """\
+[lawn.variety]
+preset = "easy"
+[view.optics]
+preset = "easy"
+"""
+TINY_ANY_LOOK, TINY = TINY, TINY + EASY_LOOK
 
 COLUMNS = ["strategy", "week", "richness", "shannon", "flowering_cover", "plant_cover", "mown_share", "jungle_share", "sigma_d"]
 
@@ -206,7 +215,9 @@ def test_a_perspective_views_frame_bank_place_is_the_middle_of_the_ground_it_sho
     """As the demo's: 0.42 m ahead for the real mount (0.29-0.55 m), the places' 0.3 m for the top-down view."""
     core = DensityCoreSettings()
     assert SeasonSettings().placed(core).places.view_ahead_m == pytest.approx(0.42, abs=0.005)
-    assert SeasonSettings(view=ViewSettings()).placed(core) == core
+    assert SeasonSettings(view=ViewSettings()).placed(core).places.view_ahead_m == pytest.approx(0.3)
+    own = DensityCoreSettings.model_validate({"places": {"view_ahead_m": 0.35}})  # a strategy's own place is kept
+    assert SeasonSettings().placed(own).places.view_ahead_m == 0.35
 
 
 # -- strategy pieces -------------------------------------------------------------------------
@@ -217,7 +228,8 @@ def _lawn(seed: int = 0) -> Lawn:
 
 
 def _season_settings(**update) -> SeasonSettings:
-    return SeasonSettings(frames=400, lawn=LawnSettings(width_m=1.5, height_m=1.0, resolution=200), **update)
+    return SeasonSettings(frames=400, lawn=LawnSettings(width_m=1.5, height_m=1.0, resolution=200), view=ViewSettings(),
+                          **update)  # the easy look, as the lawn object's
 
 
 @pytest.mark.parametrize("edge", ["left", "right", "top", "bottom"])
@@ -313,10 +325,11 @@ def test_a_season_on_a_lawn_composed_from_photos(tiny, tmp_path):
     photos, out = tmp_path / "photos", tmp_path / "out"
     photos.mkdir()
     write_photos(photos)
-    assert cli(["--weeks", "1", "--out", str(out), "--config", str(tiny), "--photos", str(photos),
-                "--strategies", "biomow,oracle", "--no-progress"]) == 0
+    assert cli(["--weeks", "1", "--out", str(out), "--config", str(tiny), "--photos", str(photos), "--lawn", "easy",
+                "--camera", "easy", "--strategies", "biomow,oracle", "--no-progress"]) == 0
     doc = json.loads((out / "season.json").read_text())
     assert doc["settings"]["lawn"]["photos_dir"] == str(photos.resolve())
+    assert doc["settings"]["lawn"]["variety"]["preset"] == doc["settings"]["view"]["optics"]["preset"] == "easy"
     kinds = set(doc["start"]["cover_by_kind"])
     assert kinds and kinds <= {"daisy", "poppy", "bluebell"}, kinds  # none of the drawn lawn's kinds
     assert [r["strategy"] for r in doc["rows"]] == ["biomow", "oracle"]

@@ -11,7 +11,7 @@ from services.tools.season.__main__ import cli
 from services.tools.season.session import week_robot
 from services.tools.season.settings import OracleStrategy, SeasonSettings
 from services.tools.season.spots import drive_oracle
-from shared.lawn import CellState, Lawn, LawnSettings
+from shared.lawn import CellState, Lawn, LawnSettings, ViewSettings
 
 # A 1.5 × 1 m lawn, 80 frames a week, patrols of 20 frames (patch memory from 10 views): seconds per strategy.
 TINY = """\
@@ -25,11 +25,16 @@ resolution = 200
 switch_after_n = 20
 [strategies.biomow-nopose.core.patrol]
 switch_after_n = 20
+[lawn.variety]
+preset = "easy"
+[view.optics]
+preset = "easy"
 """
 
 
 def _settings(**update) -> SeasonSettings:
-    return SeasonSettings(frames=400, lawn=LawnSettings(width_m=1.5, height_m=1.0, resolution=200, seed=4), **update)
+    return SeasonSettings(frames=400, lawn=LawnSettings(width_m=1.5, height_m=1.0, resolution=200, seed=4), view=ViewSettings(),
+                          **update)  # the easy look: fast, and its seeds' cases chosen on it
 
 
 def test_the_oracle_never_cuts_a_flowering_plant_and_mows_the_rest_it_drives_over():

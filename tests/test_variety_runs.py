@@ -15,7 +15,7 @@ from services.tools.demo.watch import DecisionCounts
 from services.tools.season.__main__ import cli
 from services.tools.season.settings import load_season_settings
 from shared.lawn import LawnMetrics, LawnSettings, VarietySettings
-from tests.test_season import TINY as SEASON_TINY
+from tests.test_season import TINY_ANY_LOOK as SEASON_TINY
 
 LAWN = LawnMetrics(
     plant_preserved=0.9, grass_mown=0.5, coverage=0.6, path_length_m=12.4, plant_preserved_visited=0.8,
@@ -36,6 +36,8 @@ def test_demo_lawn_real_reaches_the_cameras_lawn_and_is_the_default_easy_on_aski
     assert "a real camera's mount" in banner(options, "tcp/127.0.0.1:7447")
     easy = banner(DemoOptions(lawn="easy", camera="easy"), "tcp/127.0.0.1:7447")
     assert "(easy: one grass, open flowers; seen from straight above)" in easy
+    photos = banner(DemoOptions(photos=tmp_path), "tcp/127.0.0.1:7447")
+    assert f"(real: composed from the photos in {tmp_path}, moss" in photos and "several grasses" not in photos
 
 
 def test_demo_summary_counts_the_passes_over_hedgehogs_and_toys(tmp_path):

@@ -109,7 +109,7 @@ class SpotGuard:
         self.gate = PoseGate(settings.pose)
         self.pose: Pose | None = None  # the latest trusted pose; None while there is none (or it was refused)
         self._pose_rx_ns: int | None = None
-        self.pose_seq: int | None = None  # the latest pose received, trusted or not: each is answered with a BladeState
+        self.pose_seq: int | None = None  # the latest pose of its source, trusted or not: each is answered with a BladeState
         self.answered_pose = True  # whether the latest pose has been answered with a BladeState
         p = settings.planner
         shift = p.speed_max_mps * settings.pose_max_age_s  # the disc may be this far past the freshest pose used
@@ -120,10 +120,10 @@ class SpotGuard:
 
     def take_pose(self, pose: Pose, rx_ns: int, blade_on: bool) -> PoseVerdict:
         """A pose of this robot, received at ``rx_ns``; the disc cut since the last trusted one if the blade was on."""
-        self.pose_seq, self.answered_pose = pose.seq, False
         verdict = self.gate.judge_pose(pose, rx_ns)
-        if verdict.ignored:  # another publisher's pose (counted): the disc's own pose stands, ageing as it would
+        if verdict.ignored:  # another publisher's pose (counted): the disc's own pose stands, ageing as it would, unanswered
             return verdict
+        self.pose_seq, self.answered_pose = pose.seq, False
         if not verdict.use:
             self.pose = self._pose_rx_ns = None  # a refused pose is a stale pose
             if self.cover is not None:

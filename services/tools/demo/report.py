@@ -178,8 +178,11 @@ def warnings(m: DemoMetrics, options: DemoOptions) -> list[str]:
 
 def banner(options: DemoOptions, endpoint: str) -> str:
     """The line printed before the processes start."""
-    lawn = ("real: several grasses, moss, soil, leaves, clippings, plant stages, objects" if options.lawn == "real"
-            else f"{options.lawn}: one grass, open flowers")
+    grass = f"composed from the photos in {options.photos}" if options.photos else None
+    if options.lawn == "real":
+        lawn = f"real: {grass or 'several grasses'}, moss, soil, leaves, clippings, plant stages, objects"
+    else:
+        lawn = f"{options.lawn}: {grass or 'one grass, open flowers'}"
     camera = "a real camera's mount, light, blur and noise" if options.camera == "real" else "seen from straight above"
     return (f"biomow demo: simulated 6 × 4 m lawn ({lawn}; {camera}), {options.patrol} patrol + {options.mow} mowing frames at {options.fps:g} fps, "
             f"lock-step ({options.step:g} m a frame whenever the blade has answered: faster than a real mower, the same "

@@ -231,14 +231,22 @@ class SeasonSettings(_Model):
     @model_validator(mode="before")
     @classmethod
     def _real_look_unless_given(cls, data: Any) -> Any:
-        """A ``[lawn]`` or ``[view]`` table that does not name its variety or optics gets the real look, as no table does
-        (the lawn as hard as a real one within a view, docs/lawn-simulator.md; ``easy`` stays for fast runs)."""
-        if isinstance(data, dict):
-            data = dict(data)
-            if isinstance(data.get("lawn"), dict) and "variety" not in data["lawn"]:
-                data["lawn"] = {**data["lawn"], "variety": "real"}
-            if isinstance(data.get("view"), dict) and "optics" not in data["view"]:
-                data["view"] = {**data["view"], "optics": {"preset": "real"}}
+        """A ``[lawn]`` or ``[view]`` table whose variety or optics names no preset gets the real look, as no table does
+        (the lawn as hard as a real one within a view, docs/lawn-simulator.md; ``easy`` stays for fast runs): a
+        ``[view.optics]`` giving only its seed, or a ``[lawn.variety]`` turning one feature off, starts from ``real``.
+        A ``LawnSettings`` or ``ViewSettings`` passed as an object is taken as it is (the library's default: easy)."""
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        for table, key in (("lawn", "variety"), ("view", "optics")):
+            given = data.get(table)
+            if not isinstance(given, dict):
+                continue
+            look = given.get(key)
+            if look is None:
+                data[table] = {**given, key: {"preset": "real"}}
+            elif isinstance(look, dict) and "preset" not in look:
+                data[table] = {**given, key: {"preset": "real", **look}}
         return data
 
     @field_validator("strategies")
@@ -288,9 +296,10 @@ class SeasonSettings(_Model):
         """A camera strategy's core with its frame-bank place at the middle of the ground the view shows, as the demo's.
 
         The top-down view's middle is the places' default 0.3 m ahead; a perspective view's lies further (0.42 m for
-        the real mount), and a place 0.12 m short of the ground seen would file each view under a neighbour.
+        the real mount), and a place 0.12 m short of the ground seen would file each view under a neighbour. A
+        ``view_ahead_m`` the strategy's own settings give is kept.
         """
-        if self.view.optics.projection == "top-down":
+        if "view_ahead_m" in core.places.model_fields_set:
             return core
         near, far = view_footprint(self.view)
         return core.model_copy(update={"places": core.places.model_copy(update={"view_ahead_m": round((near + far) / 2, 4)})})
