@@ -11,6 +11,8 @@ import threading
 import time
 
 import numpy as np
+import pytest
+from pydantic import ValidationError
 
 from services.camera.rest import Rest, RestSettings
 from services.camera.service import main as camera_main
@@ -69,6 +71,14 @@ def test_off_never_rests():
     for i in range(30):
         _looked(rest, i * 0.1)
     assert not rest.resting and not rest.skip(3.05, False)
+
+
+def test_a_rest_as_long_as_the_pose_timeout_is_refused():
+    """Its frames would fall back to the clock between two resting looks and wake it at once: a flapping rest."""
+    with pytest.raises(ValidationError, match="keep tick_s below pose_timeout_s"):
+        CameraSettings.model_validate({"pose_timeout_s": 0.4, "visual": {"rest": {"tick_s": 0.4}}})
+    CameraSettings.model_validate({"pose_timeout_s": 0.4, "visual": {"rest": {"on": False, "tick_s": 0.4}}})  # off: no rest
+    assert CameraSettings().visual.rest.tick_s < CameraSettings().pose_timeout_s
 
 
 def _gaps(poses: list[Pose]) -> np.ndarray:

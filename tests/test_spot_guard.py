@@ -182,3 +182,22 @@ def test_a_flood_of_spots_keeps_at_most_max_spots_the_newest():
     assert len(guard.planner._lawn) == 100
     assert (guard.planner._lawn[:, 0] == 59.0).sum() == 100  # every one kept is of the last decision
     assert len(guard.planner._fallback) <= 100
+
+
+def test_a_robot_faster_than_the_planners_margins_is_told_and_one_within_them_is_not():
+    """The margins are sized for speed_max_mps (0.4): 0.6 m/s is flagged over half a second of poses, 0.35 m/s never,
+    and a pose's jitter at a standstill does not add up to a speed."""
+    rng = np.random.default_rng(0)
+    for speed, flagged in ((0.6, True), (0.35, False), (0.0, False)):
+        guard = SpotGuard(SpotSettings())
+        seen = []
+        for i in range(20):  # 10 Hz for 2 s
+            t = (10 + i // 10) * NS + (i % 10) * NS // 10
+            x = 1.0 + speed * i / 10 + float(rng.normal(0, 0.003))
+            guard.take_pose(pose(i, t, x, 1.0, source="visual"), t, blade_on=True)
+            seen.append(guard.too_fast_mps)
+        assert seen[:4] == [None] * 4  # under half a second of poses: nothing said yet
+        if flagged:
+            assert all(s == pytest.approx(speed, abs=0.05) for s in seen[6:])
+        else:
+            assert seen == [None] * 20

@@ -162,6 +162,7 @@ def spare_with_spots(upstream, seq: int, lawn_spots: np.ndarray | None) -> None:
 
 def test_the_blade_runs_beside_a_spot_and_lifts_over_it(spot_actuator):
     client, upstream, states = spot_actuator
+    beats = Collector(client, KEYS.heartbeat("actuator"), Heartbeat)
     poses = wait_matched(client.declare_publisher(KEYS.pose))
 
     def at(x: float, seq: int) -> None:
@@ -187,6 +188,10 @@ def test_the_blade_runs_beside_a_spot_and_lifts_over_it(spot_actuator):
     over = step(2.95)
     assert not over.on and over.reason == "spot"
     assert step(3.5).on  # past it again
+    for i in range(12):  # then 1 m/s for 1.2 s, where the planner's speed_max_mps (0.4) sized the margins: it says so
+        at(3.5 + 0.1 * (i + 1), seq[0] + i)
+        time.sleep(0.1)
+    assert beats.wait_where(lambda b: b.counters.get("pose_over_speed_max", 0) >= 1, timeout=10).counters["pose_over_speed_max"] >= 1
 
 
 def test_a_spare_without_spots_holds_the_whole_frame(spot_actuator):

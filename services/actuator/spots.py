@@ -33,6 +33,7 @@ this session is dropped: freshly cut grass looks rare to a memory of the patrol'
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -48,6 +49,8 @@ from shared.runtime import Runtime
 from shared.spots import PlannerSettings, SpotPlanner
 
 NS = 1_000_000_000
+#: the way over which the robot's speed is checked against the planner's margins (a pose's jitter averages out)
+SPEED_WINDOW_NS = NS // 2
 #: the verdict while the disc would run over a spare spot (spots on).
 OVER_A_SPOT = BladeVerdict(False, "spot")
 #: the verdict while the ground rule is in force and the disc is not on ground a fresh view covered (issue 34).
@@ -117,6 +120,8 @@ class SpotGuard:
         self._viewed = False  # the latest decision's view was placed on the lawn (the ground rule may be in force)
         self._cover_key: tuple | None = None
         self._reach: Reach | None = None
+        self._way: deque[tuple[int, float, float]] = deque()  # the trusted poses of the last second: (mono_ns, x, y)
+        self.too_fast_mps: float | None = None  # the speed the latest trusted pose shows, when above the planner's margins
 
     def take_pose(self, pose: Pose, rx_ns: int, blade_on: bool) -> PoseVerdict:
         """A pose of this robot, received at ``rx_ns``; the disc cut since the last trusted one if the blade was on."""
@@ -132,7 +137,22 @@ class SpotGuard:
         if blade_on and self._fresh(rx_ns):
             self.planner.cut(self._blade_at(self.pose), self._blade_at(pose))
         self.pose, self._pose_rx_ns = pose, rx_ns
+        self.too_fast_mps = self._too_fast(pose)
         return verdict
+
+    def _too_fast(self, pose: Pose) -> float | None:
+        """The robot's speed over the last half second or more, when it is above the planner's ``speed_max_mps`` (+10 %):
+        every spot's margin is sized for that speed, so a faster mower's disc reaches a spot before a stop takes effect.
+        None: within it, or not yet half a second of poses."""
+        way = self._way
+        way.append((pose.mono_ns, pose.x, pose.y))
+        while len(way) > 2 and pose.mono_ns - way[1][0] >= SPEED_WINDOW_NS:
+            way.popleft()
+        t0, x0, y0 = way[0]
+        if pose.mono_ns - t0 < SPEED_WINDOW_NS:
+            return None
+        speed = math.hypot(pose.x - x0, pose.y - y0) / ((pose.mono_ns - t0) / NS)
+        return speed if speed > 1.1 * self.settings.planner.speed_max_mps else None
 
     def refusal(self, decision: Decision) -> str | None:
         """Why the decision's spots cannot be taken (the decision is then refused); None: they can."""
@@ -254,6 +274,7 @@ class PoseFeed:
 
     def __init__(self, rt: Runtime, guard: SpotGuard, loop: Inbox) -> None:
         self.guard = guard
+        self._warned_ns: int | None = None  # the last over-speed warning (one each 10 s at most; the counter counts all)
         self.poses = Inbox(64, "drop-oldest", rt.counters)
         rt.own(rt.session.declare_subscriber(rt.keys.pose, rt.sample_handler(rt.keys.pose, put_then_wake(self.poses, loop))))
 
@@ -272,3 +293,11 @@ class PoseFeed:
             verdict = self.guard.take_pose(pose, item.recv_mono_ns, blade_on)
             if verdict.refused is not None:
                 rt.reject(verdict.refused, f"pose {pose.seq} refused: {verdict.why}")
+            elif (speed := self.guard.too_fast_mps) is not None:
+                rt.counters.inc("pose_over_speed_max")
+                now = item.recv_mono_ns
+                if self._warned_ns is None or now - self._warned_ns >= 10 * NS:
+                    self._warned_ns = now
+                    rt.log.warning("the robot drives %.2f m/s, faster than spots.planner.speed_max_mps = %g that sizes every "
+                                   "spot's margin: the disc may reach a spot before the blade stops; set it to the mower's top "
+                                   "speed (docs/robot-guide.md)", speed, self.guard.settings.planner.speed_max_mps)

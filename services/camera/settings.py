@@ -91,6 +91,15 @@ class CameraSettings(ServiceSettings):
                              "would spin; set fps > 0 (e.g. 10) or capture = 'clock'")
         return self
 
+    @model_validator(mode="after")
+    def _a_rest_keeps_the_pose_fresh(self) -> CameraSettings:
+        rest = self.visual.rest
+        if rest.on and rest.tick_s >= self.pose_timeout_s:
+            raise ValueError(f"visual.rest.tick_s = {rest.tick_s:g} s: a resting camera's poses would come no more often than "
+                             f"pose_timeout_s = {self.pose_timeout_s:g} s, so its own frames would fall back to the clock and wake "
+                             "it at once; keep tick_s below pose_timeout_s (0.4 and 1.0 shipped)")
+        return self
+
     @field_validator("model_file")
     @classmethod
     def _model_file_holds_a_model(cls, path: Path | None) -> Path | None:
