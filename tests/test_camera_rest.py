@@ -85,7 +85,7 @@ def _gaps(poses: list[Pose]) -> np.ndarray:
     return np.diff([p.mono_ns for p in poses]) * 1e-9
 
 
-def test_a_parked_camera_with_the_blade_off_publishes_its_pose_every_0_4_s_and_every_tick_once_the_blade_is_on(bus, client):
+def test_a_parked_camera_with_the_blade_off_looks_every_0_4_s_publishes_every_2_s_and_every_tick_once_the_blade_is_on(bus, client):
     blade = {"on": False}
     pub = client.declare_publisher(Keys().blade_state)
     stop = threading.Event()
@@ -102,9 +102,10 @@ def test_a_parked_camera_with_the_blade_off_publishes_its_pose_every_0_4_s_and_e
     camera = ServiceThread(camera_main, CameraSettings(bus=bus, fps=10, source=source, heartbeat_hz=10)).start()
     try:
         first = poses.wait_for(1, timeout=30)[0]
-        time.sleep(4.0)
+        time.sleep(7.0)
         resting = [p for p in list(poses.messages) if p.mono_ns > first.mono_ns + 2e9]  # rested after 1 s still
-        rested = beats.wait_where(lambda h: h.counters.get("rest_ticks", 0) >= 10, timeout=10)
+        rested = beats.wait_where(lambda h: h.counters.get("rest_ticks", 0) >= 10 and h.counters.get("rest_poses_held", 0) >= 8,
+                                  timeout=10)
         blade["on"] = True
         time.sleep(1.0)
         n = len(poses.messages)
@@ -112,9 +113,10 @@ def test_a_parked_camera_with_the_blade_off_publishes_its_pose_every_0_4_s_and_e
     finally:
         stop.set()
         camera.shutdown()
-    assert {p.source for p in resting} == {"visual"} and len(resting) >= 3
-    assert np.median(_gaps(resting)) > 0.3, np.round(_gaps(resting), 2)  # one every 0.4 s
-    assert rested.counters["rest_ticks"] >= 10
+    assert {p.source for p in resting} == {"visual"} and len(resting) >= 2
+    assert np.min(_gaps(resting)) > 1.5, np.round(_gaps(resting), 2)  # one every 2 s
+    assert rested.counters["rest_ticks"] >= 10  # ticks unread between the looks,
+    assert rested.counters["rest_poses_held"] >= 8  # and looks every 0.4 s whose poses stayed in the camera
     assert np.median(_gaps(awake)) < 0.15, np.round(_gaps(awake), 2)  # every tick again with the blade on
 
 

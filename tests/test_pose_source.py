@@ -87,8 +87,8 @@ def test_the_shipped_spot_guard_refuses_a_second_source_heard_first():
 
 @pytest.mark.process
 def test_a_camera_with_its_visual_pose_paces_by_it_and_refuses_a_second_publisher(bus, client, tmp_path):
-    """Frames of a drive 3 cm apart in a folder; a second publisher puts 'localisation' poses that jump about:
-    the camera counts them (rejected_pose_source) and still takes its frames by its own travel."""
+    """Frames of a drive 3 cm apart in a folder; a second publisher puts 'localisation' poses that jump about: the
+    camera, pacing by its own pose in process, never hears them and still takes its frames by its own travel."""
     import cv2
 
     from services.camera.sources import FolderSettings
@@ -118,6 +118,6 @@ def test_a_camera_with_its_visual_pose_paces_by_it_and_refuses_a_second_publishe
         seq += 1
         time.sleep(0.02)
     camera.join(timeout=60)
-    refused = max(h.counters.get("rejected_pose_source", 0) for h in heartbeats.messages)
-    assert refused >= 10, refused
+    assert heartbeats.messages and seq >= 20
+    assert not [k for h in heartbeats.messages for k in h.counters if k.startswith("rejected_pose")]  # heard none of them
     assert 59 * 0.03 / 0.12 <= len(frames.messages) < 45  # by its own travel (9 cm and the floor), not a frame every tick

@@ -36,7 +36,8 @@ class Pacer:
 
     def __init__(self, settings: CameraSettings, source: Source, rt: Runtime, own_pose: str | None = None) -> None:
         """``own_pose``: the source of the pose this camera itself publishes (``visual``), if any: unless its settings
-        name another, the pacer's gate takes that source only (a second publisher on the key is refused, counted)."""
+        name another, the pacer paces by that pose alone, handed over in process (:meth:`take_own`, every registered
+        frame's, published or not), and hears nothing on ``localisation/pose``."""
         self.settings, self.source, self.rt = settings, source, rt
         floor_hz = min(settings.floor_hz, settings.fps) if settings.fps > 0 else settings.floor_hz  # fps 0: clock only
         self.rule = TravelRule(step_m=settings.step_m(source.view_depth_m()), floor_s=1.0 / floor_hz,
@@ -51,15 +52,16 @@ class Pacer:
         elif self._paced:
             self._fixed = "clock (lock-step drive)"
         self._own = not self._paced and source.drive_pose() is not None
-        self._poses = None if self._paced or self._own else rt.inbox(rt.keys.pose, maxsize=8, overflow="drop-oldest")
+        checks = settings.pose
+        if own_pose is not None and checks.source not in (None, own_pose):
+            rt.log.warning("pose.source = %r, but this camera publishes the %r pose: it paces by the other's", checks.source, own_pose)
+            own_pose = None
+        self._in_process = own_pose is not None and not self._own
+        listen = not (self._paced or self._own or self._in_process)
+        self._poses = rt.inbox(rt.keys.pose, maxsize=8, overflow="drop-oldest") if listen else None
         self._blades = None if self._fixed else rt.inbox(rt.keys.blade_state, maxsize=4, overflow="drop-oldest")
         self._pose: tuple[float, float, float] | None = None
         self._pose_rx_s = -math.inf
-        checks = settings.pose
-        if own_pose is not None and checks.source is None:
-            checks = checks.model_copy(update={"source": own_pose})
-        elif own_pose is not None and checks.source != own_pose:
-            rt.log.warning("pose.source = %r, but this camera publishes the %r pose: it paces by the other's", checks.source, own_pose)
         self._gate = PoseGate(checks)
         self._blade_on = False
         self._blade_ground = False
@@ -69,7 +71,8 @@ class Pacer:
         self.capture = self._fixed or ("travel" if self._own else "clock (no pose)")
         rt.log.info("capture: %s (step %.3f m, floor %g Hz while the blade may be on, ceiling %g fps, pose from %s)",
                     self.capture, self.rule.step_m, settings.floor_hz, settings.fps,
-                    "—" if self._fixed else "the source" if self._own else "localisation/pose")
+                    "—" if self._fixed else "the source" if self._own else f"its own {own_pose} pose" if self._in_process
+                    else "localisation/pose")
 
     def due(self, now_s: float) -> CaptureReason | None:
         """Whether this tick (at monotonic ``now_s``) takes a frame, and why."""
@@ -96,23 +99,30 @@ class Pacer:
         self.rule.took(reason, self._tick_pose, now_s)
         self.rt.counters.inc(f"frames_by_{reason}")
 
+    def take_own(self, pose: Pose, mono_ns: int) -> None:
+        """This camera's own pose at a frame it registered (``own_pose``), checked as a pose from the bus would be; a
+        source with a drive of its own paces by that instead (nothing taken)."""
+        if self._in_process:
+            self._take(pose, mono_ns)
+
     def _bus_pose(self, now_s: float) -> tuple[float, float, float] | None:
-        assert self._poses is not None
-        for item in self._poses.get_batch(self._poses.maxsize, timeout=0):
+        for item in self._poses.get_batch(self._poses.maxsize, timeout=0) if self._poses is not None else ():
             pose = self._decoded(item, Pose)
-            if pose is None or pose.robot_id != self.settings.robot_id:
-                continue
-            verdict = self._gate.judge_pose(pose, item.recv_mono_ns)
-            if verdict.refused is not None:
-                self.rt.reject(verdict.refused, f"pose {pose.seq} refused: {verdict.why}")
-            if verdict.ignored:  # another publisher's pose: this camera's own stands
-                continue
-            if not verdict.use:
-                # a stranger's jump is no travel: none until one is trusted (a frame every tick)
-                self._pose, self._pose_rx_s = None, -math.inf
-                continue
-            self._pose, self._pose_rx_s = (pose.x, pose.y, pose.heading), item.recv_mono_ns * _NS
+            if pose is not None and pose.robot_id == self.settings.robot_id:
+                self._take(pose, item.recv_mono_ns)
         return self._pose if now_s - self._pose_rx_s <= self.settings.pose_timeout_s else None
+
+    def _take(self, pose: Pose, rx_ns: int) -> None:
+        verdict = self._gate.judge_pose(pose, rx_ns)
+        if verdict.refused is not None:
+            self.rt.reject(verdict.refused, f"pose {pose.seq} refused: {verdict.why}")
+        if verdict.ignored:  # another publisher's pose: the one this camera paces by stands
+            return
+        if not verdict.use:
+            # a stranger's jump, or a step the odometry could not trust, is no travel: none until one is trusted
+            self._pose, self._pose_rx_s = None, -math.inf
+            return
+        self._pose, self._pose_rx_s = (pose.x, pose.y, pose.heading), rx_ns * _NS
 
     @property
     def rests(self) -> bool:

@@ -8,6 +8,10 @@ it reads, registers and publishes a pose only every ``tick_s``. The first step t
 any it cannot trust, wakes it, as does a blade that may be on (its state says on, or is unknown):
 the blade never runs on a resting camera's pose.
 
+While resting it publishes only every ``publish_s`` (2 s) of those looks: with the blade off no
+decision needs a fresh pose, and the pacer takes every look's pose in process. The first step that
+moves wakes it and is published at once.
+
 Why ``tick_s`` 0.4 s is safe for the pose: a mower that sets off accelerates (≤ 1 m/s² for a
 robot mower) and has driven at most ½ · 1 · 0.4² = 8 cm by the next registered frame: the
 shipped view registers 9 cm in one step, not 10 (tests/test_visual_odometry.py), so the margin is
@@ -36,6 +40,9 @@ class RestSettings(BaseModel):
     still_m: float = Field(0.001, ge=0, le=0.005, allow_inf_nan=False, description="a step shorter than this is still "
                            "(the registration's noise is ~0.2 mm a step)")
     still_deg: float = Field(0.2, ge=0, le=10, allow_inf_nan=False, description="and turning less than this")
+    publish_s: float = Field(2.0, gt=0, le=10, allow_inf_nan=False, description="while resting, its pose published this "
+                             "often (the track's heartbeat for the page and the recorder); each look still paces the frames, "
+                             "and the first step that moves is published at once")
 
 
 class Rest:
@@ -46,6 +53,15 @@ class Rest:
         self.resting = False
         self._still_since: float | None = None
         self._looked_s = -math.inf
+        self._published_s = -math.inf
+
+    def publish_due(self, now_s: float) -> bool:
+        """Whether the pose of the frame registered at ``now_s`` goes on the bus: always while awake, each ``publish_s``
+        while resting (nothing mows then, and each pose published wakes the actuator, the density, the recorder)."""
+        return not self.resting or now_s - self._published_s >= 0.95 * self.settings.publish_s
+
+    def published(self, now_s: float) -> None:
+        self._published_s = now_s
 
     def skip(self, now_s: float, blade_may_be_on: bool) -> bool:
         """Whether this tick may go unread: resting, the blade off, and the last look less than ``tick_s`` ago."""

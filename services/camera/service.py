@@ -9,9 +9,9 @@ the camera publishes its own, the visual odometry's on the raw frames (``publish
 :mod:`services.camera.visual`, issue 32). A camera with a visual pose registers every tick's
 frame (10 Hz: 3 cm at 0.3 m/s), not only the frames it publishes: frames by travel come a step
 of up to 11 cm apart (9 cm, rounded up to a tick), too little overlap with a 18 cm deep view to
-register, and none at all while standing with the blade off; the pacer hears the pose on the
-bus like any other (the simulated lawn's own drive still paces its frames). Parked with the blade
-off, it registers every 0.4 s only (:mod:`services.camera.rest`).
+register, and none at all while standing with the blade off; the pacer takes that pose in
+process, not from the bus (the simulated lawn's own drive still paces its frames). Parked with the
+blade off, it registers every 0.4 s only and publishes every 2 s (:mod:`services.camera.rest`).
 """
 
 from __future__ import annotations
@@ -99,12 +99,18 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
             try:
                 image = source.read()
                 capture_ns, capture_mono_ns = time.time_ns(), time.monotonic_ns()
-                if visual is not None:
-                    _publish_visual(visual, image, capture_mono_ns, capture_ns, source.pose(), publish_pose, rt)
+                if visual is not None and (own := _register(visual, image, capture_mono_ns, capture_ns, source.pose(), rt)):
+                    pacer.take_own(own, capture_mono_ns)
                     if rest is not None:
                         step = visual.last
                         rest.step(None if step is None else (step.forward_m, step.right_m, step.turn_rad),
                                   0.0 if step is None else step.quality, tick_s, not pacer.resting_allowed(tick_s))
+                    if rest is None or rest.publish_due(tick_s):
+                        publish_pose(own)
+                        if rest is not None:
+                            rest.published(tick_s)
+                    else:
+                        rt.counters.inc("rest_poses_held")
                 if every_tick and (reason := pacer.due(tick_s)) is None:
                     continue
                 t0 = time.perf_counter()
@@ -164,15 +170,15 @@ def _visual(settings: CameraSettings, describe: CameraDescription, rt: Runtime) 
     return VisualPose(describe.model, settings.visual, settings.robot_id)
 
 
-def _publish_visual(visual: VisualPose, image, mono_ns: int, time_ns: int, source_pose, publish, rt: Runtime) -> None:
-    """Register the frame, publish the pose; a frame it cannot take is counted and the camera goes on."""
+def _register(visual: VisualPose, image, mono_ns: int, time_ns: int, source_pose, rt: Runtime) -> Pose | None:
+    """Register the frame: its pose, to publish and pace by; a frame it cannot take is counted (None) and the camera goes on."""
     wheels = source_pose[:3] if source_pose is not None and source_pose[3] == "odometry" else None
     try:
         pose, why = visual.frame(image, mono_ns, time_ns, wheels)
     except ValueError as exc:
         rt.reject("visual_frame", f"visual odometry: {exc}")
-        return
+        return None
     if why:
         rt.counters.inc("visual_untrusted")
         rt.counters.inc(f"visual_untrusted_{why.replace(' ', '_')}")
-    publish(pose)
+    return pose
