@@ -98,9 +98,9 @@ def test_the_shipped_camera_publishes_its_visual_pose_within_the_actuators_pose_
     assert 2 / camera.fps <= actuator.spots.pose_max_age_s
 
 
-def test_a_real_cameras_frames_by_travel_follow_its_own_visual_pose(bus, client, tmp_path):
-    """A camera without a drive of its own (here a folder holding a drive's frames, 3 cm apart at 10 fps): every frame
-    registered, frames published by travel — the pacer hears the camera's own pose on the bus like any localiser's."""
+def drive_folder(folder, bus) -> CameraSettings:
+    """A real camera without a drive of its own: a folder holding a drive's 60 frames, 3 cm apart, and the camera's
+    model file beside them; the settings of a camera that plays them at 10 fps with its visual pose."""
     import cv2
 
     from services.camera.sources import FolderSettings
@@ -112,14 +112,20 @@ def test_a_real_cameras_frames_by_travel_follow_its_own_visual_pose(bus, client,
     for i in range(60):
         if i:
             drive.advance()
-        cv2.imwrite(str(tmp_path / f"{i:03d}.png"), drive.look())
+        cv2.imwrite(str(folder / f"{i:03d}.png"), drive.look())
     v = ViewSettings()
-    (tmp_path / "model.toml").write_text(f'[camera]\ntype = "view"\nahead_m = {v.ahead_m}\nwidth_m = {v.width_m}\n'
-                                         f'depth_m = {v.depth_m}\nframe_size = [{v.out_w}, {v.out_h}]\n')
+    (folder / "model.toml").write_text(f'[camera]\ntype = "view"\nahead_m = {v.ahead_m}\nwidth_m = {v.width_m}\n'
+                                       f'depth_m = {v.depth_m}\nframe_size = [{v.out_w}, {v.out_h}]\n')
+    return CameraSettings(bus=bus, fps=10, source=FolderSettings(path=folder), model_file=folder / "model.toml",
+                          publish_pose="visual", heartbeat_hz=10)
+
+
+def test_a_real_cameras_frames_by_travel_follow_its_own_visual_pose(bus, client, tmp_path):
+    """A camera without a drive of its own (here a folder holding a drive's frames, 3 cm apart at 10 fps): every frame
+    registered, frames published by travel — the pacer takes the camera's own pose in process."""
+    settings = drive_folder(tmp_path, bus)
     frames = Collector(client, Keys().frame, Frame)
     poses = Collector(client, Keys().pose, Pose)
-    settings = CameraSettings(bus=bus, fps=10, source=FolderSettings(path=tmp_path), model_file=tmp_path / "model.toml",
-                              publish_pose="visual", heartbeat_hz=10)
     ServiceThread(camera_main, settings).start().join(timeout=60)  # the folder ends: the camera stops
     got = poses.wait_for(60, timeout=10)
     assert {p.source for p in got} == {"visual"} and got[-1].x == pytest.approx(59 * 0.03, rel=0.03)

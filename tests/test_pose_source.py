@@ -86,29 +86,15 @@ def test_the_shipped_spot_guard_refuses_a_second_source_heard_first():
 
 
 @pytest.mark.process
-def test_a_camera_with_its_visual_pose_paces_by_it_and_refuses_a_second_publisher(bus, client, tmp_path):
+def test_a_camera_with_its_visual_pose_paces_by_it_and_never_hears_a_second_publisher(bus, client, tmp_path):
     """Frames of a drive 3 cm apart in a folder; a second publisher puts 'localisation' poses that jump about: the
     camera, pacing by its own pose in process, never hears them and still takes its frames by its own travel."""
-    import cv2
+    from tests.test_camera_visual_pose import drive_folder
 
-    from services.camera.sources import FolderSettings
-    from services.camera.sources.sim import LawnDrive
-    from shared.lawn import LawnSettings, PlantSettings, RobotSettings, SimSettings, ViewSettings
-
-    drive = LawnDrive(SimSettings(lawn=LawnSettings(width_m=4.0, height_m=3.0, seed=2, plants=PlantSettings(count=(6, 6))),
-                                  robot=RobotSettings(seed=2, start=(0.5, 1.5, 0.0))), 0.03)
-    for i in range(60):
-        if i:
-            drive.advance()
-        cv2.imwrite(str(tmp_path / f"{i:03d}.png"), drive.look())
-    v = ViewSettings()
-    (tmp_path / "model.toml").write_text(f'[camera]\ntype = "view"\nahead_m = {v.ahead_m}\nwidth_m = {v.width_m}\n'
-                                         f'depth_m = {v.depth_m}\nframe_size = [{v.out_w}, {v.out_h}]\n')
+    settings = drive_folder(tmp_path, bus)
     frames = Collector(client, Keys().frame, Frame)
     heartbeats = Collector(client, Keys().heartbeat("camera"), Heartbeat)
     stranger = client.declare_publisher(Keys().pose)
-    settings = CameraSettings(bus=bus, fps=10, source=FolderSettings(path=tmp_path), model_file=tmp_path / "model.toml",
-                              publish_pose="visual", heartbeat_hz=10)
     camera = ServiceThread(camera_main, settings).start()
     rng = np.random.default_rng(0)
     seq = 0
