@@ -101,3 +101,18 @@ def test_a_tiny_season_with_the_visual_pose_only_logs_how_far_it_drifted(tmp_pat
     assert len(drift) == 2 and all(d["frames"] == 80 and d["ticks"] == 79 * 5 + 1 and d["way_m"] > 5 for d in drift)
     assert all(0 <= d["end_m"] <= d["max_m"] < 1.0 and d["untrusted_frames"] < d["frames"] for d in drift)
     assert all(0 < d["spot_p50_m"] <= d["spot_p95_m"] < 0.02 for d in drift)  # a spot's way: the issue's 2 cm at p95
+
+
+def test_the_ground_rule_in_a_season_holds_the_blade_on_ground_no_view_has_shown(tmp_path):
+    """biomow-ground: as the actuator's opt-in ground rule, the disc runs only on ground placed views covered, so after
+    each turn on the spot (the view starts ahead of the disc) it waits for the views to reach it: less blade than biomow."""
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY + "[strategies.biomow-ground.core.patrol]\nswitch_after_n = 20\n")
+    out = tmp_path / "out"
+    assert cli(["--weeks", "1", "--out", str(out), "--config", str(config), "--seed", "3", "--no-progress",
+                "--strategies", "biomow,biomow-ground"]) == 0
+    with (out / "season.csv").open() as f:
+        rows = {r["strategy"]: r for r in csv.DictReader(f)}
+    plain, ground = float(rows["biomow"]["blade_on_share"]), float(rows["biomow-ground"]["blade_on_share"])
+    assert 0 < ground < plain, (ground, plain)
+    assert float(rows["biomow-ground"]["mown_share"]) <= float(rows["biomow"]["mown_share"])

@@ -36,6 +36,7 @@ from shared.backbones import EfficientNetLite0Settings
 from shared.blade_rule import SafetySettings
 from shared.config import ConfigError, deep_merge, format_validation_error, read_file
 from shared.density.settings import DensityCoreSettings, DensitySettings, PatchSettings, PatrolMeanRule
+from shared.ground_cover import GroundSettings
 from shared.lawn import DynamicsSettings, LawnSettings, OpticsSettings, RobotSettings, ViewSettings, view_footprint
 from shared.spot_overgrowth import SpotOvergrowthSettings
 from shared.spots import PlannerSettings
@@ -142,6 +143,12 @@ class SpotsStrategy(_Model):
         default_factory=SpotOvergrowthSettings,
         description="ground spared for weeks, no flower on it now, is cut once (with a pose; off by default: not yet judged)",
     )
+    ground: GroundSettings | None = Field(
+        default=None,
+        description="the actuator's ground rule (issue 34, opt-in there too): with a trusted pose the blade runs only on ground "
+        "that mow decisions' views covered in the last cover_s (after a turn on the spot, not on the ground ahead no view has "
+        "shown yet); None: off",
+    )
 
     @model_validator(mode="after")
     def _has_patches(self) -> SpotsStrategy:
@@ -182,6 +189,7 @@ BUILT_IN: dict[str, Strategy] = {
     "biomow": SpotsStrategy(),
     "biomow-nopose": SpotsStrategy(pose=False),
     "biomow-spots-visual": SpotsStrategy(pose_source="visual"),
+    "biomow-ground": SpotsStrategy(ground=GroundSettings()),
     "biomow-frame": DensityStrategy(),
     "biomow-v1": BIOMOW_V1,
     "oracle": OracleStrategy(),

@@ -24,13 +24,14 @@ from pathlib import Path
 import numpy as np
 
 from shared.backbones import Backbone
-from shared.blade_rule import NS, BladeRule
+from shared.blade_rule import NS, BladeRule, BladeVerdict
 from shared.density import BankTooSmall, EmbeddingRejected, limit_threads
 from shared.density.core import DensityCore
 from shared.density.patches import RarityVerdict
 from shared.density.places import view_point
 from shared.density.store import BankStore
-from shared.ground import cell_grid, spots_of_cells, to_lawn
+from shared.ground import cell_grid, spots_of_cells, to_lawn, view_on_lawn
+from shared.ground_cover import GroundCover
 from shared.lawn import Lawn, Pose, Robot, blade_sweep, camera_model
 from shared.lawn.cutting import cut_along, stretches
 from shared.lawn.lawn import CellState
@@ -73,6 +74,10 @@ def drive_oracle(lawn: Lawn, robot: Robot, season: SeasonSettings, strategy: Ora
     return SessionReport(frames=season.frames, blade_on_share=on_len / total if total else 0.0, wall_s=time.perf_counter() - t0)
 
 
+#: the blade's word where the ground rule holds it off (as the actuator's, services/actuator/spots.py)
+OFF_THE_COVER = BladeVerdict(False, "ground")
+
+
 class SpotBlades(SessionCore):
     """The density core with its rarity map, the blade rule and the spot planner for one session (a context manager)."""
 
@@ -88,6 +93,8 @@ class SpotBlades(SessionCore):
         self.core: DensityCore | None = None
         self.rule: BladeRule | None = None
         self.planner = SpotPlanner(strategy.planner)
+        p = strategy.planner  # the ground rule's footprint: the disc and the planner's margins (lock-step: no pose age)
+        self.cover = None if strategy.ground is None else GroundCover(strategy.ground, p.blade_radius_m + p.slack_m, p.lead_m, 0.0)
         self.overgrowth = SpotOvergrowth(strategy.overgrowth)  # its ledger kept beside the bank, in ground-overgrowth.json
         self.lawn: Lawn | None = None  # the session's lawn, for the truth the overgrowth rule's check is tallied against
         self.counts = CameraCounts()
@@ -137,6 +144,11 @@ class SpotBlades(SessionCore):
         spotted = verdict.rarity is not None
         if spotted:
             self._plan(verdict.rarity, patches, pose if placed else None, now / NS, t_s)
+        if self.cover is not None:  # as the actuator: a placed mow-stage view covers its ground, a view spared whole none
+            if spotted and placed:
+                self.cover.add(view_on_lawn(self._model, (pose.x, pose.y, pose.heading)), now / NS)
+            elif verdict.stage == "mow":
+                self.cover.clear()
         frame = FrameRef(robot_id="season", camera_id="sim", seq=seq, capture_ns=now, capture_mono_ns=now)
         rule.decision(Decision(frame=frame, stage=verdict.stage, density=verdict.density, tau=verdict.tau,
                                action=verdict.action, reason=verdict.reason), now, spotted=spotted)
@@ -187,6 +199,8 @@ class SpotBlades(SessionCore):
             t = now_ns / NS
             placed = self.strategy.pose and trusted
             on = self.planner.clear_ahead(t, fallback=not placed) and (not placed or self.planner.clear_at(at.x, at.y, t, at.heading))
+            if on and placed and self.cover is not None and self.cover.reach(at.x, at.y, at.heading, t) is None:
+                on, verdict = False, OFF_THE_COVER  # the disc on ground no fresh view covered (after a turn, at the edge)
         reason = verdict.reason if verdict.on == on else "spot"
         self.counts.reasons[reason] = self.counts.reasons.get(reason, 0) + 1
         return on
