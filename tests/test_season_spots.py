@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import pytest
 
@@ -87,15 +88,20 @@ def test_the_spots_overgrowth_rule_cuts_ground_spared_since_last_week_and_keeps_
         assert sum(judged.values()) > 0
 
 
+def _tiny_season(tmp_path, weeks: int, strategies: str, extra: str = "") -> tuple[Path, list[dict[str, str]]]:
+    """A tiny season (seed 3) of ``strategies`` with ``extra`` TOML after TINY: its output folder and season.csv's rows."""
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY + extra)
+    out = tmp_path / "out"
+    assert cli(["--weeks", str(weeks), "--out", str(out), "--config", str(config), "--seed", "3", "--no-progress",
+                "--strategies", strategies]) == 0
+    with (out / "season.csv").open() as f:
+        return out, list(csv.DictReader(f))
+
+
 def test_a_tiny_season_with_the_visual_pose_only_logs_how_far_it_drifted(tmp_path):
     """biomow-spots-visual (issue 32 item 5): spots placed with the camera's own visual pose, integrated from each session's start."""
-    config = tmp_path / "tiny.toml"
-    config.write_text(TINY + "[strategies.biomow-spots-visual.core.patrol]\nswitch_after_n = 20\n")
-    out = tmp_path / "out"
-    assert cli(["--weeks", "2", "--out", str(out), "--config", str(config), "--seed", "3", "--no-progress",
-                "--strategies", "biomow-spots-visual"]) == 0
-    with (out / "season.csv").open() as f:
-        rows = list(csv.DictReader(f))
+    out, rows = _tiny_season(tmp_path, 2, "biomow-spots-visual", "[strategies.biomow-spots-visual.core.patrol]\nswitch_after_n = 20\n")
     assert [(r["strategy"], r["week"]) for r in rows] == [("biomow-spots-visual", str(w)) for w in (1, 2)]
     drift = json.loads((out / "state" / "biomow-spots-visual" / "visual-drift.json").read_text())
     assert len(drift) == 2 and all(d["frames"] == 80 and d["ticks"] == 79 * 5 + 1 and d["way_m"] > 5 for d in drift)
@@ -106,13 +112,8 @@ def test_a_tiny_season_with_the_visual_pose_only_logs_how_far_it_drifted(tmp_pat
 def test_the_ground_rule_in_a_season_holds_the_blade_on_ground_no_view_has_shown(tmp_path):
     """biomow-ground: as the actuator's opt-in ground rule, the disc runs only on ground placed views covered, so after
     each turn on the spot (the view starts ahead of the disc) it waits for the views to reach it: less blade than biomow."""
-    config = tmp_path / "tiny.toml"
-    config.write_text(TINY + "[strategies.biomow-ground.core.patrol]\nswitch_after_n = 20\n")
-    out = tmp_path / "out"
-    assert cli(["--weeks", "1", "--out", str(out), "--config", str(config), "--seed", "3", "--no-progress",
-                "--strategies", "biomow,biomow-ground"]) == 0
-    with (out / "season.csv").open() as f:
-        rows = {r["strategy"]: r for r in csv.DictReader(f)}
+    _, found = _tiny_season(tmp_path, 1, "biomow,biomow-ground", "[strategies.biomow-ground.core.patrol]\nswitch_after_n = 20\n")
+    rows = {r["strategy"]: r for r in found}
     plain, ground = float(rows["biomow"]["blade_on_share"]), float(rows["biomow-ground"]["blade_on_share"])
     assert 0 < ground < plain, (ground, plain)
     assert float(rows["biomow-ground"]["mown_share"]) <= float(rows["biomow"]["mown_share"])
