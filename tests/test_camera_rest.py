@@ -85,7 +85,7 @@ def _gaps(poses: list[Pose]) -> np.ndarray:
     return np.diff([p.mono_ns for p in poses]) * 1e-9
 
 
-def test_a_parked_camera_with_the_blade_off_looks_every_0_4_s_publishes_every_2_s_and_every_tick_once_the_blade_is_on(bus, client):
+def test_a_parked_camera_with_the_blade_off_looks_every_0_4_s_publishes_each_second_and_every_tick_once_the_blade_is_on(bus, client):
     blade = {"on": False}
     pub = client.declare_publisher(Keys().blade_state)
     stop = threading.Event()
@@ -104,7 +104,7 @@ def test_a_parked_camera_with_the_blade_off_looks_every_0_4_s_publishes_every_2_
         first = poses.wait_for(1, timeout=30)[0]
         time.sleep(7.0)
         resting = [p for p in list(poses.messages) if p.mono_ns > first.mono_ns + 2e9]  # rested after 1 s still
-        rested = beats.wait_where(lambda h: h.counters.get("rest_ticks", 0) >= 10 and h.counters.get("rest_poses_held", 0) >= 8,
+        rested = beats.wait_where(lambda h: h.counters.get("rest_ticks", 0) >= 10 and h.counters.get("rest_poses_held", 0) >= 6,
                                   timeout=10)
         blade["on"] = True
         time.sleep(1.0)
@@ -113,10 +113,10 @@ def test_a_parked_camera_with_the_blade_off_looks_every_0_4_s_publishes_every_2_
     finally:
         stop.set()
         camera.shutdown()
-    assert {p.source for p in resting} == {"visual"} and len(resting) >= 2
-    assert np.min(_gaps(resting)) > 1.5, np.round(_gaps(resting), 2)  # one every 2 s
+    assert {p.source for p in resting} == {"visual"} and len(resting) >= 3
+    assert np.min(_gaps(resting)) > 0.9, np.round(_gaps(resting), 2)  # one each third look: 1.2 s
     assert rested.counters["rest_ticks"] >= 10  # ticks unread between the looks,
-    assert rested.counters["rest_poses_held"] >= 8  # and looks every 0.4 s whose poses stayed in the camera
+    assert rested.counters["rest_poses_held"] >= 6  # and looks every 0.4 s whose poses stayed in the camera
     assert np.median(_gaps(awake)) < 0.15, np.round(_gaps(awake), 2)  # every tick again with the blade on
 
 

@@ -105,5 +105,5 @@ def test_a_camera_with_its_visual_pose_paces_by_it_and_never_hears_a_second_publ
         time.sleep(0.02)
     camera.join(timeout=60)
     assert heartbeats.messages and seq >= 20
-    assert not [k for h in heartbeats.messages for k in h.counters if k.startswith("rejected_pose")]  # heard none of them
+    assert not any(h.counters.get("rejected_pose_source") for h in heartbeats.messages)  # heard none of them
     assert 59 * 0.03 / 0.12 <= len(frames.messages) < 45  # by its own travel (9 cm and the floor), not a frame every tick

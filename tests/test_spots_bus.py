@@ -162,7 +162,6 @@ def spare_with_spots(upstream, seq: int, lawn_spots: np.ndarray | None) -> None:
 
 def test_the_blade_runs_beside_a_spot_and_lifts_over_it(spot_actuator):
     client, upstream, states = spot_actuator
-    beats = Collector(client, KEYS.heartbeat("actuator"), Heartbeat)
     poses = wait_matched(client.declare_publisher(KEYS.pose))
 
     def at(x: float, seq: int) -> None:
@@ -188,10 +187,26 @@ def test_the_blade_runs_beside_a_spot_and_lifts_over_it(spot_actuator):
     over = step(2.95)
     assert not over.on and over.reason == "spot"
     assert step(3.5).on  # past it again
-    for i in range(12):  # then 1 m/s for 1.2 s, where the planner's speed_max_mps (0.4) sized the margins: it says so
-        at(3.5 + 0.1 * (i + 1), seq[0] + i)
-        time.sleep(0.1)
-    assert beats.wait_where(lambda b: b.counters.get("pose_over_speed_max", 0) >= 1, timeout=10).counters["pose_over_speed_max"] >= 1
+
+
+def test_a_robot_faster_than_the_planners_margins_is_counted_one_within_them_is_not(checked_spot_actuator):
+    """The planner's speed_max_mps (0.4) sizes every spot's margin: 0.3 m/s for 1.5 s counts nothing, 0.8 m/s then does."""
+    client, upstream, states = checked_spot_actuator
+    beats = Collector(client, KEYS.heartbeat("actuator"), Heartbeat)
+    poses = wait_matched(client.declare_publisher(KEYS.pose))
+    x, seq = 1.0, 0
+    for speed, steps in ((0.3, 15), (0.8, 15)):
+        for _ in range(steps):
+            x += speed * 0.1
+            poses.put(encode(Pose(robot_id="mower", seq=seq, time_ns=time.time_ns(), mono_ns=time.monotonic_ns(), x=x, y=1.0,
+                                  heading=0.0, source="visual")))
+            seq += 1
+            time.sleep(0.1)
+        if speed == 0.3:
+            slow = beats.wait_for(len(beats.messages) + 1, timeout=10)[-1]  # a heartbeat after the slow part
+            assert slow.counters.get("pose_over_speed_max", 0) == 0
+    fast = beats.wait_where(lambda b: b.counters.get("pose_over_speed_max", 0) >= 5, timeout=10)
+    assert fast.counters.get("rejected_pose_jump", 0) == 0  # 0.8 m/s is within the pose checks' 1.0: trusted, and too fast
 
 
 def test_a_spare_without_spots_holds_the_whole_frame(spot_actuator):

@@ -120,7 +120,7 @@ class SpotGuard:
         self._viewed = False  # the latest decision's view was placed on the lawn (the ground rule may be in force)
         self._cover_key: tuple | None = None
         self._reach: Reach | None = None
-        self._way: deque[tuple[int, float, float]] = deque()  # the trusted poses of the last second: (mono_ns, x, y)
+        self._way: deque[tuple[int, float, float]] = deque()  # trusted poses, the newest half second's and one before
         self.too_fast_mps: float | None = None  # the speed the latest trusted pose shows, when above the planner's margins
 
     def take_pose(self, pose: Pose, rx_ns: int, blade_on: bool) -> PoseVerdict:
@@ -131,6 +131,8 @@ class SpotGuard:
         self.pose_seq, self.answered_pose = pose.seq, False
         if not verdict.use:
             self.pose = self._pose_rx_ns = None  # a refused pose is a stale pose
+            self._way.clear()  # and no way to measure a speed over (a relocation's jump is none)
+            self.too_fast_mps = None
             if self.cover is not None:
                 self.cover.clear()  # the views were placed by poses the gate now doubts
             return verdict
@@ -143,7 +145,9 @@ class SpotGuard:
     def _too_fast(self, pose: Pose) -> float | None:
         """The robot's speed over the last half second or more, when it is above the planner's ``speed_max_mps`` (+10 %):
         every spot's margin is sized for that speed, so a faster mower's disc reaches a spot before a stop takes effect.
-        None: within it, or not yet half a second of poses."""
+        None: within it, not yet half a second of poses, or the speed unchecked (a lock-step simulation's poses)."""
+        if self.settings.pose.max_speed_mps is None:
+            return None
         way = self._way
         way.append((pose.mono_ns, pose.x, pose.y))
         while len(way) > 2 and pose.mono_ns - way[1][0] >= SPEED_WINDOW_NS:

@@ -1,9 +1,10 @@
-"""Which ticks of the camera's clock take a frame: the travel rule (shared/capture.py) fed from the bus.
+"""Which ticks of the camera's clock take a frame: the travel rule (shared/capture.py) fed with the robot's pose.
 
 The camera's loop ticks at ``fps`` (the ceiling) and asks :class:`Pacer` at every tick. The pose
 comes from the source's own drive where it has one (the simulated lawn: a pose costs no render),
-else from ``localisation/pose`` (a mower's odometry or localiser, the OpenMower bridge), checked
-by :class:`shared.pose.PoseGate` (a refused pose counts as none); one older than
+else from the camera's own visual pose, handed over in process, else from ``localisation/pose``
+(a mower's odometry or localiser, the OpenMower bridge); each is checked by
+:class:`shared.pose.PoseGate` (a refused pose counts as none); one older than
 ``pose_timeout_s`` counts as none, and without a pose every tick is a frame, as a
 clock camera's ("clock (no pose)" in the stats, ``frames_by_clock`` in the heartbeat). The floor
 applies while the blade may be on: its last ``blade/state`` said on, or is older than
@@ -87,7 +88,7 @@ class Pacer:
         if capture != self.capture:
             log = self.rt.log.info if pose is not None else self.rt.log.warning
             why = "pose is back" if pose is not None else (
-                f"no pose on localisation/pose for {self.settings.pose_timeout_s:g} s: a frame every tick at {self.settings.fps:g} fps")
+                f"no trusted pose for {self.settings.pose_timeout_s:g} s: a frame every tick at {self.settings.fps:g} fps")
             log("capture: %s (%s)", capture, why)
             self.capture = capture
         self._tick_pose = pose

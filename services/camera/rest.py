@@ -4,11 +4,12 @@ A camera with a visual pose registers a frame every tick (10 Hz) so that no step
 lost; parked with the blade off that is most of what the pipeline spends (8.2 % of a core, the
 camera 4.45 % of it, and each pose it publishes is decoded by the actuator, the density and the
 recorder). Once every step has been still for ``after_s`` while the blade is off, the camera rests:
-it reads, registers and publishes a pose only every ``tick_s``. The first step that moves, or
+it reads and registers a frame only every ``tick_s``, and publishes its pose less often still. The first step that moves, or
 any it cannot trust, wakes it, as does a blade that may be on (its state says on, or is unknown):
 the blade never runs on a resting camera's pose.
 
-While resting it publishes only every ``publish_s`` (2 s) of those looks: with the blade off no
+While resting it publishes only every ``publish_s`` (1 s, under the live page's 1.5 s before a pose
+counts as gone) of those looks: with the blade off no
 decision needs a fresh pose, and the pacer takes every look's pose in process. The first step that
 moves wakes it and is published at once.
 
@@ -40,9 +41,9 @@ class RestSettings(BaseModel):
     still_m: float = Field(0.001, ge=0, le=0.005, allow_inf_nan=False, description="a step shorter than this is still "
                            "(the registration's noise is ~0.2 mm a step)")
     still_deg: float = Field(0.2, ge=0, le=10, allow_inf_nan=False, description="and turning less than this")
-    publish_s: float = Field(2.0, gt=0, le=10, allow_inf_nan=False, description="while resting, its pose published this "
-                             "often (the track's heartbeat for the page and the recorder); each look still paces the frames, "
-                             "and the first step that moves is published at once")
+    publish_s: float = Field(1.0, gt=0, le=10, allow_inf_nan=False, description="while resting, its pose published this "
+                             "often (the track's heartbeat: under the live page's 1.5 s before a pose counts as gone); each "
+                             "look still paces the frames, and the first step that moves, or a frame taken, is published at once")
 
 
 class Rest:

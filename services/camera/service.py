@@ -11,7 +11,7 @@ frame (10 Hz: 3 cm at 0.3 m/s), not only the frames it publishes: frames by trav
 of up to 11 cm apart (9 cm, rounded up to a tick), too little overlap with a 18 cm deep view to
 register, and none at all while standing with the blade off; the pacer takes that pose in
 process, not from the bus (the simulated lawn's own drive still paces its frames). Parked with the
-blade off, it registers every 0.4 s only and publishes every 2 s (:mod:`services.camera.rest`).
+blade off, it registers every 0.4 s only and publishes about once a second (:mod:`services.camera.rest`).
 """
 
 from __future__ import annotations
@@ -105,13 +105,19 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
                         step = visual.last
                         rest.step(None if step is None else (step.forward_m, step.right_m, step.turn_rad),
                                   0.0 if step is None else step.quality, tick_s, not pacer.resting_allowed(tick_s))
+                    if every_tick:
+                        reason = pacer.due(tick_s)
+                    if rest is not None and reason is not None:  # a frame goes out: its pose with it, and the camera awake
+                        rest.wake()
                     if rest is None or rest.publish_due(tick_s):
                         publish_pose(own)
                         if rest is not None:
                             rest.published(tick_s)
                     else:
                         rt.counters.inc("rest_poses_held")
-                if every_tick and (reason := pacer.due(tick_s)) is None:
+                elif every_tick:
+                    reason = pacer.due(tick_s)
+                if every_tick and reason is None:
                     continue
                 t0 = time.perf_counter()
                 data = encode_jpeg(image, settings.jpeg_quality)

@@ -35,7 +35,7 @@ class CameraSettings(ServiceSettings):
     fps: float = Field(default=10.0, ge=0, le=240, description="publish rate (travel: the ceiling); 0 = as fast as the source gives")
     capture: Literal["travel", "clock"] = Field(
         default="travel",
-        description="travel: a frame each travel_step_m driven (pose from the source or localisation/pose), floor_hz at "
+        description="travel: a frame each travel_step_m driven (pose from the source, the camera's own visual pose or localisation/pose), floor_hz at "
         "least while the blade may be on, fps at most; clock: fps frames a second (travel falls back to it without a pose)",
     )
     overlap: float = Field(default=0.5, ge=0, lt=1, description="share of the view depth consecutive frames share (travel)")
@@ -57,7 +57,7 @@ class CameraSettings(ServiceSettings):
         "1.5 Hz lets the travel step lead down to 0.135 m/s",
     )
     blade_timeout_s: float = Field(default=1.5, gt=0, le=30, description="a blade/state older than this is unknown: the blade may be on")
-    pose_timeout_s: float = Field(default=1.0, gt=0, le=30, description="a pose from localisation/pose older than this counts as none")
+    pose_timeout_s: float = Field(default=1.0, gt=0, le=30, description="a pose (the camera's own or from localisation/pose) older than this counts as none")
     publish_pose: PosePublishing = Field(
         default="auto",
         description="the pose the camera publishes on localisation/pose: source (the simulated lawn's own: truth or odometry), "
@@ -67,7 +67,7 @@ class CameraSettings(ServiceSettings):
     visual: VisualPoseSettings = Field(default_factory=VisualPoseSettings, description="the visual pose's registration and noise")
     pose: PoseChecks = Field(
         default_factory=PoseChecks,
-        description="what a pose from localisation/pose must be to pace the frames; a refused one counts as none "
+        description="what a pose (the camera's own or from localisation/pose) must be to pace the frames; a refused one counts as none "
         "(a frame every tick: no ground missed)",
     )
     model_file: Path | None = Field(
@@ -94,7 +94,7 @@ class CameraSettings(ServiceSettings):
     @model_validator(mode="after")
     def _a_rest_keeps_the_pose_fresh(self) -> CameraSettings:
         rest = self.visual.rest
-        if rest.on and rest.tick_s >= self.pose_timeout_s:
+        if rest.on and self.publish_pose in ("auto", "visual") and rest.tick_s >= self.pose_timeout_s:
             raise ValueError(f"visual.rest.tick_s = {rest.tick_s:g} s: a resting camera's poses would come no more often than "
                              f"pose_timeout_s = {self.pose_timeout_s:g} s, so its own frames would fall back to the clock and wake "
                              "it at once; keep tick_s below pose_timeout_s (0.4 and 1.0 shipped)")

@@ -95,6 +95,7 @@ class SpotBlades(SessionCore):
         self.planner = SpotPlanner(strategy.planner)
         p = strategy.planner  # the ground rule's footprint: the disc and the planner's margins (lock-step: no pose age)
         self.cover = None if strategy.ground is None else GroundCover(strategy.ground, p.blade_radius_m + p.slack_m, p.lead_m, 0.0)
+        self._viewed = False  # the latest decision's view was placed with its map: the ground rule in force
         self.overgrowth = SpotOvergrowth(strategy.overgrowth)  # its ledger kept beside the bank, in ground-overgrowth.json
         self.lawn: Lawn | None = None  # the session's lawn, for the truth the overgrowth rule's check is tallied against
         self.counts = CameraCounts()
@@ -144,11 +145,12 @@ class SpotBlades(SessionCore):
         spotted = verdict.rarity is not None
         if spotted:
             self._plan(verdict.rarity, patches, pose if placed else None, now / NS, t_s)
-        if self.cover is not None:  # as the actuator: a placed mow-stage view covers its ground, a view spared whole none
-            if spotted and placed:
+        if self.cover is not None:  # as the actuator's take_view: a placed mow-stage view with its map covers its ground
+            self._viewed = spotted and placed and verdict.stage == "mow"
+            if self._viewed:
                 self.cover.add(view_on_lawn(self._model, (pose.x, pose.y, pose.heading)), now / NS)
-            elif verdict.stage == "mow":
-                self.cover.clear()
+            elif verdict.stage == "mow" or not placed:  # a view without a map (overruled, spared whole) or an untrusted
+                self.cover.clear()  # pose: nothing covered, and the rule out of force until the next placed view
         frame = FrameRef(robot_id="season", camera_id="sim", seq=seq, capture_ns=now, capture_mono_ns=now)
         rule.decision(Decision(frame=frame, stage=verdict.stage, density=verdict.density, tau=verdict.tau,
                                action=verdict.action, reason=verdict.reason), now, spotted=spotted)
@@ -199,7 +201,7 @@ class SpotBlades(SessionCore):
             t = now_ns / NS
             placed = self.strategy.pose and trusted
             on = self.planner.clear_ahead(t, fallback=not placed) and (not placed or self.planner.clear_at(at.x, at.y, t, at.heading))
-            if on and placed and self.cover is not None and self.cover.reach(at.x, at.y, at.heading, t) is None:
+            if on and placed and self._viewed and self.cover is not None and self.cover.reach(at.x, at.y, at.heading, t) is None:
                 on, verdict = False, OFF_THE_COVER  # the disc on ground no fresh view covered (after a turn, at the edge)
         reason = verdict.reason if verdict.on == on else "spot"
         self.counts.reasons[reason] = self.counts.reasons.get(reason, 0) + 1
