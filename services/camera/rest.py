@@ -56,13 +56,16 @@ class Rest:
         self._looked_s = -math.inf
         self._published_s = -math.inf
 
-    def publish_due(self, now_s: float) -> bool:
-        """Whether the pose of the frame registered at ``now_s`` goes on the bus: always while awake, each ``publish_s``
-        while resting (nothing mows then, and each pose published wakes the actuator, the density, the recorder)."""
-        return not self.resting or now_s - self._published_s >= 0.95 * self.settings.publish_s
-
-    def published(self, now_s: float) -> None:
-        self._published_s = now_s
+    def publish_due(self, now_s: float, frame_due: bool) -> bool:
+        """Whether the pose of the frame registered at ``now_s`` goes on the bus now (then counted as published): always
+        while awake or with a frame taken (which wakes it), each ``publish_s`` while resting (nothing mows then, and each
+        pose published wakes the actuator, the density, the recorder)."""
+        if frame_due:
+            self.wake()
+        due = not self.resting or now_s - self._published_s >= 0.95 * self.settings.publish_s
+        if due:
+            self._published_s = now_s
+        return due
 
     def skip(self, now_s: float, blade_may_be_on: bool) -> bool:
         """Whether this tick may go unread: resting, the blade off, and the last look less than ``tick_s`` ago."""

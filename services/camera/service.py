@@ -99,25 +99,21 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
             try:
                 image = source.read()
                 capture_ns, capture_mono_ns = time.time_ns(), time.monotonic_ns()
-                if visual is not None and (own := _register(visual, image, capture_mono_ns, capture_ns, source.pose(), rt)):
+                own = _register(visual, image, capture_mono_ns, capture_ns, source.pose(), rt) if visual is not None else None
+                if own is not None:
                     pacer.take_own(own, capture_mono_ns)
                     if rest is not None:
                         step = visual.last
                         rest.step(None if step is None else (step.forward_m, step.right_m, step.turn_rad),
                                   0.0 if step is None else step.quality, tick_s, not pacer.resting_allowed(tick_s))
-                    if every_tick:
-                        reason = pacer.due(tick_s)
-                    if rest is not None and reason is not None:  # a frame goes out: its pose with it, and the camera awake
-                        rest.wake()
-                    if rest is None or rest.publish_due(tick_s):
+                if every_tick:
+                    reason = pacer.due(tick_s)
+                if own is not None:  # a frame that goes out takes its pose with it (and wakes a resting camera)
+                    if rest is None or rest.publish_due(tick_s, frame_due=reason is not None):
                         publish_pose(own)
-                        if rest is not None:
-                            rest.published(tick_s)
                     else:
                         rt.counters.inc("rest_poses_held")
-                elif every_tick:
-                    reason = pacer.due(tick_s)
-                if every_tick and reason is None:
+                if reason is None:
                     continue
                 t0 = time.perf_counter()
                 data = encode_jpeg(image, settings.jpeg_quality)

@@ -18,10 +18,10 @@ import shutil
 import signal
 import subprocess
 import sys
-import tomllib
 from pathlib import Path
 
 from shared.bus import DEFAULT_ROUTER, DEFAULT_SECURE_ROUTER
+from shared.config import ConfigError, read_file
 from shared.entrypoint import exit_now, tool_parser
 from shared.keys import SERVICES
 from shared.launcher import REPO, START_ORDER, service_env
@@ -64,8 +64,8 @@ def environment(run_dir: Path, configs: Path, endpoint: str, robot_id: str, cred
 def _has_spots(actuator_toml: Path) -> bool:
     """Whether this actuator settings file lifts the blade over spots (its ``[spots]`` table); a missing or bad file: no."""
     try:
-        return isinstance(tomllib.loads(actuator_toml.read_text()).get("spots"), dict)
-    except (OSError, tomllib.TOMLDecodeError):
+        return isinstance(read_file(actuator_toml).get("spots"), dict)
+    except (ConfigError, OSError):
         return False
 
 
