@@ -192,6 +192,7 @@ def test_short_demo_writes_map_metrics_and_recording(short_demo):
     logged = next(line for line in (out / "logs" / "density.log").read_text().splitlines() if "patrol done" in line)
     assert f"σ_D={metrics['sigma_d_patrol']:.4g}," in logged  # the patrol's σ_D, as the density said when it set τ
     assert metrics["camera_to_blade_latency_ms"]["p99"] > 0
+    assert metrics["late_blade_answers"] == 0  # the lock-step drive had the blade's answer to every frame and pose (answer_poses)
     image = cv2.imread(str(out / "map.png"))
     assert image is not None and image.shape[0] > 300 and image.shape[1] > 300
     assert list(out.glob("*.mcap")), "the recorder wrote no MCAP file"

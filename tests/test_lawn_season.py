@@ -368,6 +368,8 @@ def test_season_metrics_on_a_hand_made_state():
     assert m.bare_share == pytest.approx(1 / 16)
     assert m.cover_by_kind == {"clover": 1 / 16, "daisy": 2 / 16, "dandelion": 1 / 16}
     assert m.to_dict()["richness"] == 3
+    lawn.visited[:] = True
+    assert season_metrics(lawn).flowers_by_kind == {"daisy": (2, 1), "dandelion": (1, 0)}  # (0,1) kept; the clover not in flower
 
 
 def test_season_metrics_of_a_fresh_lawn():

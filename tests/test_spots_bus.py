@@ -124,9 +124,10 @@ def test_a_camera_model_for_another_frame_size_is_refused_and_every_view_spared_
         service.shutdown()
 
 
-def start_spot_actuator(router, client, pose: PoseChecks):
+def start_spot_actuator(router, client, pose: PoseChecks, answer_poses: bool = True):
     safety = SafetySettings(deadman_s=1.0, max_age_s=1.0, heartbeat_timeout_s=1.0, min_off_s=0.0, spare_hold_s=5.0)
-    spots = SpotSettings(planner=PlannerSettings(latency_s=0.0, relay_s=0.0, slack_m=0.0, step_m=0.0), pose_max_age_s=0.5, pose=pose)
+    spots = SpotSettings(planner=PlannerSettings(latency_s=0.0, relay_s=0.0, slack_m=0.0, step_m=0.0), pose_max_age_s=0.5, pose=pose,
+                         answer_poses=answer_poses)
     thread = ServiceThread(actuator_main, ActuatorSettings(bus=router.client_settings(), safety=safety, spots=spots,
                                                            watchdog={"enabled": False}, heartbeat_hz=10)).start()
     upstream = Upstream(client)
@@ -151,6 +152,33 @@ def checked_spot_actuator(router, client):
     yield client, upstream, states
     upstream.close()
     thread.shutdown()
+
+
+@pytest.mark.parametrize("answer_poses", [False, True])
+def test_poses_are_answered_with_a_blade_state_only_where_asked(router, client, answer_poses):
+    """Shipped (off), a 10 Hz pose stream is not echoed by 10 blade states a second (issue 34: every sample crosses the
+    router to the camera, the recorder and the page); the demo's lock-step (on) gets an answer to each pose."""
+    thread, upstream, states = start_spot_actuator(router, client, PoseChecks(max_speed_mps=None, max_turn_deg_s=None),
+                                                   answer_poses=answer_poses)
+    try:
+        poses = wait_matched(client.declare_publisher(KEYS.pose))
+        first = len(states.messages)
+        for n in range(30):
+            poses.put(encode(Pose(robot_id="mower", seq=n, time_ns=time.time_ns(), mono_ns=time.monotonic_ns(),
+                                  x=1.0 + 0.003 * n, y=1.0, heading=0.0)))
+            time.sleep(0.02)
+        if answer_poses:
+            states.wait_where(lambda s: s.pose_seq == 29)
+        else:
+            time.sleep(0.5)
+        answered = {s.pose_seq for s in states.messages[first:] if s.pose_seq is not None}
+        if answer_poses:
+            assert answered >= set(range(30)), f"poses left unanswered: {sorted(set(range(30)) - answered)}"
+        else:
+            assert len(answered) <= 4, f"{len(answered)} poses answered in 1.1 s at state_hz 2 with nothing changing"
+    finally:
+        upstream.close()
+        thread.shutdown()
 
 
 def spare_with_spots(upstream, seq: int, lawn_spots: np.ndarray | None) -> None:

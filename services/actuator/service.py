@@ -322,8 +322,8 @@ def _turn(rt: Runtime, rule: BladeRule, blade: Blade, decisions: Inbox, heartbea
         rt.counters.inc("processed")
         send()  # every decision is answered: closed-loop users (the sim) wait for it
     guard()
-    if blade.due(time.monotonic_ns()) or (spots is not None and not spots.answered_pose):
-        send()  # every pose is answered too (spots on): the sim's lock-step cuts each stretch with the blade it gets
+    if blade.due(time.monotonic_ns()) or (spots is not None and spots.settings.answer_poses and not spots.answered_pose):
+        send()  # each pose answered where asked: the sim's lock-step cuts each stretch with the blade it gets
 
 
 def turn_wait_s(blade: Blade, rule: BladeRule, kick: Kicker, settings: ActuatorSettings, now_ns: int,

@@ -91,6 +91,11 @@ class SpotSettings(BaseModel):
         description="a spot wider than this is refused with its decision (a cell's spot is a few cm; a 1e30 m one would hold the blade off for good)",
     )
     pose: PoseChecks = Field(default_factory=PoseChecks, description="what a pose must be before it places the disc")
+    answer_poses: bool = Field(
+        default=False,
+        description="answer every pose with a BladeState: a lock-step simulation waits on each answer before it drives on "
+        "(biomow demo sets it); off: a BladeState on every change and at state_hz, not 10 a second beside the poses",
+    )
     ground: GroundSettings | None = Field(
         default=None,
         description="with a trusted pose and views on the lawn, the blade runs only on ground fresh mow decisions' views "
@@ -112,7 +117,7 @@ class SpotGuard:
         self.gate = PoseGate(settings.pose)
         self.pose: Pose | None = None  # the latest trusted pose; None while there is none (or it was refused)
         self._pose_rx_ns: int | None = None
-        self.pose_seq: int | None = None  # the latest pose of its source, trusted or not: each is answered with a BladeState
+        self.pose_seq: int | None = None  # the latest pose of its source, trusted or not: the BladeState names it (answer_poses: each one)
         self.answered_pose = True  # whether the latest pose has been answered with a BladeState
         p = settings.planner
         shift = p.speed_max_mps * settings.pose_max_age_s  # the disc may be this far past the freshest pose used

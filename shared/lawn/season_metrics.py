@@ -35,6 +35,8 @@ class SeasonMetrics:
     flowers_kept: float | None = None  # of the plants in flower the robot passed over this session, share not cut
     tall_grass_share: float = 0.0  # share that is grass uncut for >= six weeks: what makes a lawn look abandoned
     cover_by_kind: dict[str, float] = field(default_factory=dict)  # kind name → share of the lawn
+    #: kind name → (cells in flower passed over, of them not cut): which flowers a strategy loses, not only how many
+    flowers_by_kind: dict[str, tuple[int, int]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-ready dict."""
@@ -66,7 +68,10 @@ def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_
     ids, counts = np.unique(lawn.kind[plant], return_counts=True)
     passed = plant & life.flowering & lawn.visited
     n = lawn.kind.size
-    by_kind = {lawn.kind_names.get(int(k), f"kind{int(k)}"): int(c) / n for k, c in zip(ids, counts)}
+    name = lambda k: lawn.kind_names.get(int(k), f"kind{int(k)}")  # noqa: E731
+    by_kind = {name(k): int(c) / n for k, c in zip(ids, counts)}
+    flowers = {name(k): (int((passed & (lawn.kind == k)).sum()), int((passed & ~cut & (lawn.kind == k)).sum()))
+               for k in np.unique(lawn.kind[passed])}
     return SeasonMetrics(
         richness=int(ids.size),
         shannon=shannon_index(counts),
@@ -78,4 +83,5 @@ def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_
         flowers_kept=float((passed & ~cut).sum() / passed.sum()) if passed.any() else None,
         tall_grass_share=float(((days >= jungle_days) & ~plant & ~life.bare).mean()),
         cover_by_kind=dict(sorted(by_kind.items())),
+        flowers_by_kind=dict(sorted(flowers.items())),
     )

@@ -81,7 +81,7 @@ def service_overrides(options: DemoOptions) -> dict[str, list[str]]:
         "router": [],
         "actuator": ["--set", f"safety.spare_hold_s={hold_s:.3f}", "--set", "safety.deadman_s=1.0",
                      "--set", "safety.max_age_s=1.0",
-                     *(["--set", f"spots={json.dumps({'planner': DEMO_PLANNER, 'pose': LOCKSTEP_POSE})}", *LOCKSTEP_RELAY]
+                     *(["--set", f"spots={json.dumps({'planner': DEMO_PLANNER, 'pose': LOCKSTEP_POSE, 'answer_poses': True})}", *LOCKSTEP_RELAY]
                        if spots else [])],
         "density": ["--set", f"state_dir={json.dumps(str(out / 'state'))}", "--set", f"patrol.switch_after_n={options.patrol}",
                     "--set", f"density.k={options.k}", "--set", f"density.tau={json.dumps(tau)}",

@@ -63,6 +63,7 @@ class WeekRow:
     tau: float | None
     bank_size: int | None
     cover_by_kind: dict[str, float] = field(default_factory=dict)
+    flowers_by_kind: dict[str, tuple[int, int]] = field(default_factory=dict)  # kind → (in flower passed over, of them kept)
     run_over: int | None = None  # blade-on passes over hedgehogs and toys this session (None: a lawn without objects)
     run_over_by_kind: dict[str, int] = field(default_factory=dict)  # blade-on passes over each kind of object this session
 
@@ -82,6 +83,7 @@ class WeekRow:
             blade_on_share=s.blade_on_share, spared_share=s.counts.spared_share if s.counts else None,
             ground_spared_share=s.ground_spared_share, ground_aim_share=s.ground_aim_share,
             sigma_d=s.sigma_d, tau=s.tau, bank_size=s.bank_size, cover_by_kind=dict(m.cover_by_kind),
+            flowers_by_kind=dict(m.flowers_by_kind),
             run_over=None if run_over is None else sum(n for k, n in run_over.items() if k in PROTECTED),
             run_over_by_kind=dict(run_over or {}),
         )
