@@ -32,8 +32,8 @@ with its own configs/) and once from this tree, back to back, so a change is mea
 its reference under the same load. ``--priority both`` runs each row also with the niceness the
 shipped systemd units give each service (``Nice=`` in deploy/systemd, applied with ``nice``);
 the busy loops stay at niceness 0, as navigation would on the robot. ``--path`` runs each row on
-each decision path of ``PATHS`` (shipped, ground: the actuator's ground rule, frame: per frame, no
-pose); a speed above the planner's ``speed_max_mps`` raises it to 4/3 of the speed (a robot configured for its speed). ``--frame 1920x1080`` sets
+each decision path of ``PATHS`` (shipped, ground: with the actuator's ground rule, noground: without it, frame: per
+frame, no pose); a speed above the planner's ``speed_max_mps`` raises it to 4/3 of the speed (a robot configured for its speed). ``--frame 1920x1080`` sets
 the synthetic camera's frame size (the shipped 455x256 needs no resize in the embedder).
 
 Run: ``python bench/pipeline.py [--fps 10] [--window 20] [--baseline DIR] [--out FILE]``; the tables in
@@ -75,7 +75,8 @@ SERVICES = START_ORDER  # router, actuator, density, embedder, camera, recorder
 BUSY_LOOP = [sys.executable, "-c", "while True: pass"]
 # --path: each decision path's --set overrides per service, on top of the shipped configs/
 PATHS: dict[str, dict[str, list[str]]] = {
-    "shipped": {}, "ground": {"actuator": ["spots.ground={}"]},  # the ground rule with its defaults (docs/safety.md)
+    "shipped": {}, "ground": {"actuator": ["spots.ground={}"]},  # the ground rule with its defaults (docs/safety.md; shipped since
+    "noground": {"actuator": ["spots.ground=null"]},               # 2026-12-24: ground adds it to an older tree, noground takes it away)
     "frame": {"embedder": ["view=centre-crop", "patches=false"], "density": ["patches=false"], "actuator": ["spots=null"],
               "camera": ["publish_pose=off"]},
 }
@@ -405,7 +406,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--priority", choices=("default", "deploy", "both"), default="default",
                         help="niceness of the services: all 0 (default), the systemd units' Nice= (deploy), or each row both ways")
     parser.add_argument("--path", default="shipped", help="decision paths, comma-separated: shipped (configs/ as they are), "
-                        "ground (with the actuator's ground rule), frame (per-frame decisions, no pose) (default shipped)")
+                        "ground (with the actuator's ground rule, shipped since 2026-12-24: for an older --baseline), noground (without "
+                        "it), frame (per-frame decisions, no pose) (default shipped)")
     parser.add_argument("--no-idle", action="store_true", help="skip the idle run")
     parser.add_argument("--idle-only", action="store_true", help="only the idle run(s)")
     parser.add_argument("--out", type=Path, help="write the Markdown table here")

@@ -27,7 +27,10 @@ def test_density_config_validates():
     s = load_settings(DensityServiceSettings, CONFIGS / "density.toml")
     assert s.density.tau.rule == "spare-share" and s.density.index.type == "flat"
     defaults = DensityServiceSettings()  # the shipped file says what the defaults are
-    assert (s.density, s.recalibrate, s.places, s.overgrowth) == (defaults.density, defaults.recalibrate, defaults.places, defaults.overgrowth)
+    assert (s.density, s.recalibrate, s.places) == (defaults.density, defaults.recalibrate, defaults.places)
+    # the defaults decide per frame, with the place overgrowth; the file turns the rarity map on, and the place rule off under it
+    assert defaults.patches is None and defaults.overgrowth.max_unmown_days == 28
+    assert s.patches is not None and s.overgrowth == defaults.overgrowth.model_copy(update={"max_unmown_days": None})
 
 
 def test_embedder_config_validates():

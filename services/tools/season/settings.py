@@ -126,7 +126,11 @@ class SpotsStrategy(_Model):
     """
 
     type: Literal["spots"] = "spots"
-    core: DensityCoreSettings = Field(default_factory=lambda: DensityCoreSettings(patches=PatchSettings()))
+    core: DensityCoreSettings = Field(
+        default_factory=lambda: DensityCoreSettings(patches=PatchSettings(), overgrowth={"max_unmown_days": None}),
+        description="the density core, as configs/density.toml ships it: the rarity map on, the place overgrowth off (it "
+        "would mow a place's whole view with the map set aside); a core given whole takes DensityCoreSettings' defaults",
+    )
     safety: SafetySettings = Field(default_factory=SafetySettings)
     planner: PlannerSettings = Field(
         default_factory=lambda: PlannerSettings(latency_s=0.0, relay_s=0.0, slack_m=0.01),
@@ -144,11 +148,16 @@ class SpotsStrategy(_Model):
         description="ground spared for weeks, no flower on it now, is cut once (with a pose; off by default: not yet judged)",
     )
     ground: GroundSettings | None = Field(
-        default=None,
-        description="the actuator's ground rule (issue 34, opt-in there too): with a trusted pose the blade runs only on ground "
-        "that mow decisions' views covered in the last cover_s (after a turn on the spot, not on the ground ahead no view has "
-        "shown yet); None: off",
+        default_factory=GroundSettings,
+        description="the actuator's ground rule, as configs/actuator.toml ships it: with a trusted pose the blade runs only on "
+        "ground that mow decisions' views covered in the last cover_s (after a turn on the spot, not on the ground ahead no "
+        "view has shown yet); without a pose it is not in force; false: off",
     )
+
+    @field_validator("ground", mode="before")
+    @classmethod
+    def _false_is_off(cls, value: Any) -> Any:
+        return None if value is False else value  # TOML has no null: `ground = false`
 
     @model_validator(mode="after")
     def _has_patches(self) -> SpotsStrategy:
@@ -189,7 +198,6 @@ BUILT_IN: dict[str, Strategy] = {
     "biomow": SpotsStrategy(),
     "biomow-nopose": SpotsStrategy(pose=False),
     "biomow-spots-visual": SpotsStrategy(pose_source="visual"),
-    "biomow-ground": SpotsStrategy(ground=GroundSettings()),
     "biomow-frame": DensityStrategy(),
     "biomow-v1": BIOMOW_V1,
     "oracle": OracleStrategy(),
@@ -197,7 +205,7 @@ BUILT_IN: dict[str, Strategy] = {
 }
 
 #: Names given up (issue 33: ``biomow`` is what ``biomow up`` ships, the spots) → what they are called now.
-RENAMED = {"biomow-spots": "biomow", "biomow-spots-nopose": "biomow-nopose"}
+RENAMED = {"biomow-spots": "biomow", "biomow-spots-nopose": "biomow-nopose", "biomow-ground": "biomow"}
 
 DEFAULT_COMPARISON = ("mow-all", "rewilding-zone", "paper", "biomow", "oracle")
 
@@ -320,7 +328,8 @@ class SeasonSettings(_Model):
 def _renamed(names: list[str]) -> str:
     """Why an old strategy name is refused, and what to write instead."""
     now = "; ".join(f"{n!r} is now {RENAMED[n]!r}" for n in names)
-    return f"{now} (since issue 33 'biomow' is the spot strategy that biomow up ships; the per-frame one is 'biomow-frame')"
+    return (f"{now} ('biomow' is what biomow up ships: the spots since issue 33, the ground rule since 2026-12-24 "
+            "(`ground = false` turns it off); the per-frame strategy is 'biomow-frame')")
 
 
 def _merge_strategies(given: Any) -> dict[str, Any]:
