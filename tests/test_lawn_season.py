@@ -372,6 +372,18 @@ def test_season_metrics_on_a_hand_made_state():
     assert season_metrics(lawn).flowers_by_kind == {"daisy": (2, 1), "dandelion": (1, 0)}  # (0,1) kept; the clover not in flower
 
 
+def test_tall_grass_beside_a_flower_is_told_from_tall_grass_elsewhere():
+    """Within the disc's radius of a plant in flower, tall grass is what sparing the flower leaves; the rest is not."""
+    lawn = metric_lawn()
+    lawn.life = LawnLife.fresh(lawn.kind, S)
+    lawn.life.days_uncut[0, 2] = lawn.life.days_uncut[3, 3] = 50  # grass beside the daisy at (0, 1), and in a far corner
+    lawn.life.days_uncut[1, 2] = 50  # beside the clover, which is out of flower
+    lawn.life.flowering[1, 1] = False
+    m = season_metrics(lawn, near_m=0.25)  # one cell of 0.25 m
+    assert m.tall_grass_share == pytest.approx(3 / 16) and m.tall_grass_near_flower_share == pytest.approx(1 / 16)
+    assert season_metrics(lawn, near_m=0.1).tall_grass_near_flower_share == 0.0  # a disc of 0.1 m spares no neighbour
+
+
 def test_season_metrics_of_a_fresh_lawn():
     m = season_metrics(metric_lawn())
     assert (m.mown_share, m.jungle_share, m.flowering_cover) == (0.0, 0.0, 4 / 16)

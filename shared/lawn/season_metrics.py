@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 
 from shared.lawn.lawn import CellState, Lawn
@@ -34,6 +35,9 @@ class SeasonMetrics:
     bare_share: float  # share that is a gap (bare soil)
     flowers_kept: float | None = None  # of the plants in flower the robot passed over this session, share not cut
     tall_grass_share: float = 0.0  # share that is grass uncut for >= six weeks: what makes a lawn look abandoned
+    #: of that, the share within ``near_m`` (the disc's radius) of a plant in flower: what a disc that spares the flower
+    #: cannot cut; the rest lies where no flower keeps the disc away (ground spared for nothing, or never driven over)
+    tall_grass_near_flower_share: float = 0.0
     cover_by_kind: dict[str, float] = field(default_factory=dict)  # kind name → share of the lawn
     #: kind name → (cells in flower passed over, of them not cut): which flowers a strategy loses, not only how many
     flowers_by_kind: dict[str, tuple[int, int]] = field(default_factory=dict)
@@ -53,13 +57,15 @@ def shannon_index(counts: np.ndarray) -> float:
     return float(-(p * np.log(p)).sum()) + 0.0  # + 0.0: no −0.0 for a single kind
 
 
-def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_days: int = JUNGLE_DAYS) -> SeasonMetrics:
+def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_days: int = JUNGLE_DAYS,
+                   near_m: float = 0.1) -> SeasonMetrics:
     """The week's metrics of ``lawn`` as it stands (see the module docstring for when to call it).
 
     Args:
         lawn: the lawn; without ``life`` yet (no ``advance`` so far) it is taken as fresh.
         settings: only for a fresh lawn's days uncut; default settings when None.
         jungle_days: days uncut from which a cell counts as jungle.
+        near_m: how near a flower tall grass counts as beside it (the disc's radius: 0.1 m).
     """
     life = lawn.life if lawn.life is not None else LawnLife.fresh(lawn.kind, settings or DynamicsSettings())
     cut = lawn.state != CellState.INTACT
@@ -67,6 +73,7 @@ def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_
     days = np.where(cut, 0, life.days_uncut)
     ids, counts = np.unique(lawn.kind[plant], return_counts=True)
     passed = plant & life.flowering & lawn.visited
+    tall = (days >= jungle_days) & ~plant & ~life.bare
     n = lawn.kind.size
     name = lambda k: lawn.kind_names.get(int(k), f"kind{int(k)}")  # noqa: E731
     by_kind = {name(k): int(c) / n for k, c in zip(ids, counts)}
@@ -81,7 +88,16 @@ def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_
         jungle_share=float((days >= jungle_days).mean()),
         bare_share=float((life.bare & ~plant).mean()),
         flowers_kept=float((passed & ~cut).sum() / passed.sum()) if passed.any() else None,
-        tall_grass_share=float(((days >= jungle_days) & ~plant & ~life.bare).mean()),
+        tall_grass_share=float(tall.mean()),
+        tall_grass_near_flower_share=float((tall & _near(plant & life.flowering & ~cut, near_m / lawn.cell_m)).mean()),
         cover_by_kind=dict(sorted(by_kind.items())),
         flowers_by_kind=dict(sorted(flowers.items())),
     )
+
+
+def _near(mask: np.ndarray, cells: float) -> np.ndarray:
+    """Cells whose centre lies within ``cells`` cell sides of a cell of ``mask`` (the mask itself included)."""
+    if not mask.any():
+        return np.zeros_like(mask)
+    free = np.where(mask, 0, 255).astype(np.uint8)
+    return cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) <= cells

@@ -53,6 +53,7 @@ class WeekRow:
     mown_share: float
     jungle_share: float  # uncut six weeks or more, the spared plants included
     tall_grass_share: float  # grass uncut six weeks or more (what makes a lawn look abandoned)
+    tall_grass_near_flower_share: float  # of it, within the disc's radius of a plant in flower (what sparing it leaves)
     bare_share: float
     flowers_kept: float | None  # of the flowering plants passed over, share not cut
     blade_on_share: float
@@ -69,7 +70,7 @@ class WeekRow:
 
     CSV_COLUMNS = (
         "strategy", "week", "richness", "shannon", "flowering_cover", "plant_cover", "mown_share",
-        "jungle_share", "tall_grass_share", "bare_share", "flowers_kept", "blade_on_share", "spared_share",
+        "jungle_share", "tall_grass_share", "tall_grass_near_flower_share", "bare_share", "flowers_kept", "blade_on_share", "spared_share",
         "ground_spared_share", "ground_aim_share", "sigma_d", "tau", "bank_size", "run_over",
     )
 
@@ -78,7 +79,8 @@ class WeekRow:
         return cls(
             strategy=strategy, week=week, richness=m.richness, shannon=m.shannon, flowering_cover=m.flowering_cover,
             plant_cover=m.plant_cover, mown_share=m.mown_share, jungle_share=m.jungle_share,
-            tall_grass_share=m.tall_grass_share, bare_share=m.bare_share,
+            tall_grass_share=m.tall_grass_share, tall_grass_near_flower_share=m.tall_grass_near_flower_share,
+            bare_share=m.bare_share,
             flowers_kept=m.flowers_kept,
             blade_on_share=s.blade_on_share, spared_share=s.counts.spared_share if s.counts else None,
             ground_spared_share=s.ground_spared_share, ground_aim_share=s.ground_aim_share,
@@ -180,7 +182,7 @@ def run_strategy(
         else:
             report = drive_blind(lawn, robot, settings, zone, progress)
         t2 = time.perf_counter()
-        metrics = season_metrics(lawn, settings.dynamics)
+        metrics = season_metrics(lawn, settings.dynamics, near_m=settings.robot.blade_width_m / 2)
         run_over = None if before is None else {k: n - before[k] for k, n in lawn.objects.passes_by_kind().items()}
         season.rows.append(WeekRow.of(name, week, metrics, report, run_over))
         season.thumbs.append(thumbnail(lawn, settings.thumb_px))

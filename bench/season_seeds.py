@@ -1,0 +1,124 @@
+"""Seasons of several seeds side by side: one figure and one Markdown table from their ``season.json`` files.
+
+``biomow season`` judges one seed; a claim about a strategy needs several. This reads the output
+folders of runs that compared the same strategies on different seeds and shows, per strategy and
+week, each seed's line for mown, flowers kept, tall grass and the passes over things that are no
+plant (hedgehog, toy, hose, apple), and per strategy the seeds' figures over the season, including
+which kinds of flower it loses.
+
+Run: ``python bench/season_seeds.py out/season12-s0 out/season12-s1 out/season12-s2 --png docs/FIG.png
+[--names biomow=before,g0=shipped]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+PANELS = (("mown_share", "mown, % of the lawn"), ("flowers_kept", "flowers kept, % of those passed over"),
+          ("tall_grass_share", "tall grass, % of the lawn"), ("objects", "passes over hedgehog, toy, hose, apple"))
+OBJECTS = ("hedgehog", "toy", "hose", "apple")
+
+
+def load(folder: Path) -> tuple[int, list[dict]]:
+    """The seed and the week rows of one season's output folder."""
+    doc = json.loads((folder / "season.json").read_text())
+    return int(doc["settings"]["seed"]), doc["rows"]
+
+
+def value(row: dict, metric: str) -> float:
+    if metric == "objects":
+        return float(sum(row.get("run_over_by_kind", {}).get(k, 0) for k in OBJECTS))
+    v = row.get(metric)
+    return float("nan") if v is None else 100 * float(v)
+
+
+def beside(row: dict) -> str:
+    """" (x %)": the tall grass within the disc's radius of a flower, where the season recorded it."""
+    near = row.get("tall_grass_near_flower_share")
+    return "" if near is None else f" ({100 * near:.1f} %)"
+
+
+def table(runs: dict[int, list[dict]], names: dict[str, str]) -> str:
+    """Per strategy and seed: the season's mean and worst week of flowers kept, mown weeks 2-12, tall grass at the end,
+    passes over objects, and the three kinds of flower it loses most (kept % of those passed over)."""
+    lines = ["| strategy | seed | mown, weeks 2+ | flowers kept: mean; worst | tall grass, last week (of it beside a flower) | "
+             "passes over objects | flowers it loses most (kept) |", "|---|---|---|---|---|---|---|"]
+    for name in names:
+        for seed, rows in sorted(runs.items()):
+            mine = [r for r in rows if r["strategy"] == name]
+            if not mine:
+                continue
+            mown = [value(r, "mown_share") for r in mine if r["week"] >= 2]
+            kept = [value(r, "flowers_kept") for r in mine]
+            passed, saved = defaultdict(int), defaultdict(int)
+            for r in mine:
+                for kind, (n, k) in r.get("flowers_by_kind", {}).items():
+                    passed[kind] += n
+                    saved[kind] += k
+            total = sum(passed.values())
+            mean = f"{100 * sum(saved.values()) / total:.1f} %" if total else "n/a"
+            worst = sorted(passed, key=lambda k: saved[k] / passed[k])[:3]
+            lost = ", ".join(f"{k} {100 * saved[k] / passed[k]:.0f} %" for k in worst) if total else "n/a"
+            lines.append(f"| {names[name]} | {seed} | {min(mown):.1f}–{max(mown):.1f} % | {mean}; {min(kept):.1f} % | "
+                         f"{value(mine[-1], 'tall_grass_share'):.1f} %{beside(mine[-1])} | {int(sum(value(r, 'objects') for r in mine))} | {lost} |")
+    return "\n".join(lines)
+
+
+def figure(runs: dict[int, list[dict]], names: dict[str, str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.6))
+    colours = dict(zip(names, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    styles = ("-", "--", ":", "-.")
+    for ax, (metric, label) in zip(axes, PANELS):
+        for name in names:
+            for i, (seed, rows) in enumerate(sorted(runs.items())):
+                mine = [r for r in rows if r["strategy"] == name]
+                if mine:
+                    ax.plot([r["week"] for r in mine], [value(r, metric) for r in mine], styles[i % len(styles)],
+                            color=colours[name], label=f"{names[name]}, seed {seed}")
+        if metric == "objects":  # the oracle knows no objects and passes them by the dozen; the others' few must show
+            ax.set_yscale("symlog", linthresh=1)
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("week")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("folders", nargs="+", type=Path, help="output folders of biomow season, one seed each")
+    parser.add_argument("--png", type=Path, help="write the figure here")
+    parser.add_argument("--names", default="", help="strategy=label pairs, comma-separated: which strategies, in "
+                        "which order, and what to call them (default: every strategy by its name)")
+    args = parser.parse_args(argv)
+    runs: dict[int, list[dict]] = {}
+    for folder in args.folders:
+        if not (folder / "season.json").is_file():
+            parser.error(f"{folder} holds no season.json (an output folder of biomow season)")
+        seed, rows = load(folder)
+        if seed in runs:
+            parser.error(f"two seasons of seed {seed}: {folder} and another; give one folder per seed")
+        runs[seed] = rows
+    strategies = list(dict.fromkeys(r["strategy"] for rows in runs.values() for r in rows))
+    names = dict(pair.split("=", 1) for pair in args.names.split(",") if pair) or {s: s for s in strategies}
+    if unknown := [n for n in names if n not in strategies]:
+        parser.error(f"no such strategy in these seasons: {', '.join(unknown)} (they hold {', '.join(strategies)})")
+    print(table(runs, names))
+    if args.png:
+        figure(runs, names, args.png)
+        print(f"wrote {args.png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
