@@ -37,15 +37,17 @@ def value(row: dict, metric: str) -> float:
 
 
 def beside(row: dict) -> str:
-    """" (x %)": the tall grass within the disc's radius of a flower, where the season recorded it."""
-    near = row.get("tall_grass_near_flower_share")
-    return "" if near is None else f" ({100 * near:.1f} %)"
+    """" (x %; y %)": the tall grass within the disc's radius of a flower, and of a thing that is no plant, where recorded."""
+    flower, thing = row.get("tall_grass_near_flower_share"), row.get("tall_grass_near_object_share")
+    if flower is None:
+        return ""
+    return f" ({100 * flower:.1f} %" + ("" if thing is None else f"; {100 * thing:.1f} %") + ")"
 
 
 def table(runs: dict[int, list[dict]], names: dict[str, str]) -> str:
     """Per strategy and seed: the season's mean and worst week of flowers kept, mown weeks 2-12, tall grass at the end,
     passes over objects, and the three kinds of flower it loses most (kept % of those passed over)."""
-    lines = ["| strategy | seed | mown, weeks 2+ | flowers kept: mean; worst | tall grass, last week (of it beside a flower) | "
+    lines = ["| strategy | seed | mown, weeks 2+ | flowers kept: mean; worst | tall grass, last week (of it beside a flower; beside a thing) | "
              "passes over objects | flowers it loses most (kept) |", "|---|---|---|---|---|---|---|"]
     for name in names:
         for seed, rows in sorted(runs.items()):

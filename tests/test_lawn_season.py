@@ -22,6 +22,7 @@ from shared.lawn import (
     Lawn,
     LawnLife,
     LawnSettings,
+    ObjectLayer,
     PlantSettings,
     advance,
     apply_cuts,
@@ -382,6 +383,11 @@ def test_tall_grass_beside_a_flower_is_told_from_tall_grass_elsewhere():
     m = season_metrics(lawn, near_m=0.25)  # one cell of 0.25 m
     assert m.tall_grass_share == pytest.approx(3 / 16) and m.tall_grass_near_flower_share == pytest.approx(1 / 16)
     assert season_metrics(lawn, near_m=0.1).tall_grass_near_flower_share == 0.0  # a disc of 0.1 m spares no neighbour
+    cell_id = np.zeros((4, 4), np.int32)
+    cell_id[3, 2] = 1  # a toy beside the far corner's tall grass
+    lawn.objects = ObjectLayer(items=[], cell_id=cell_id, boxes=[], masks=[], looks=[])
+    m = season_metrics(lawn, near_m=0.25)
+    assert (m.tall_grass_near_flower_share, m.tall_grass_near_object_share) == (pytest.approx(1 / 16), pytest.approx(1 / 16))
 
 
 def test_season_metrics_of_a_fresh_lawn():

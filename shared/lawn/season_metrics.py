@@ -38,6 +38,9 @@ class SeasonMetrics:
     #: of that, the share within ``near_m`` (the disc's radius) of a plant in flower: what a disc that spares the flower
     #: cannot cut; the rest lies where no flower keeps the disc away (ground spared for nothing, or never driven over)
     tall_grass_near_flower_share: float = 0.0
+    #: and the share within ``near_m`` of a thing that is no plant (hedgehog, toy, hose, apple), not beside a flower:
+    #: what a disc that keeps off the thing cannot cut either
+    tall_grass_near_object_share: float = 0.0
     cover_by_kind: dict[str, float] = field(default_factory=dict)  # kind name → share of the lawn
     #: kind name → (cells in flower passed over, of them not cut): which flowers a strategy loses, not only how many
     flowers_by_kind: dict[str, tuple[int, int]] = field(default_factory=dict)
@@ -74,6 +77,8 @@ def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_
     ids, counts = np.unique(lawn.kind[plant], return_counts=True)
     passed = plant & life.flowering & lawn.visited
     tall = (days >= jungle_days) & ~plant & ~life.bare
+    by_flower = _near(plant & life.flowering & ~cut, near_m / lawn.cell_m)
+    things = lawn.objects.cell_id > 0 if lawn.objects is not None else np.zeros_like(plant)
     n = lawn.kind.size
     name = lambda k: lawn.kind_names.get(int(k), f"kind{int(k)}")  # noqa: E731
     by_kind = {name(k): int(c) / n for k, c in zip(ids, counts)}
@@ -89,7 +94,8 @@ def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_
         bare_share=float((life.bare & ~plant).mean()),
         flowers_kept=float((passed & ~cut).sum() / passed.sum()) if passed.any() else None,
         tall_grass_share=float(tall.mean()),
-        tall_grass_near_flower_share=float((tall & _near(plant & life.flowering & ~cut, near_m / lawn.cell_m)).mean()),
+        tall_grass_near_flower_share=float((tall & by_flower).mean()),
+        tall_grass_near_object_share=float((tall & ~by_flower & _near(things, near_m / lawn.cell_m)).mean()),
         cover_by_kind=dict(sorted(by_kind.items())),
         flowers_by_kind=dict(sorted(flowers.items())),
     )

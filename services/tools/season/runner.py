@@ -54,6 +54,7 @@ class WeekRow:
     jungle_share: float  # uncut six weeks or more, the spared plants included
     tall_grass_share: float  # grass uncut six weeks or more (what makes a lawn look abandoned)
     tall_grass_near_flower_share: float  # of it, within the disc's radius of a plant in flower (what sparing it leaves)
+    tall_grass_near_object_share: float  # and of a hedgehog, toy, hose or apple, not beside a flower
     bare_share: float
     flowers_kept: float | None  # of the flowering plants passed over, share not cut
     blade_on_share: float
@@ -70,7 +71,7 @@ class WeekRow:
 
     CSV_COLUMNS = (
         "strategy", "week", "richness", "shannon", "flowering_cover", "plant_cover", "mown_share",
-        "jungle_share", "tall_grass_share", "tall_grass_near_flower_share", "bare_share", "flowers_kept", "blade_on_share", "spared_share",
+        "jungle_share", "tall_grass_share", "tall_grass_near_flower_share", "tall_grass_near_object_share", "bare_share", "flowers_kept", "blade_on_share", "spared_share",
         "ground_spared_share", "ground_aim_share", "sigma_d", "tau", "bank_size", "run_over",
     )
 
@@ -80,6 +81,7 @@ class WeekRow:
             strategy=strategy, week=week, richness=m.richness, shannon=m.shannon, flowering_cover=m.flowering_cover,
             plant_cover=m.plant_cover, mown_share=m.mown_share, jungle_share=m.jungle_share,
             tall_grass_share=m.tall_grass_share, tall_grass_near_flower_share=m.tall_grass_near_flower_share,
+            tall_grass_near_object_share=m.tall_grass_near_object_share,
             bare_share=m.bare_share,
             flowers_kept=m.flowers_kept,
             blade_on_share=s.blade_on_share, spared_share=s.counts.spared_share if s.counts else None,
