@@ -107,3 +107,28 @@ def test_a_camera_with_its_visual_pose_paces_by_it_and_never_hears_a_second_publ
     assert heartbeats.messages and seq >= 20
     assert not any(h.counters.get("rejected_pose_source") for h in heartbeats.messages)  # heard none of them
     assert 59 * 0.03 / 0.12 <= len(frames.messages) < 45  # by its own travel (9 cm and the floor), not a frame every tick
+
+
+@pytest.mark.parametrize("step_m, frames", [(0.1, (50, 61)), (0.0, (10, 36))])
+def test_a_camera_told_to_pace_by_another_source_says_so_and_paces_by_that(bus, client, tmp_path, caplog, step_m, frames):
+    """pose.source naming another source than the camera's own visual pose (a hand-edited file): the camera warns, and
+    paces by the other's poses on the bus (the speed checks off: the source is the point). A localiser driving 10 cm
+    every 20 ms: a frame every tick; one standing still: the floor's (4 Hz: one in 2.5 ticks), not a frame every tick
+    as a camera with no usable pose takes, nor its own travel's one in three."""
+    from tests.test_camera_visual_pose import drive_folder
+
+    shipped = drive_folder(tmp_path, bus)
+    checks = shipped.pose.model_copy(update={"source": "localisation", "max_speed_mps": None, "max_turn_deg_s": None})
+    settings = shipped.model_copy(update={"pose": checks})
+    taken = Collector(client, Keys().frame, Frame)
+    localiser = client.declare_publisher(Keys().pose)
+    with caplog.at_level("WARNING"):
+        camera = ServiceThread(camera_main, settings).start()
+        seq, x = 0, 1.0
+        while camera._thread.is_alive() and seq < 400:
+            localiser.put(encode(_pose(seq, time.monotonic_ns(), x, "localisation")))
+            seq, x = seq + 1, x + step_m
+            time.sleep(0.02)
+        camera.join(timeout=60)
+    assert "pose.source = 'localisation', but this camera publishes the 'visual' pose" in caplog.text
+    assert frames[0] <= len(taken.messages) < frames[1]  # of the folder's 60
