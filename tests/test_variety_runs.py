@@ -67,10 +67,24 @@ def test_a_season_on_a_real_lawn_counts_the_passes_per_week_in_its_csv_json_and_
         rows = list(csv.DictReader(f))
     mow_all = sum(int(r["run_over"]) for r in rows if r["strategy"] == "mow-all")
     assert mow_all >= 1  # blades on everywhere it drives: it runs over what lies there
+    assert all(int(r["run_over"]) == 0 for r in rows if r["strategy"] == "oracle")  # it keeps off them, as every strategy must
     doc = json.loads((out / "season.json").read_text())
     assert all(set(r["run_over_by_kind"]) == {"hedgehog", "toy"} for r in doc["rows"])
     printed = capsys.readouterr().out
     assert "run over" in printed and f"{mow_all:>8}  " in printed
+
+
+def test_an_oracle_that_knows_plants_only_runs_over_the_things(tmp_path):
+    """``objects = false``: the oracle before 2026-12-24, blind to what is no plant (so its tall grass beside them is none)."""
+    config = tmp_path / "tiny.toml"
+    config.write_text(TINY + "[strategies.blind]\ntype = \"oracle\"\nobjects = false\n")
+    out = tmp_path / "out"
+    assert cli(["--weeks", "1", "--out", str(out), "--config", str(config), "--seed", "3", "--strategies", "oracle,blind",
+                "--no-progress"]) == 0
+    with (out / "season.csv").open() as f:
+        rows = {r["strategy"]: r for r in csv.DictReader(f)}
+    assert int(rows["oracle"]["run_over"]) == 0 < int(rows["blind"]["run_over"])
+    assert float(rows["oracle"]["mown_share"]) < float(rows["blind"]["mown_share"])
 
 
 def test_season_lawn_and_camera_flags_set_the_look_and_real_is_the_default_unless_a_file_names_it(tmp_path):

@@ -22,10 +22,10 @@ strategies run the services' code in this process: the rendered view -> JPEG -> 
 Built-in strategies: mow-all (blades always on), rewilding-zone (a fixed 10 % strip never mown),
 paper (the authors' settings: one patrol, tau = patrol mean, their evolving bank, k = 10, cosine),
 biomow (what biomow up ships: the blade lifts over the rarity map's spare spots, placed with the
-pose), biomow-nopose (the same as time holds, without a pose), biomow-spots-visual (the spots placed
+pose, and runs only on ground fresh views have shown), biomow-nopose (the same as time holds, without a pose), biomow-spots-visual (the spots placed
 with the camera's own visual odometry only, from each session's start), biomow-frame (the per-frame
 decision with its spare hold), biomow-v1, oracle (the ground truth: off exactly while the disc
-would touch a plant in flower), oracle-10cm. A TOML --config may change them or add more
+would touch a plant in flower or a hedgehog, toy, hose or apple), oracle-10cm. A TOML --config may change them or add more
 (see docs/season.md).
 
 Writes to DIR: season.csv (one row per strategy x week), season.json (the rows, the settings, the

@@ -101,7 +101,8 @@ class DensityStrategy(_Model):
 
 
 class OracleStrategy(_Model):
-    """The physical limit of one disc: it knows the ground truth and is off exactly while it would touch a plant in flower.
+    """The physical limit of one disc: it knows the ground truth and is off exactly while it would touch a plant in flower,
+    or a thing that is no plant (``objects``: a hedgehog, a toy, the hose, an apple, which no strategy may run over).
 
     The blade switches every ``switch_m`` of travel (3 cm: 0.1 s at 0.3 m/s), judged on the disc's
     sweep over that stretch; everything else is mown. No camera: the best a strategy can do
@@ -111,6 +112,11 @@ class OracleStrategy(_Model):
     type: Literal["oracle"] = "oracle"
     blade_width_m: float | None = Field(default=None, gt=0, le=1, description="the disc's diameter; None: the robot's")
     switch_m: float = Field(default=0.03, gt=0, le=0.5, description="travel between two switches")
+    objects: bool = Field(
+        default=True,
+        description="keep off the things that are no plant too (the real look's hedgehogs, toys, hose, apples), as every "
+        "strategy must: the tall grass beside them is then the oracle's as well; false: plants only (the oracle before 2026-12-24)",
+    )
 
 
 class SpotsStrategy(_Model):

@@ -47,26 +47,29 @@ from services.tools.season.visual_pose import VisualTrack
 log = logging.getLogger("biomow.season")
 
 
-def oracle_stretch(lawn: Lawn, a: Pose, b: Pose, width: float, plants: np.ndarray) -> bool:
-    """The oracle over one stretch: cut a → b unless the disc's sweep touches an intact cell of ``plants``; whether it ran."""
+def oracle_stretch(lawn: Lawn, a: Pose, b: Pose, width: float, plants: np.ndarray, things: np.ndarray | None = None) -> bool:
+    """The oracle over one stretch: cut a → b unless the disc's sweep touches an intact cell of ``plants`` or any cell of
+    ``things`` (hedgehogs, toys...: None, none kept off); whether it ran."""
     sweep = blade_sweep([a, b], width)[0]
     rows, cols = lawn.cells_under(sweep)
     on = not bool((plants[rows, cols] & (lawn.state[rows, cols] == CellState.INTACT)).any())
+    on = on and not (things is not None and bool(things[rows, cols].any()))
     lawn.drive_over(sweep, on)
     return on
 
 
 def drive_oracle(lawn: Lawn, robot: Robot, season: SeasonSettings, strategy: OracleStrategy,
                  progress: Progress | None = None) -> SessionReport:
-    """Blades on everywhere but where the disc would touch a plant in flower (the ground truth)."""
+    """Blades on everywhere but where the disc would touch a plant in flower, or a thing that is no plant (the ground truth)."""
     t0 = time.perf_counter()
     width = strategy.blade_width_m or season.robot.blade_width_m
     flowering = (lawn.kind > 0) if lawn.life is None else (lawn.kind > 0) & lawn.life.flowering
+    things = lawn.objects.cell_id > 0 if strategy.objects and lawn.objects is not None else None
     on_len = total = 0.0
     for i in range(1, season.frames):
         robot.step(season.dt_s)
         for a, b in stretches(robot.last_waypoints, strategy.switch_m):
-            on = oracle_stretch(lawn, a, b, width, flowering)
+            on = oracle_stretch(lawn, a, b, width, flowering, things)
             length = math.hypot(b.x - a.x, b.y - a.y)
             on_len, total = on_len + on * length, total + length
         if progress is not None and i % 100 == 0:
