@@ -54,7 +54,7 @@ def table(runs: dict[int, list[dict]], names: dict[str, str]) -> str:
             mine = [r for r in rows if r["strategy"] == name]
             if not mine:
                 continue
-            mown = [value(r, "mown_share") for r in mine if r["week"] >= 2]
+            mown = [value(r, "mown_share") for r in mine if r["week"] >= 2] or [value(mine[0], "mown_share")]
             kept = [value(r, "flowers_kept") for r in mine]
             passed, saved = defaultdict(int), defaultdict(int)
             for r in mine:
@@ -86,7 +86,7 @@ def figure(runs: dict[int, list[dict]], names: dict[str, str], path: Path) -> No
                 if mine:
                     ax.plot([r["week"] for r in mine], [value(r, metric) for r in mine], styles[i % len(styles)],
                             color=colours[name], label=f"{names[name]}, seed {seed}")
-        if metric == "objects":  # the oracle knows no objects and passes them by the dozen; the others' few must show
+        if metric == "objects":  # mow-all (and an oracle with objects = false) passes them by the dozen; a few must show
             ax.set_yscale("symlog", linthresh=1)
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("week")
@@ -100,8 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("folders", nargs="+", type=Path, help="output folders of biomow season, one seed each")
     parser.add_argument("--png", type=Path, help="write the figure here")
-    parser.add_argument("--names", default="", help="strategy=label pairs, comma-separated: which strategies, in "
-                        "which order, and what to call them (default: every strategy by its name)")
+    parser.add_argument("--names", default="", help="strategy=label pairs (or strategy names), comma-separated: which "
+                        "strategies, in which order, and what to call them (default: every strategy by its name)")
     args = parser.parse_args(argv)
     runs: dict[int, list[dict]] = {}
     for folder in args.folders:
@@ -112,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"two seasons of seed {seed}: {folder} and another; give one folder per seed")
         runs[seed] = rows
     strategies = list(dict.fromkeys(r["strategy"] for rows in runs.values() for r in rows))
-    names = dict(pair.split("=", 1) for pair in args.names.split(",") if pair) or {s: s for s in strategies}
+    pairs = [pair.partition("=") for pair in args.names.split(",") if pair]
+    names = {name: label or name for name, _, label in pairs} or {s: s for s in strategies}
     if unknown := [n for n in names if n not in strategies]:
         parser.error(f"no such strategy in these seasons: {', '.join(unknown)} (they hold {', '.join(strategies)})")
     print(table(runs, names))

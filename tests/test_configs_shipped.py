@@ -18,7 +18,9 @@ def test_camera_configs_validate(path):
 def test_actuator_config_validates():
     from services.actuator.settings import ActuatorSettings
 
-    load_settings(ActuatorSettings, CONFIGS / "actuator.toml")
+    s = load_settings(ActuatorSettings, CONFIGS / "actuator.toml")
+    assert s.spots is not None and s.spots.ground is not None  # spots and the ground rule ship on (docs/safety.md)
+    assert not s.spots.answer_poses  # a blade state per change and at state_hz, not one per pose (only the demo asks)
 
 
 def test_density_config_validates():

@@ -67,6 +67,8 @@ def test_tall_grass_beside_a_flower_is_told_from_tall_grass_elsewhere():
     lawn.objects = ObjectLayer(items=[], cell_id=cell_id, boxes=[], masks=[], looks=[])
     m = season_metrics(lawn, near_m=0.25)
     assert (m.tall_grass_near_flower_share, m.tall_grass_near_object_share) == (pytest.approx(1 / 16), pytest.approx(1 / 16))
+    cell_id[0, 3] = 2  # a second thing beside the grass at (0, 2), which the daisy already accounts for: counted once
+    assert season_metrics(lawn, near_m=0.25).tall_grass_near_object_share == pytest.approx(1 / 16)
 
 
 def test_season_metrics_of_a_fresh_lawn():

@@ -166,16 +166,18 @@ def test_poses_are_answered_with_a_blade_state_only_where_asked(router, client, 
         for n in range(30):
             poses.put(encode(Pose(robot_id="mower", seq=n, time_ns=time.time_ns(), mono_ns=time.monotonic_ns(),
                                   x=1.0 + 0.003 * n, y=1.0, heading=0.0)))
-            time.sleep(0.02)
-        if answer_poses:
-            states.wait_where(lambda s: s.pose_seq == 29)
-        else:
-            time.sleep(0.5)
+            if answer_poses:  # as the lock-step drive does: the next pose once this one is answered
+                states.wait_where(lambda s, n=n: s.pose_seq == n)
+            else:
+                time.sleep(0.02)
+        if not answer_poses:
+            time.sleep(0.6)  # a periodic state (2 Hz) after the last pose
         answered = {s.pose_seq for s in states.messages[first:] if s.pose_seq is not None}
         if answer_poses:
             assert answered >= set(range(30)), f"poses left unanswered: {sorted(set(range(30)) - answered)}"
         else:
-            assert len(answered) <= 4, f"{len(answered)} poses answered in 1.1 s at state_hz 2 with nothing changing"
+            assert len(answered) <= 4, f"{len(answered)} poses answered in 1.2 s at state_hz 2 with nothing changing"
+            assert max(answered, default=-1) >= 25  # the periodic state still names a recent pose
     finally:
         upstream.close()
         thread.shutdown()

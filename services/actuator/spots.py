@@ -34,9 +34,10 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from shared.blade_rule import BladeRule, BladeVerdict
 from shared.codec import DecodeError
@@ -100,8 +101,13 @@ class SpotSettings(BaseModel):
         default=None,
         description="with a trusted pose and views on the lawn, the blade runs only on ground fresh mow decisions' views "
         "covered, under a longer deadman (docs/safety.md, issue 34); the camera's ground_floor_hz may then replace "
-        "its floor_hz; None: the rule's 0.5 s limits always",
+        "its floor_hz; None (false in a file): the rule's 0.5 s limits always",
     )
+
+    @field_validator("ground", mode="before")
+    @classmethod
+    def _false_is_off(cls, value: Any) -> Any:
+        return None if value is False else value  # TOML has no null: `ground = false`
 
 
 class SpotGuard:

@@ -272,7 +272,8 @@ class SimSourceSettings(_Model):
     substep_m: float | None = Field(
         default=None, gt=0.005, le=0.5,
         description="cut each step in stretches this long, each with the blade the actuator answers for a pose published at "
-        "its start (the spot planner lifts the blade within a step); None: one blade state per step, the frame's",
+        "its start (the spot planner lifts the blade within a step; the actuator must answer each pose: spots.answer_poses, "
+        "which biomow demo sets); None: one blade state per step, the frame's",
     )
 
     @model_validator(mode="after")

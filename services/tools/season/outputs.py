@@ -47,7 +47,7 @@ PANELS = (
 PERCENT = {"plant_cover": "% of the lawn", "flowering_cover": "% of the lawn", "mown_share": "% of the lawn",
            "jungle_share": "% of the lawn", "bare_share": "% of the lawn", "flowers_kept": "% of those passed over"}
 #: The goal's lines: panel → (value, label). The share mown and the jungle have none: the oracle
-#: (it spares exactly the plants and mows all else) misses a fixed 70 % / 5 % itself (60-64 % mown,
+#: (it spares exactly the plants in flower and the things, and mows all else) misses a fixed 70 % / 5 % itself (60-64 % mown,
 #: 18 % jungle on seeds 0-2: the spared plants count as uncut ground), so its own line is the
 #: reference there (:data:`REFERENCE`).
 GOAL_LINES = {"flowers_kept": (GOAL["min_flowers_kept"], "goal: ≥ 95 % over the season")}
