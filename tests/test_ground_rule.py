@@ -133,20 +133,22 @@ def test_a_hung_pipeline_on_a_standing_robot_turns_the_blade_off_after_the_groun
     assert reason == "deadman" and t_off <= GroundSettings().deadman_s + TICK / NS
 
 
-def test_a_stale_pose_brings_back_todays_deadman_at_once():
-    """Poses stop during a gap in frames: off by the time the pose is stale (0.3 s), when the last decision is 0.5 s old.
-
-    Sooner, as the ground rule allows for the disc driving on at top speed from its last pose.
-    """
+def test_a_stale_pose_turns_the_blade_off_and_keeps_it_off_until_poses_and_views_are_back():
+    """Poses stop during a gap in frames: off by the time the pose is stale (0.3 s) — sooner, as the ground rule allows
+    for the disc driving on at top speed from its last pose — and, the rule having placed the disc, it fails closed:
+    decisions go on coming, the blade stays off (``ground``), not on by today's 0.5 s rules over ground no view has
+    shown (a visual pose untrusted after a turn ran a season's disc over a toy so, docs/season.md). Poses back: on."""
     robot = Robot()
     mowing(robot)
     robot.decide()
     robot.drive(0.2)  # 0.2 s into a gap, on covered ground
     robot.poses_on = False
     t_off, reason = first_off(robot.drive(1.0))
-    assert reason in ("ground", "deadman")
-    assert t_off <= SpotSettings().pose_max_age_s + 0.05
-    assert not judge(robot.rule, robot.guard, robot.t)[1]  # no longer judged by ground: the camera's 4 Hz floor again
+    assert reason == "ground" and t_off <= SpotSettings().pose_max_age_s + 0.05
+    stale = robot.drive(2.0, every_s=0.3)  # decisions each travel step, no pose
+    assert not any(v.on for _, v in stale) and {v.reason for _, v in stale} == {"ground"}
+    robot.poses_on = True
+    assert robot.drive(1.5, every_s=0.3)[-1][1].on  # a trusted pose and fresh views: mowing again
 
 
 def test_a_strangers_pose_ends_the_ground_rule_and_uncovers_the_ground():
@@ -155,8 +157,9 @@ def test_a_strangers_pose_ends_the_ground_rule_and_uncovers_the_ground():
     robot.drive(0.1)
     robot.stranger = True
     t_off, reason = first_off(robot.drive(1.0))
-    assert reason == "deadman" and t_off <= 0.5
+    assert reason == "ground" and t_off <= 0.1  # at the stranger's first pose: the ground rule fails closed
     assert len(robot.guard.cover) == 0  # the views were placed by poses the gate now doubts
+    assert not any(v.on for _, v in robot.drive(2.0, every_s=0.3))  # decisions go on, the stranger's poses too: off
 
 
 def test_a_frame_level_spare_uncovers_everything():

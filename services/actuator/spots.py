@@ -129,6 +129,7 @@ class SpotGuard:
         shift = p.speed_max_mps * settings.pose_max_age_s  # the disc may be this far past the freshest pose used
         self.cover = None if settings.ground is None else GroundCover(settings.ground, p.blade_radius_m + p.slack_m, p.lead_m, shift)
         self._viewed = False  # the latest decision's view was placed on the lawn (the ground rule may be in force)
+        self.relied = False  # the ground rule has been in force: from then on it fails closed (on_ground)
         self._cover_key: tuple | None = None
         self._reach: Reach | None = None
         self._way: deque[tuple[int, float, float]] = deque()  # trusted poses, the newest half second's and one before
@@ -225,13 +226,19 @@ class SpotGuard:
             self.cover.add(decision.view, decision.frame.capture_mono_ns / NS)
 
     def on_ground(self, now_ns: int) -> bool | None:
-        """Whether the disc is on covered ground now; None: the ground rule is not in force (no trusted pose, no view).
+        """Whether the disc is on covered ground now; None: the ground rule is not in force (no trusted pose, no view,
+        and never yet: once it has been, False until both are back).
 
         The disc may have driven on from its pose at up to the planner's ``speed_max_mps``: it is on
         covered ground while that way stays within the cover's reach.
         """
-        if self.cover is None or not self._viewed or not self._fresh(now_ns):
+        if self.cover is None:
             return None
+        if not self._viewed or not self._fresh(now_ns):
+            # Once a pose has placed the disc, it fails closed: a pose gone stale or refused (a visual pose untrusted
+            # after a turn) is no reason to run over ground no view has shown; off until a trusted pose and views are back.
+            return False if self.relied else None
+        self.relied = True
         limit = self._ground_limit_ns(now_ns)
         return limit is not None and now_ns < limit
 

@@ -99,6 +99,7 @@ class SpotBlades(SessionCore):
         p = strategy.planner  # the ground rule's footprint: the disc and the planner's margins (lock-step: no pose age)
         self.cover = None if strategy.ground is None else GroundCover(strategy.ground, p.blade_radius_m + p.slack_m, p.lead_m, 0.0)
         self._viewed = False  # the latest decision's view was placed with its map: the ground rule in force
+        self._relied = False  # the ground rule has been in force this session: from then on it fails closed
         self.overgrowth = SpotOvergrowth(strategy.overgrowth)  # its ledger kept beside the bank, in ground-overgrowth.json
         self.lawn: Lawn | None = None  # the session's lawn, for the truth the overgrowth rule's check is tallied against
         self.counts = CameraCounts()
@@ -204,8 +205,13 @@ class SpotBlades(SessionCore):
             t = now_ns / NS
             placed = self.strategy.pose and trusted
             on = self.planner.clear_ahead(t, fallback=not placed) and (not placed or self.planner.clear_at(at.x, at.y, t, at.heading))
-            if on and placed and self._viewed and self.cover is not None and self.cover.reach(at.x, at.y, at.heading, t) is None:
-                on, verdict = False, OFF_THE_COVER  # the disc on ground no fresh view covered (after a turn, at the edge)
+            if on and self.cover is not None:  # as the actuator's SpotGuard.on_ground
+                if placed and self._viewed:
+                    self._relied = True
+                    if self.cover.reach(at.x, at.y, at.heading, t) is None:
+                        on, verdict = False, OFF_THE_COVER  # the disc on ground no fresh view covered (after a turn, at the edge)
+                elif self._relied:  # fails closed: an untrusted pose is no reason to run over ground no view has shown
+                    on, verdict = False, OFF_THE_COVER
         reason = verdict.reason if verdict.on == on else "spot"
         self.counts.reasons[reason] = self.counts.reasons.get(reason, 0) + 1
         return on
