@@ -84,6 +84,11 @@ class BladeVerdict:
     reason: BladeReason
 
 
+#: the verdict while the ground rule is in force and the disc is not on ground a fresh view covered (issue 34): the
+#: actuator's (services/actuator/spots.py) and the season's model of it.
+OFF_THE_COVER = BladeVerdict(False, "ground")
+
+
 @dataclass
 class BladeRule:
     """Tracks inputs and says what the relay must be now."""

@@ -15,9 +15,18 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, BeforeValidator, ValidationError
 
 from shared.settings_tree import TaggedUnion, follow, merge_layer, resolve, unknown_key_hint
+
+
+def false_is_none(value: Any) -> Any:
+    """A setting's ``false`` in a file as None (off, per frame...): TOML has no null."""
+    return None if value is False else value
+
+
+#: For an optional settings block: ``Annotated[X | None, FALSE_IS_NONE]`` takes ``false`` in a file as None.
+FALSE_IS_NONE = BeforeValidator(false_is_none)
 
 S = TypeVar("S", bound=BaseModel)
 

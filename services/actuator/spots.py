@@ -34,13 +34,14 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Any
+from typing import Annotated
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field
 
-from shared.blade_rule import BladeRule, BladeVerdict
+from shared.blade_rule import OFF_THE_COVER, BladeRule, BladeVerdict
 from shared.codec import DecodeError
+from shared.config import FALSE_IS_NONE
 from shared.ground import LawnAxes, to_lawn
 from shared.ground_cover import GroundCover, GroundSettings, Reach
 from shared.inbox import Inbox, put_then_wake
@@ -54,8 +55,6 @@ NS = 1_000_000_000
 SPEED_WINDOW_NS = NS // 2
 #: the verdict while the disc would run over a spare spot (spots on).
 OVER_A_SPOT = BladeVerdict(False, "spot")
-#: the verdict while the ground rule is in force and the disc is not on ground a fresh view covered (issue 34).
-OFF_THE_COVER = BladeVerdict(False, "ground")
 
 
 def judge(rule: BladeRule, spots: SpotGuard | None, now_ns: int) -> tuple[BladeVerdict, bool]:
@@ -97,18 +96,12 @@ class SpotSettings(BaseModel):
         description="answer every pose with a BladeState: a lock-step simulation waits on each answer before it drives on "
         "(biomow demo sets it); off: a BladeState on every change and at state_hz, not 10 a second beside the poses",
     )
-    ground: GroundSettings | None = Field(
+    ground: Annotated[GroundSettings | None, FALSE_IS_NONE] = Field(
         default=None,
         description="with a trusted pose and views on the lawn, the blade runs only on ground fresh mow decisions' views "
         "covered, under a longer deadman (docs/safety.md, issue 34); the camera's ground_floor_hz may then replace "
         "its floor_hz; None (false in a file): the rule's 0.5 s limits always",
     )
-
-    @field_validator("ground", mode="before")
-    @classmethod
-    def _false_is_off(cls, value: Any) -> Any:
-        return None if value is False else value  # TOML has no null: `ground = false`
-
 
 class SpotGuard:
     """Poses and rarity maps in, spots in the planner, and the word on whether the disc may run here and now.

@@ -26,7 +26,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from shared.config import SERVICE_KEYS
+from shared.config import FALSE_IS_NONE, SERVICE_KEYS
 from shared.density.places import OvergrowthSettings, PlaceSettings
 
 __all__ = [
@@ -420,7 +420,7 @@ class DensityCoreSettings(BaseModel):
         description="embeddings this far apart in time (frame capture times) belong to different sessions",
     )
     places: PlaceSettings = Field(default_factory=PlaceSettings, description="how poses become places (the place map, per-place memory)")
-    patches: PatchSettings | None = Field(
+    patches: Annotated[PatchSettings | None, FALSE_IS_NONE] = Field(
         default=None,
         description="the rarity map: each view's patches against a grass-only patch memory decide where the blade may run "
         "(the embedder must publish patches); None (false in a file): a decision per frame",
@@ -428,12 +428,6 @@ class DensityCoreSettings(BaseModel):
     overgrowth: OvergrowthSettings = Field(
         default_factory=OvergrowthSettings, description="rules that mow rare places now and then so none becomes jungle",
     )
-
-    @field_validator("patches", mode="before")
-    @classmethod
-    def _false_is_per_frame(cls, value: Any) -> Any:
-        return None if value is False else value  # TOML has no null: `patches = false` decides per frame
-
 
 #: The density service's settings a tool's DensitySection does not check: the core's besides
 #: ``density``, the service's own (``services/density/settings.py``, kept equal by a test) and every service's.

@@ -34,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 
 from shared.backbones import EfficientNetLite0Settings
 from shared.blade_rule import SafetySettings
-from shared.config import ConfigError, deep_merge, format_validation_error, read_file
+from shared.config import FALSE_IS_NONE, ConfigError, deep_merge, format_validation_error, read_file
 from shared.density.settings import DensityCoreSettings, DensitySettings, PatchSettings, PatrolMeanRule
 from shared.ground_cover import GroundSettings
 from shared.lawn import DynamicsSettings, LawnSettings, OpticsSettings, RobotSettings, ViewSettings, view_footprint
@@ -153,18 +153,12 @@ class SpotsStrategy(_Model):
         default_factory=SpotOvergrowthSettings,
         description="ground spared for weeks, no flower on it now, is cut once (with a pose; off by default: not yet judged)",
     )
-    ground: GroundSettings | None = Field(
+    ground: Annotated[GroundSettings | None, FALSE_IS_NONE] = Field(
         default_factory=GroundSettings,
         description="the actuator's ground rule, as configs/actuator.toml ships it: with a trusted pose the blade runs only on "
         "ground that mow decisions' views covered in the last cover_s (after a turn on the spot, not on the ground ahead no "
         "view has shown yet); without a pose it is not in force; false: off",
     )
-
-    @field_validator("ground", mode="before")
-    @classmethod
-    def _false_is_off(cls, value: Any) -> Any:
-        return None if value is False else value  # TOML has no null: `ground = false`
-
     @model_validator(mode="after")
     def _has_patches(self) -> SpotsStrategy:
         if self.core.patches is None:

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from shared.backbones import Backbone
-from shared.blade_rule import NS, BladeRule, BladeVerdict
+from shared.blade_rule import NS, OFF_THE_COVER, BladeRule
 from shared.density import BankTooSmall, EmbeddingRejected, limit_threads
 from shared.density.core import DensityCore
 from shared.density.patches import RarityVerdict
@@ -75,10 +75,6 @@ def drive_oracle(lawn: Lawn, robot: Robot, season: SeasonSettings, strategy: Ora
         if progress is not None and i % 100 == 0:
             progress(i)
     return SessionReport(frames=season.frames, blade_on_share=on_len / total if total else 0.0, wall_s=time.perf_counter() - t0)
-
-
-#: the blade's word where the ground rule holds it off (as the actuator's, services/actuator/spots.py)
-OFF_THE_COVER = BladeVerdict(False, "ground")
 
 
 class SpotBlades(SessionCore):
