@@ -182,6 +182,10 @@ class Rig:
                 before = [on for t, on in switches if t < t0_ns]
                 return 0.0 if before and not before[-1] else (min(offs) - t0_ns) / 1e9  # 0: already off at t0
             time.sleep(0.005)
+        switches = sorted(relay_switches(self.log))
+        before = [on for t, on in switches if t < t0_ns]
+        if before and not before[-1] and not any(on for t, on in switches if t >= t0_ns):
+            return 0.0  # off before t0 and never on again in the window (no OFF after t0 to time)
         return None
 
     def close(self) -> None:

@@ -82,8 +82,9 @@ def season_metrics(lawn: Lawn, settings: DynamicsSettings | None = None, jungle_
     n = lawn.kind.size
     name = lambda k: lawn.kind_names.get(int(k), f"kind{int(k)}")  # noqa: E731
     by_kind = {name(k): int(c) / n for k, c in zip(ids, counts)}
-    flowers = {name(k): (int((passed & (lawn.kind == k)).sum()), int((passed & ~cut & (lawn.kind == k)).sum()))
-               for k in np.unique(lawn.kind[passed])}
+    in_flower = np.bincount(lawn.kind[passed])  # cells in flower passed over, by kind; then those of them not cut
+    kept = np.bincount(lawn.kind[passed & ~cut], minlength=len(in_flower))
+    flowers = {name(k): (int(in_flower[k]), int(kept[k])) for k in np.flatnonzero(in_flower)}
     return SeasonMetrics(
         richness=int(ids.size),
         shannon=shannon_index(counts),
