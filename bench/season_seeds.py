@@ -91,8 +91,9 @@ def figure(runs: dict[int, list[dict]], names: dict[str, str], path: Path) -> No
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("week")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()  # below the panels, not over the lines
+    fig.legend(handles, labels, loc="lower center", ncol=len(names), fontsize=7, frameon=False)
+    fig.tight_layout(rect=(0, 0.04 * len(runs), 1, 1))
     fig.savefig(path, dpi=110)
 
 
