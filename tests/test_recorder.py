@@ -322,7 +322,10 @@ def test_sigkill_leaves_a_file_readable_up_to_its_last_chunk(router, client, tmp
 
         def on_disk() -> int:
             files = list(tmp_path.glob("*.mcap"))
-            return sum(1 for m in recorded(files[0]) if m.key == KEYS.frame) if files else 0
+            try:
+                return sum(1 for m in recorded(files[0]) if m.key == KEYS.frame) if files else 0
+            except RecordingError:  # created, its header not yet written (seen under load): nothing on disk yet
+                return 0
 
         wait_until(lambda: on_disk() == 40, timeout=20, what="40 frames on disk while recording")
         for seq in range(40, 80):  # some of these are in the open chunk when the kill lands

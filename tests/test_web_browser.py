@@ -185,6 +185,9 @@ def test_page_in_chromium_against_real_services(router, bus, client, density, br
             page.wait_for_selector("#stage[data-stage=patrol]", timeout=10_000)
             # a new patrol has no places, and the camera (the pose's source) is gone
             page.wait_for_selector("#map", state="hidden", timeout=10_000)
+            # the note follows the pose's age, not the reset: on a loaded machine it can lag the map by a refresh
+            page.wait_for_function("document.getElementById('map-none').textContent.includes('No poses on the bus')",
+                                   timeout=10_000)
             assert "No poses on the bus" in page.text_content("#map-none")
     finally:
         if pump is not None:
