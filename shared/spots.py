@@ -20,6 +20,8 @@ Pure: numpy only, times in seconds on the caller's clock.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -45,7 +47,8 @@ class PlannerSettings(BaseModel):
     cut_cell_m: float = Field(
         0.02, ge=0, le=0.2,
         description="the disc's cut ground is kept in squares of this side; a spot on ground cut this session is dropped "
-        "(nothing is left there to spare, and freshly cut grass looks rare to a memory of the patrol's); 0: off",
+        "(nothing is left there to spare, and freshly cut grass looks rare to a memory of the patrol's) — with a pose that "
+        "says its drift, only ground cut as recently as the pose stays within slack_m (CutGround); 0: off",
     )
     heading_lead: bool = Field(
         default=True, description="the disc moves where the robot heads: the lead is laid ahead of it only, the slack all "
@@ -78,7 +81,7 @@ class SpotPlanner:
         self._ahead = np.zeros((0, 3))  # off from, off until (s), t_seen
         self._fallback = np.zeros((0, 3))  # the same, for spots also placed in the lawn frame
         s = self.settings
-        self.cut_ground = CutGround(s.blade_radius_m, s.cut_cell_m, s.max_cut_step_m)
+        self.cut_ground = CutGround(s.blade_radius_m, s.cut_cell_m, s.max_cut_step_m, s.slack_m)
 
     def __len__(self) -> int:
         return len(self._lawn) + len(self._ahead) + len(self._fallback)
@@ -218,17 +221,45 @@ def _merged(rows: np.ndarray, m: float) -> tuple[np.ndarray, np.ndarray]:
     return np.column_stack([rows[ends, :3], latest]), keys[ends]
 
 
+#: sd → the radius that holds 95 % of a plane normal's mass (√χ²₂(0.95)): a pose error's p95 in the plane
+P95_IN_PLANE = 2.45
+_BREAK_M = 1.0  # what a refused pose adds to the cut ground's way (the squares keep it in float32)
+
+
 class CutGround:
     """The ground the disc cut this session, in squares of ``cell_m`` (a square counts when wholly under the disc).
 
     Kept by whoever knows the pose and the blade: the actuator's planner drops spots on it; the
     season's spot strategy also lets the patch memory learn from it (nothing on cut ground is a
     plant to spare). The density service does not: it does not know where the disc cut.
+
+    Each square keeps the way driven when it was cut. With a dead-reckoned pose (one that says its
+    drift, :meth:`drift`) the ground believed cut long ago is other ground in truth — a toy's spot
+    dropped there would be run over — so only squares cut within the way over which the pose stays
+    true to ``tolerance_m`` (p95) :meth:`holds`; a pose that says nothing of its drift is taken as
+    true for the whole session. A pose the consumer refused breaks the track (:meth:`distrust`):
+    nothing cut before it holds.
     """
 
-    def __init__(self, blade_radius_m: float, cell_m: float, max_step_m: float) -> None:
-        self.radius, self.cell_m, self.max_step_m = blade_radius_m, cell_m, max_step_m
+    def __init__(self, blade_radius_m: float, cell_m: float, max_step_m: float, tolerance_m: float = 0.02) -> None:
+        self.radius, self.cell_m, self.max_step_m, self.tolerance_m = blade_radius_m, cell_m, max_step_m, tolerance_m
         self._squares = _Squares()
+        self.way_m = 0.0  # the disc's way this session, as :meth:`drove` was told
+        self.horizon_m = math.inf  # how far back in way a cut square still holds (the latest pose's drift)
+        self._since_way_m = 0.0  # nothing cut before this way holds (a refused pose)
+
+    def drove(self, a: tuple[float, float], b: tuple[float, float]) -> None:
+        """The disc moved from lawn point ``a`` to ``b`` (blade on or off): the way that ages the cut ground."""
+        self.way_m += math.hypot(b[0] - a[0], b[1] - a[1])
+
+    def drift(self, sd_m: float | None, way_m: float | None) -> None:
+        """The latest trusted pose's drift (position sd gathered over its last ``way_m``); None: it says none."""
+        self.horizon_m = math.inf if sd_m is None or way_m is None else drift_horizon_m(sd_m, way_m, self.tolerance_m)
+
+    def distrust(self) -> None:
+        """A pose was refused: the squares cut so far were placed on a track that now has a hole."""
+        self.way_m += _BREAK_M  # the stamps after the break lie clear of those before it, at float32's resolution too
+        self._since_way_m = self.way_m - _BREAK_M / 2
 
     def cut(self, a: tuple[float, float], b: tuple[float, float]) -> None:
         """The disc ran with the blade on from lawn point ``a`` to ``b`` (a jump longer than ``max_step_m`` is no cut)."""
@@ -243,21 +274,42 @@ class CutGround:
         ab = np.array([bx - ax, by - ay])
         t = np.clip(((centres - (ax, ay)) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
         inside = np.linalg.norm(centres - ((ax, ay) + t[:, None] * ab), axis=1) <= r - m / 2
-        self._squares.mark(gx.ravel()[inside].astype(np.int64), gy.ravel()[inside].astype(np.int64))
+        self._squares.mark(gx.ravel()[inside].astype(np.int64), gy.ravel()[inside].astype(np.int64), self.way_m)
 
-    def holds(self, xy: np.ndarray) -> np.ndarray:
-        """(n,) bool: whether each lawn point (n, 2) lies on cut ground."""
+    def holds(self, xy: np.ndarray, placed: bool = True) -> np.ndarray:
+        """(n,) bool: whether each lawn point (n, 2) lies on cut ground.
+
+        ``placed``: only squares the pose still places there (cut within the drift's horizon and since the last
+        refused pose); False: all the disc cut this session, as the pose believed it (a record, not a placement).
+        """
         if self.cell_m <= 0:
             return np.zeros(len(xy), bool)
         squares = np.floor(np.asarray(xy, np.float64).reshape(-1, 2) / self.cell_m).astype(np.int64)
-        return self._squares.marked(squares[:, 0], squares[:, 1])
+        since = max(self._since_way_m, self.way_m - self.horizon_m) if placed else -math.inf
+        return self._squares.marked(squares[:, 0], squares[:, 1], since)
 
     def forget(self) -> None:
         self._squares = _Squares()
+        self.way_m, self.horizon_m, self._since_way_m = 0.0, math.inf, 0.0
+
+
+def drift_horizon_m(sd_m: float, way_m: float, tolerance_m: float) -> float:
+    """How far back in way a pose that drifted ``sd_m`` (sd) over its last ``way_m`` stays within ``tolerance_m`` at p95.
+
+    A dead-reckoned track's position variance grows with the way (its steps' noise) and with its
+    cube (the heading's random walk levering the position): below the figure's way the sd is taken
+    to shrink as √way, above it to grow as way^1.5 (the integrator's own growth, docs/odometry.md) —
+    each the faster-growing bound on its side.
+    """
+    if sd_m <= 0:
+        return math.inf
+    ratio = tolerance_m / (P95_IN_PLANE * sd_m)
+    way = max(way_m, 1e-3)
+    return way * ratio ** 2 if ratio < 1 else way * ratio ** (2 / 3)
 
 
 class _Squares:
-    """A set of integer squares (ix, iy), kept in tiles of ``TILE`` × ``TILE`` squares, at most ``max_tiles`` of them.
+    """Integer squares (ix, iy) marked with a value (the way at the cut), in tiles of ``TILE`` × ``TILE``, at most ``max_tiles``.
 
     Memory follows the ground marked, never the coordinates: a pose 100 km off costs one tile, not
     a grid from here to there. Past ``max_tiles`` the tile marked longest ago is forgotten (a spot
@@ -268,12 +320,12 @@ class _Squares:
 
     def __init__(self, max_tiles: int = 4096) -> None:
         self.max_tiles = max_tiles
-        self._tiles: dict[tuple[int, int], np.ndarray] = {}  # insertion order: the newest last
+        self._tiles: dict[tuple[int, int], np.ndarray] = {}  # float32 values, NaN unmarked; insertion order: the newest last
 
     def __len__(self) -> int:
         return len(self._tiles)
 
-    def mark(self, ix: np.ndarray, iy: np.ndarray) -> None:
+    def mark(self, ix: np.ndarray, iy: np.ndarray, value: float = 0.0) -> None:
         if not len(ix):
             return
         t = self.TILE
@@ -281,14 +333,15 @@ class _Squares:
         for key in set(zip(tx.tolist(), ty.tolist())):
             tile = self._tiles.pop(key, None)
             if tile is None:
-                tile = np.zeros((t, t), bool)
+                tile = np.full((t, t), np.nan, np.float32)
             inside = (tx == key[0]) & (ty == key[1])
-            tile[iy[inside] - key[1] * t, ix[inside] - key[0] * t] = True
+            tile[iy[inside] - key[1] * t, ix[inside] - key[0] * t] = value
             self._tiles[key] = tile  # re-inserted: the newest
         while len(self._tiles) > self.max_tiles:
             del self._tiles[next(iter(self._tiles))]
 
-    def marked(self, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+    def marked(self, ix: np.ndarray, iy: np.ndarray, since: float = -np.inf) -> np.ndarray:
+        """(n,) bool: whether each square is marked with a value of at least ``since``."""
         out = np.zeros(len(ix), bool)
         if not self._tiles or not len(ix):
             return out
@@ -300,5 +353,5 @@ class _Squares:
             tile = self._tiles.get(key)
             if tile is not None:
                 inside = which == k
-                out[inside] = tile[iy[inside] - key[1] * t, ix[inside] - key[0] * t]
+                out[inside] = tile[iy[inside] - key[1] * t, ix[inside] - key[0] * t] >= since
         return out

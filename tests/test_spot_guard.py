@@ -201,3 +201,27 @@ def test_a_robot_faster_than_the_planners_margins_is_told_and_one_within_them_is
             assert all(s == pytest.approx(speed, abs=0.05) for s in seen[6:])
         else:
             assert seen == [None] * 20
+
+
+@pytest.mark.parametrize("localiser", ["truth", "visual", "visual-refused"])
+def test_the_ground_a_drifting_pose_cut_long_ago_no_longer_drops_a_spot(localiser):
+    """Issue 32: the visual pose, 0.9 m off late in a session, dropped a toy's spot as ground cut this session. The
+    guard keeps a spot on ground cut longer ago (in way) than the pose, by its own drift, stays within the slack;
+    a localiser that says no drift keeps the whole session's cut ground, and a refused pose breaks the track."""
+    guard = SpotGuard(SpotSettings(pose=PoseChecks(max_speed_mps=None, max_turn_deg_s=None)))
+    drift = {} if localiser == "truth" else {"source": "visual", "quality": 0.9, "drift_sd_m": 0.0055, "drift_way_m": 0.4}
+    t, seq = NS, 0
+    for x in np.arange(0.0, 3.0, 0.03):  # 3 m along y = 1, the blade on, a pose each 3 cm
+        p = Pose(robot_id="mower", seq=seq, time_ns=t, mono_ns=t, x=float(x), y=1.0, heading=0.0, **drift)
+        assert guard.take_pose(p, t, blade_on=True).use
+        t, seq = t + 100 * MS, seq + 1
+    if localiser == "visual-refused":
+        bad = Pose(robot_id="mower", seq=seq, time_ns=t, mono_ns=t, x=3.0, y=1.0, heading=0.0, **(drift | {"quality": 0.1}))
+        assert guard.take_pose(bad, t, blade_on=True).refused == "pose_quality"
+        t, seq = t + 100 * MS, seq + 1
+        guard.take_pose(Pose(robot_id="mower", seq=seq, time_ns=t, mono_ns=t, x=3.0, y=1.0, heading=0.0, **drift), t, blade_on=False)
+    early, late = [0.5, 1.0, 0.02], [2.95, 1.0, 0.02]  # on ground cut 2.5 m of way ago, and just now
+    guard.spotted(decision(0, t, np.array([early, late], np.float32), np.array([early, late], np.float32)), t)
+    kept = {tuple(np.round(row[:2], 2)) for row in guard.planner._lawn}
+    assert ((0.5, 1.0) in kept) == (localiser != "truth")
+    assert ((2.95, 1.0) in kept) == (localiser == "visual-refused")

@@ -11,10 +11,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from shared.spots import PlannerSettings, SpotPlanner
+from shared.spots import P95_IN_PLANE, CutGround, PlannerSettings, SpotPlanner, drift_horizon_m
 
 PLANNER = PlannerSettings(blade_radius_m=0.1, latency_s=0.0, relay_s=0.0, slack_m=0.0, step_m=0.03, keep_s=1e6)
 
@@ -140,3 +141,48 @@ def test_a_spot_on_ground_the_disc_already_cut_is_dropped():
     assert len(planner) == 1
     planner.cut((3.0, 0.0), (3.5, 0.0))  # a pose that jumped half a metre: not known to be cut
     assert not planner.cut_ground.holds(np.array([[3.25, 0.0]]))[0]
+
+
+def _cut_strip(ground: CutGround, x0: float, x1: float) -> None:
+    """The disc drives from x0 to x1 along y = 0 with the blade on, poses 3 cm apart."""
+    for x in np.arange(x0, x1, 0.03):
+        ground.drove((float(x), 0.0), (float(x) + 0.03, 0.0))
+        ground.cut((float(x), 0.0), (float(x) + 0.03, 0.0))
+
+
+def test_ground_cut_by_a_drifting_pose_holds_only_as_far_back_as_the_pose_stays_true():
+    """A visual pose 0.9 m off by the session's end placed the ground it believed cut on a toy's spot (issue 32):
+    a pose that says its drift keeps its cut ground only as far back in way as it stays within the slack."""
+    ground = CutGround(0.1, 0.02, 0.15, tolerance_m=0.02)
+    _cut_strip(ground, 0.0, 1.0)
+    ground.drift(0.0055, 0.4)  # the visual pose's median drift on the season's default look
+    horizon = ground.horizon_m
+    assert 0.4 < horizon < 2.0
+    near, far = np.array([[0.95, 0.0]]), np.array([[0.05, 0.0]])  # cut last, and a metre of way ago
+    assert ground.holds(near)[0] and not ground.holds(far)[0]
+    assert ground.holds(far, placed=False)[0]  # still a record of what the disc cut, as the pose believed it
+    ground.drift(None, None)  # a localiser that says no drift (RTK, the sim's truth): the whole session holds
+    assert ground.holds(far)[0]
+    ground.drift(0.0055, 0.4)
+    for x in np.arange(1.0, 1.0 + horizon, 0.03):  # driving on, the blade off, ages the strip out
+        ground.drove((float(x), 0.5), (float(x) + 0.03, 0.5))
+    assert not ground.holds(near)[0]
+
+
+def test_a_refused_pose_breaks_the_cut_grounds_track():
+    ground = CutGround(0.1, 0.02, 0.15)
+    _cut_strip(ground, 0.0, 0.5)
+    ground.distrust()
+    assert not ground.holds(np.array([[0.45, 0.0]]))[0]
+    _cut_strip(ground, 0.5, 1.0)  # cut after the pose came back: holds
+    assert ground.holds(np.array([[0.9, 0.0]]))[0] and not ground.holds(np.array([[0.3, 0.0]]))[0]
+
+
+@pytest.mark.parametrize("sd, way", [(0.001, 0.4), (0.0055, 0.4), (0.0082, 0.4), (0.02, 0.6), (0.004, 0.05)])
+def test_the_drift_horizon_is_where_the_pose_error_reaches_the_tolerance_at_p95(sd, way):
+    """Below the figure's way the sd shrinks as √way at most, above it grows as way^1.5 (the heading's random walk)."""
+    horizon = drift_horizon_m(sd, way, 0.02)
+    grown = sd * ((horizon / way) ** 0.5 if horizon <= way else (horizon / way) ** 1.5)
+    assert P95_IN_PLANE * grown == pytest.approx(0.02, rel=1e-9)
+    assert drift_horizon_m(0.0, way, 0.02) == math.inf
+    assert drift_horizon_m(sd * 2, way, 0.02) < horizon  # a pose less sure keeps less

@@ -140,9 +140,14 @@ class SpotGuard:
             self.too_fast_mps = None
             if self.cover is not None:
                 self.cover.clear()  # the views were placed by poses the gate now doubts
+            self.planner.cut_ground.distrust()  # and so was the ground cut so far
             return verdict
-        if blade_on and self._fresh(rx_ns):
-            self.planner.cut(self._blade_at(self.pose), self._blade_at(pose))
+        ground = self.planner.cut_ground
+        ground.drift(pose.drift_sd_m, pose.drift_way_m)
+        if self.pose is not None:
+            ground.drove(self._blade_at(self.pose), self._blade_at(pose))
+            if blade_on and self._fresh(rx_ns):
+                self.planner.cut(self._blade_at(self.pose), self._blade_at(pose))
         self.pose, self._pose_rx_ns = pose, rx_ns
         self.too_fast_mps = self._too_fast(pose)
         return verdict

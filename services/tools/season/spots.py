@@ -117,7 +117,7 @@ class SpotBlades(SessionCore):
 
     def __exit__(self, *exc: object) -> None:
         if self.overgrowth.on and self._store is not None:  # the ground the disc cut this session stops its clock
-            self.overgrowth.cut(self.planner.cut_ground.holds)
+            self.overgrowth.cut(lambda xy: self.planner.cut_ground.holds(xy, placed=False))  # as the pose believed it
             (self.state_dir / "ground-overgrowth.json").write_text(json.dumps(self.overgrowth.to_json()))
         super().__exit__(*exc)
 
@@ -164,6 +164,17 @@ class SpotBlades(SessionCore):
                 core.start_mowing()
             except BankTooSmall as exc:
                 log.warning("%s", exc)
+
+    def drove(self, a: Pose, b: Pose, trusted: bool, on: bool) -> None:
+        """The disc went from ``a`` to ``b`` as the pose believed, the blade ``on`` or off — as the actuator's take_pose: an
+        untrusted pose breaks the cut ground's track, a trusted one ages it and, with the blade on, cuts."""
+        ground = self.planner.cut_ground
+        if not trusted:
+            ground.distrust()
+            return
+        ground.drove((a.x, a.y), (b.x, b.y))
+        if on:
+            self.planner.cut((a.x, a.y), (b.x, b.y))
 
     def _cut_cells(self, grid: tuple[int, int], pose: Pose) -> np.ndarray:
         """(gh, gw) bool: the view's cells on ground the disc cut this session."""
@@ -249,14 +260,16 @@ def drive_spots(
         embed_s += time.perf_counter() - t1
         for seq, waypoints, pose, vector, grid in zip(seqs, steps, poses, vectors, patches):
             seen, trusted = (pose, True) if track is None else track.frame(seq, pose)
+            if track is not None:
+                blades.planner.cut_ground.drift(*track.drift)
             parts = stretches(waypoints, switch) if waypoints else []
             for i, (a, b) in enumerate(parts):
                 (a_at, a_ok), (b_at, _) = ((a, True), (b, True)) if track is None else (
                     track.believed(a, i / len(parts)), track.believed(b, (i + 1) / len(parts)))
                 on = blades.blade_on(a_at, seq - 1, i / len(parts), a_ok)
                 cut_along(lawn, [a, b], width, on)
-                if on and blades.strategy.pose and a_ok:
-                    blades.planner.cut((a_at.x, a_at.y), (b_at.x, b_at.y))
+                if blades.strategy.pose:
+                    blades.drove(a_at, b_at, a_ok, on)
                 length = math.hypot(b.x - a.x, b.y - a.y)
                 on_len, total = on_len + on * length, total + length
             blades.decide(seq, vector, grid, seen, start_s + seq * season.dt_s, trusted)

@@ -143,6 +143,12 @@ class VisualTrack:
         log.add(self._shadow.odometer_m, true, believed)
         return believed, trusted
 
+    @property
+    def drift(self) -> tuple[float, float]:
+        """The pose's drift now, as it publishes it: the position sd (m) gathered over the way (m) after it."""
+        p = self.integrator.pose
+        return p.drift_sd_m, p.drift_way_m
+
     def believed(self, true: Pose, fraction: float) -> tuple[Pose, bool]:
         """Where the robot thinks it is at ``true``, a ``fraction`` of the way through the last frame's step, and whether
         that pose is trusted: the last tick before it, its error carried along (dead reckoning on the registered motion)."""
