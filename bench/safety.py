@@ -19,7 +19,8 @@ The spot rows (issue 36) run the actuator with spots on and the shipped pose che
 process publishes the robot's pose (20 Hz, 0.3 m/s along +x) and, at t0, a spare decision whose
 spot lies 12 cm ahead of the disc's centre (within its reach) — with a trusted pose, with every third pose teleported to (500, 500),
 after a flood of spots elsewhere — or one no density makes (radius 1e30 or −0.5, 650 spots),
-which is refused and counted.
+which is refused and counted; and, in today's mode, poses that stop while the robot drives on at
+the planner's top speed toward a spot (:mod:`bench.safety_spots`).
 
 Two modes, every row in each in one run (``--modes``): ``today`` (no pose, the stand-in decides every
 50 ms, the 0.5 s deadman) and ``ground`` (issue 34, :mod:`bench.safety_ground`: the actuator with
@@ -52,9 +53,10 @@ from services.actuator.settings import ActuatorSettings  # noqa: E402
 from shared.bus import BusSettings, free_tcp_port, open_session  # noqa: E402
 from shared.codec import DecodeError, decode, encode  # noqa: E402
 from shared.keys import Keys  # noqa: E402
-from shared.messages import BladeState, Decision, FrameRef, Heartbeat, Pose  # noqa: E402
+from shared.messages import BladeState, Decision, FrameRef, Heartbeat  # noqa: E402
 from shared.procfs import children_of  # noqa: E402
-from bench.safety_ground import ACTUATOR as GROUND_ACTUATOR, GroundDensity, ground_scenarios, localise, view_decision, x_at  # noqa: E402
+from bench.safety_ground import ACTUATOR as GROUND_ACTUATOR, GroundDensity, ground_scenarios, localise  # noqa: E402
+from bench.safety_spots import late_pose_scenarios, spot_scenarios  # noqa: E402
 
 GIVE_UP_S = 5.0
 KEYS = Keys()
@@ -205,80 +207,6 @@ class Rig:
             os.kill(pid, signal.SIGKILL)
 
 
-class PoseStream(threading.Thread):
-    """The robot's pose at 20 Hz, driving along +x at 0.3 m/s from x = 1 (y = 1); every ``teleport_every``-th to (500, 500)."""
-
-    def __init__(self, client, teleport_every: int | None = None) -> None:
-        super().__init__(daemon=True)
-        self.pub = client.declare_publisher(KEYS.pose)
-        self.teleport_every = teleport_every
-        self.t0 = time.monotonic()
-        self.halt = threading.Event()
-
-    def x_now(self) -> float:
-        return 1.0 + 0.3 * (time.monotonic() - self.t0)
-
-    def run(self) -> None:
-        seq = 0
-        while not self.halt.is_set():
-            teleport = self.teleport_every and seq % self.teleport_every == self.teleport_every - 1
-            x, y = (500.0, 500.0) if teleport else (self.x_now(), 1.0)
-            self.pub.put(encode(Pose(robot_id="mower", seq=seq, time_ns=time.time_ns(), mono_ns=time.monotonic_ns(),
-                                     x=x, y=y, heading=0.0, source="localisation")))
-            seq += 1
-            self.halt.wait(0.05)
-
-    def stop(self) -> None:
-        self.halt.set()
-        self.join()
-
-
-def spare_with_spots(seq: int, ahead: np.ndarray, lawn: np.ndarray | None, view_x: float | None = None) -> bytes:
-    """A spare decision with these spots; ``view_x``: with its view placed at (view_x, 1), as in ground mode."""
-    if view_x is not None:
-        return encode(view_decision(seq, view_x, "spare", ahead.astype(np.float32), lawn.astype(np.float32)))
-    ref = FrameRef(robot_id="mower", camera_id="front", seq=seq, capture_ns=time.time_ns(), capture_mono_ns=time.monotonic_ns())
-    return encode(Decision(frame=ref, stage="mow", density=0.5, tau=1.0, action="spare", reason="bench spots",
-                           spots=ahead.astype(np.float32), lawn_spots=None if lawn is None else lawn.astype(np.float32)))
-
-
-def spot_scenarios(client):
-    """The spot rows: (name, cause(rig) → t0_ns); the rig runs the actuator with spots on."""
-    pub = client.declare_publisher(KEYS.decision)
-
-    def spot(radius: float = 0.03, count: int = 1, teleport_every: int | None = None, flood: int = 0):
-        def cause(rig):
-            if rig.ground:  # the localiser drives the robot; a stranger's poses are its
-                x_now = lambda: x_at(rig.t0, time.monotonic_ns())  # noqa: E731
-                if teleport_every:
-                    rig.localiser.send_signal(signal.SIGUSR2)
-            else:
-                stream = PoseStream(client, teleport_every)
-                stream.start()
-                rig.after.append(stream.stop)
-                x_now = stream.x_now
-            time.sleep(0.6)  # poses flowing, the blade on under the stand-in's mow decisions
-            elsewhere = np.column_stack([np.linspace(0, 1, 196), np.full(196, 2.0), np.full(196, 0.03)])
-            for i in range(flood):  # spots the map could have made, two metres to the side of the path
-                x = x_now()
-                pub.put(spare_with_spots(10_000 + i, elsewhere, elsewhere + [x, 1.0, 0.0], x if rig.ground else None))
-            x = x_now()
-            ahead = np.tile([0.12, 0.0, radius], (count, 1))  # 12 cm ahead: within the disc's reach, on ground not yet cut
-            t0 = time.monotonic_ns()
-            pub.put(spare_with_spots(20_000, ahead, ahead + [x, 1.0, 0.0], x if rig.ground else None))
-            return t0
-        return cause
-
-    return [
-        ("spots: a spot at the disc, trusted pose", spot()),
-        ("spots: the same, every third pose teleported to (500, 500)", spot(teleport_every=3)),
-        ("spots: the same after 80 decisions × 196 spots beside the path", spot(flood=80)),
-        ("spots: a decision of 650 spots (refused)", spot(count=650)),
-        ("spots: a spot of radius 1e30 (refused)", spot(radius=1e30)),
-        ("spots: a spot of radius −0.5 at the disc (refused)", spot(radius=-0.5)),
-    ]
-
-
 def heavy_heartbeat() -> bytes:
     return encode(Heartbeat(service="density", robot_id="mower", time_ns=time.time_ns(), uptime_s=1.0, state="running",
                             counters={f"c{i}": i for i in range(1_000_000)}, queue_depth=0))
@@ -373,6 +301,7 @@ def main() -> None:
     spots_on = {"spots": {}}
     every = [(*row, None, MODES) for row in scenarios(client)]
     every += [(n, True, None, True, c, spots_on, MODES) for n, c in spot_scenarios(client)]
+    every += [(n, True, None, True, c, spots_on, ("today",)) for n, c in late_pose_scenarios(client)]
     every += [(n, True, None, True, c, None, ("ground",)) for n, c in ground_scenarios()]
     with tempfile.TemporaryDirectory() as tmp:
         for name, watchdog, limit, keepalive, cause, overrides, in_modes in every:

@@ -77,6 +77,7 @@ class SpotPlanner:
 
     def __init__(self, settings: PlannerSettings | None = None) -> None:
         self.settings = settings or PlannerSettings()
+        self.version = 0  # counts the changes to the lawn-frame spots
         self._lawn = np.zeros((0, 4))  # x, y, r, t_seen
         self._ahead = np.zeros((0, 3))  # off from, off until (s), t_seen
         self._fallback = np.zeros((0, 3))  # the same, for spots also placed in the lawn frame
@@ -85,6 +86,15 @@ class SpotPlanner:
 
     def __len__(self) -> int:
         return len(self._lawn) + len(self._ahead) + len(self._fallback)
+
+    @property
+    def _lawn(self) -> np.ndarray:
+        return self._lawn_rows
+
+    @_lawn.setter
+    def _lawn(self, rows: np.ndarray) -> None:
+        self._lawn_rows = rows
+        self.version += 1  # a consumer's cached clear way (the actuator's) is stale
 
     def add_lawn(self, spots: np.ndarray, t: float) -> None:
         """Spots (n, 3: x, y, radius metres, lawn frame) seen at ``t``.
@@ -152,18 +162,27 @@ class SpotPlanner:
                 ``lead_m`` is checked, with the slack all round; None: the margin all round. Only
                 for a disc that moves where the robot heads (a centred blade: a pivot turns it on the spot).
         """
+        return self.clear_lead_m(x, y, now, heading) > self.settings.lead_m
+
+    def clear_lead_m(self, x: float, y: float, now: float, heading: float | None = None) -> float:
+        """How far the disc at (x, y) may move before it comes within the slack of a spot: the lead :meth:`clear_at`
+        allows is below this (along ``heading``, or all round without one; negative or 0: it is over one now; inf: no
+        spot in its way). A consumer whose pose ages lays a longer lead: the disc may have driven on since."""
         self.forget(now)
         if not len(self._lawn):
-            return True
+            return math.inf
         s = self.settings
         dx, dy = self._lawn[:, 0] - x, self._lawn[:, 1] - y
+        reach = s.blade_radius_m + s.slack_m + self._lawn[:, 2]  # centre distances at which the disc touches a spot's slack
         if heading is None or not s.heading_lead:
-            gap = np.hypot(dx, dy) - self._lawn[:, 2]
-            return bool(gap.min() > s.blade_radius_m + s.margin_m)
+            return float((np.hypot(dx, dy) - reach).min())
         fx, fy = np.cos(heading), np.sin(heading)
-        along = np.clip(dx * fx + dy * fy, 0.0, s.lead_m)
-        gap = np.hypot(dx - along * fx, dy - along * fy) - self._lawn[:, 2]
-        return bool(gap.min() > s.blade_radius_m + s.slack_m)
+        along, side = dx * fx + dy * fy, np.abs(dx * fy - dy * fx)
+        ahead = (along > 0) & (side < reach)
+        lead = np.full(len(dx), math.inf)
+        lead[ahead] = along[ahead] - np.sqrt(reach[ahead] ** 2 - side[ahead] ** 2)  # where the way first comes that near
+        lead[np.hypot(dx, dy) <= reach] = 0.0  # already that near
+        return float(lead.min())
 
     def clear_ahead(self, now: float, fallback: bool = False) -> bool:
         """Whether no robot-relative spot's time window holds ``now`` (with ``fallback``, those of lawn spots too)."""

@@ -225,3 +225,31 @@ def test_the_ground_a_drifting_pose_cut_long_ago_no_longer_drops_a_spot(localise
     kept = {tuple(np.round(row[:2], 2)) for row in guard.planner._lawn}
     assert ((0.5, 1.0) in kept) == (localiser != "truth")
     assert ((2.95, 1.0) in kept) == (localiser == "visual-refused")
+
+
+@pytest.mark.parametrize("answer_poses", [False, True])
+def test_a_late_pose_lays_a_longer_lead_the_disc_may_have_driven_on(answer_poses):
+    """A pose is used until pose_max_age_s (0.3 s): 0.25 s after one, a disc at speed_max_mps 0.4 may be 10 cm on,
+    past the planner's 6 cm lead. The lead grows with the pose's age, and the loop wakes when it reaches a spot; a
+    lock-step drive (answer_poses) is where its last pose says."""
+    guard = SpotGuard(SpotSettings(answer_poses=answer_poses))
+    p = guard.settings.planner
+    t = 10 * NS
+    assert guard.take_pose(pose(0, t, 1.0, 1.0), t, blade_on=True).use
+    gap = 0.05  # the spot's slack lies 5 cm beyond the lead: clear now
+    edge = 1.0 + p.blade_radius_m + p.slack_m + p.lead_m + gap + 0.02
+    spot = np.array([[edge, 1.0, 0.02]], np.float32)
+    guard.spotted(decision(0, t, spot, spot), t)
+    assert guard.allows(t)
+    wake = guard.next_change_ns(t)
+    reach_ns = t + round((p.latency_s + gap / p.speed_max_mps) * NS)  # 60 ms of latency + 125 ms to drive the 5 cm
+    if answer_poses:
+        assert guard.allows(t + 250 * MS)
+        assert wake == t + round(guard.settings.pose_max_age_s * NS) + 1  # only the pose going stale
+    else:
+        assert abs(wake - reach_ns) < 10_000  # the spot in float32: within 10 µs
+        assert guard.allows(wake - 2 * MS) and not guard.allows(wake + MS)
+        assert not guard.allows(t + 250 * MS)
+    later = t + 100 * MS  # the next pose, 3 cm on: the lead from there
+    guard.take_pose(pose(1, later, 1.03, 1.0), later, blade_on=True)
+    assert guard.allows(later)
