@@ -253,3 +253,17 @@ def test_a_late_pose_lays_a_longer_lead_the_disc_may_have_driven_on(answer_poses
     later = t + 100 * MS  # the next pose, 3 cm on: the lead from there
     guard.take_pose(pose(1, later, 1.03, 1.0), later, blade_on=True)
     assert guard.allows(later)
+
+
+@pytest.mark.parametrize("gap_s, step_m, slow", [(0.1, 0.03, False), (0.5, 0.15, True), (1.0, 0.0, False)],
+                         ids=["10 Hz driving", "2 Hz driving", "a resting camera, parked"])
+def test_a_pose_stream_slower_than_pose_max_age_is_told_apart_from_a_resting_camera(gap_s, step_m, slow):
+    """Poses 0.5 s apart are stale most of the time: spots are time windows and the ground rule holds the blade off.
+    The actuator says so (pose_slower_than_max_age); a parked robot's camera that rests, a pose each second, is not it."""
+    guard = SpotSettings(pose=PoseChecks(max_speed_mps=None, max_turn_deg_s=None))
+    guard = SpotGuard(guard)
+    t = NS
+    for i in range(12):
+        guard.take_pose(pose(i, t, 1.0 + step_m * i, 1.0), t, blade_on=False)
+        t += round(gap_s * NS)
+    assert (guard.slow_gap_s == pytest.approx(gap_s)) if slow else guard.slow_gap_s is None

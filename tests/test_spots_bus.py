@@ -239,6 +239,19 @@ def test_a_robot_faster_than_the_planners_margins_is_counted_one_within_them_is_
     assert fast.counters.get("rejected_pose_jump", 0) == 0  # 0.8 m/s is within the pose checks' 1.0: trusted, and too fast
 
 
+def test_a_localiser_slower_than_pose_max_age_is_counted_and_named(checked_spot_actuator):
+    """A moving robot's poses 0.5 s apart (over spots.pose_max_age_s, 0.3 s) are counted pose_slower_than_max_age."""
+    client, upstream, states = checked_spot_actuator
+    beats = Collector(client, KEYS.heartbeat("actuator"), Heartbeat)
+    poses = wait_matched(client.declare_publisher(KEYS.pose))
+    for seq in range(12):
+        poses.put(encode(Pose(robot_id="mower", seq=seq, time_ns=time.time_ns(), mono_ns=time.monotonic_ns(), x=1.0 + 0.1 * seq,
+                              y=1.0, heading=0.0, source="visual")))
+        time.sleep(0.5)
+    slow = beats.wait_where(lambda b: b.counters.get("pose_slower_than_max_age", 0) >= 2, timeout=10)
+    assert slow.counters.get("rejected_pose_jump", 0) == 0
+
+
 def test_a_spare_without_spots_holds_the_whole_frame(spot_actuator):
     client, upstream, states = spot_actuator
     wait_until(lambda: (upstream.decide("mow"), any(s.on for s in states.messages))[1], timeout=20, interval=0.05,

@@ -53,6 +53,8 @@ from shared.spots import PlannerSettings, SpotPlanner
 NS = 1_000_000_000
 #: the way over which the robot's speed is checked against the planner's margins (a pose's jitter averages out)
 SPEED_WINDOW_NS = NS // 2
+SLOW_POSES = 8  # gaps between trusted poses over which a pose stream is judged too slow for pose_max_age_s
+SLOW_MOVED_M = 0.05  # over those, a robot that moved less stood (a resting camera publishes every second)
 #: the verdict while the disc would run over a spare spot (spots on).
 OVER_A_SPOT = BladeVerdict(False, "spot")
 
@@ -128,6 +130,8 @@ class SpotGuard:
         self._reach: Reach | None = None
         self._way: deque[tuple[int, float, float]] = deque()  # trusted poses, the newest half second's and one before
         self.too_fast_mps: float | None = None  # the speed the latest trusted pose shows, when above the planner's margins
+        self._arrivals: deque[tuple[int, float, float]] = deque(maxlen=SLOW_POSES + 1)  # trusted poses: received, x, y
+        self.slow_gap_s: float | None = None  # the median gap between a moving robot's trusted poses, when over pose_max_age_s
 
     def take_pose(self, pose: Pose, rx_ns: int, blade_on: bool) -> PoseVerdict:
         """A pose of this robot, received at ``rx_ns``; the disc cut since the last trusted one if the blade was on."""
@@ -138,7 +142,8 @@ class SpotGuard:
         if not verdict.use:
             self.pose = self._pose_rx_ns = None  # a refused pose is a stale pose
             self._way.clear()  # and no way to measure a speed over (a relocation's jump is none)
-            self.too_fast_mps = None
+            self._arrivals.clear()
+            self.too_fast_mps = self.slow_gap_s = None
             if self.cover is not None:
                 self.cover.clear()  # the views were placed by poses the gate now doubts
             self.planner.cut_ground.distrust()  # and so was the ground cut so far
@@ -151,7 +156,21 @@ class SpotGuard:
                 self.planner.cut(self._blade_at(self.pose), self._blade_at(pose))
         self.pose, self._pose_rx_ns = pose, rx_ns
         self.too_fast_mps = self._too_fast(pose)
+        self.slow_gap_s = self._slow(pose, rx_ns)
         return verdict
+
+    def _slow(self, pose: Pose, rx_ns: int) -> float | None:
+        """The median gap between the last trusted poses while the robot moved, when it is over ``pose_max_age_s``: the
+        pose is then stale most of the time, so spots fall back to time windows and the ground rule (which fails closed)
+        holds the blade off. None: poses come often enough, too few yet, or the robot stood (a resting camera's)."""
+        arrivals = self._arrivals
+        arrivals.append((rx_ns, pose.x, pose.y))
+        if len(arrivals) <= SLOW_POSES:
+            return None
+        times = np.array([a[0] for a in arrivals], np.float64)
+        gap = float(np.median(np.diff(times))) / NS
+        moved = math.hypot(pose.x - arrivals[0][1], pose.y - arrivals[0][2]) > SLOW_MOVED_M
+        return gap if moved and gap > self.settings.pose_max_age_s else None
 
     def _too_fast(self, pose: Pose) -> float | None:
         """The robot's speed over the last half second or more, when it is above the planner's ``speed_max_mps`` (+10 %):
@@ -324,6 +343,7 @@ class PoseFeed:
     def __init__(self, rt: Runtime, guard: SpotGuard, loop: Inbox) -> None:
         self.guard = guard
         self._warned_ns: int | None = None  # the last over-speed warning (one each 10 s at most; the counter counts all)
+        self._slow_warned_ns: int | None = None  # the last slow-pose warning (the same)
         self.poses = Inbox(64, "drop-oldest", rt.counters)
         rt.own(rt.session.declare_subscriber(rt.keys.pose, rt.sample_handler(rt.keys.pose, put_then_wake(self.poses, loop))))
 
@@ -350,3 +370,14 @@ class PoseFeed:
                     rt.log.warning("the robot drives %.2f m/s, faster than spots.planner.speed_max_mps = %g that sizes every "
                                    "spot's margin: the disc may reach a spot before the blade stops; set it to the mower's top "
                                    "speed (docs/robot-guide.md)", speed, self.guard.settings.planner.speed_max_mps)
+            if verdict.use and (gap := self.guard.slow_gap_s) is not None:
+                rt.counters.inc("pose_slower_than_max_age")
+                now = item.recv_mono_ns
+                if self._slow_warned_ns is None or now - self._slow_warned_ns >= 10 * NS:
+                    self._slow_warned_ns = now
+                    ground = self.guard.cover is not None
+                    rt.log.warning("poses of a moving robot arrive every %.2f s (median), more than spots.pose_max_age_s = %g: "
+                                   "most of the time no pose places the disc, so %s; a localiser this slow must not run the "
+                                   "ground rule (docs/safety.md)", gap, self.guard.settings.pose_max_age_s,
+                                   "the ground rule holds the blade off (reason ground)" if ground
+                                   else "spots are time windows between poses")
