@@ -33,7 +33,9 @@ this session is dropped: freshly cut grass looks rare to a memory of the patrol'
 from __future__ import annotations
 
 import math
+import statistics
 from collections import deque
+from itertools import islice
 from typing import Annotated
 
 import numpy as np
@@ -167,8 +169,7 @@ class SpotGuard:
         arrivals.append((rx_ns, pose.x, pose.y))
         if len(arrivals) <= SLOW_POSES:
             return None
-        times = np.array([a[0] for a in arrivals], np.float64)
-        gap = float(np.median(np.diff(times))) / NS
+        gap = statistics.median(b[0] - a[0] for a, b in zip(arrivals, islice(arrivals, 1, None))) / NS
         moved = math.hypot(pose.x - arrivals[0][1], pose.y - arrivals[0][2]) > SLOW_MOVED_M
         return gap if moved and gap > self.settings.pose_max_age_s else None
 
