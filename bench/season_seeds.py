@@ -99,7 +99,8 @@ def figure(runs: dict[int, list[dict]], names: dict[str, str], path: Path) -> No
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("folders", nargs="+", type=Path, help="output folders of biomow season, one seed each")
+    parser.add_argument("folders", nargs="+", type=Path, help="output folders of biomow season (a seed's strategies may "
+                        "come from several folders, each strategy of a seed once)")
     parser.add_argument("--png", type=Path, help="write the figure here")
     parser.add_argument("--names", default="", help="strategy=label pairs (or strategy names), comma-separated: which "
                         "strategies, in which order, and what to call them (default: every strategy by its name)")
@@ -109,9 +110,11 @@ def main(argv: list[str] | None = None) -> int:
         if not (folder / "season.json").is_file():
             parser.error(f"{folder} holds no season.json (an output folder of biomow season)")
         seed, rows = load(folder)
-        if seed in runs:
-            parser.error(f"two seasons of seed {seed}: {folder} and another; give one folder per seed")
-        runs[seed] = rows
+        twice = {r["strategy"] for r in rows} & {r["strategy"] for r in runs.get(seed, [])}
+        if twice:
+            parser.error(f"{', '.join(sorted(twice))} of seed {seed} in two folders ({folder} and another): give each "
+                         "strategy of a seed once")
+        runs[seed] = [*runs.get(seed, []), *rows]  # a seed's strategies may come from several runs
     strategies = list(dict.fromkeys(r["strategy"] for rows in runs.values() for r in rows))
     pairs = [pair.partition("=") for pair in args.names.split(",") if pair]
     names = {name: label or name for name, _, label in pairs} or {s: s for s in strategies}
