@@ -99,27 +99,36 @@ def figure(runs: dict[int, list[dict]], names: dict[str, str], path: Path) -> No
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("folders", nargs="+", type=Path, help="output folders of biomow season (a seed's strategies may "
-                        "come from several folders, each strategy of a seed once)")
+    parser.add_argument("folders", nargs="+", help="output folders of biomow season (a seed's strategies may come from "
+                        "several folders, each strategy of a seed once); FOLDER:a,b takes only strategies a and b from it")
     parser.add_argument("--png", type=Path, help="write the figure here")
     parser.add_argument("--names", default="", help="strategy=label pairs (or strategy names), comma-separated: which "
                         "strategies, in which order, and what to call them (default: every strategy by its name)")
     args = parser.parse_args(argv)
-    runs: dict[int, list[dict]] = {}
-    for folder in args.folders:
+    seasons = []
+    for given in args.folders:
+        folder, _, only = given.partition(":") if not Path(given).is_dir() else (given, "", "")
+        folder = Path(folder)
         if not (folder / "season.json").is_file():
             parser.error(f"{folder} holds no season.json (an output folder of biomow season)")
         seed, rows = load(folder)
-        twice = {r["strategy"] for r in rows} & {r["strategy"] for r in runs.get(seed, [])}
-        if twice:
-            parser.error(f"{', '.join(sorted(twice))} of seed {seed} in two folders ({folder} and another): give each "
-                         "strategy of a seed once")
-        runs[seed] = [*runs.get(seed, []), *rows]  # a seed's strategies may come from several runs
-    strategies = list(dict.fromkeys(r["strategy"] for rows in runs.values() for r in rows))
+        if only:
+            rows = [r for r in rows if r["strategy"] in only.split(",")]
+        seasons.append((folder, seed, rows))
+    strategies = list(dict.fromkeys(r["strategy"] for _, _, rows in seasons for r in rows))
     pairs = [pair.partition("=") for pair in args.names.split(",") if pair]
     names = {name: label or name for name, _, label in pairs} or {s: s for s in strategies}
     if unknown := [n for n in names if n not in strategies]:
         parser.error(f"no such strategy in these seasons: {', '.join(unknown)} (they hold {', '.join(strategies)})")
+    runs: dict[int, list[dict]] = {}  # a seed's strategies may come from several runs; those not asked for are left out
+    whence: dict[tuple[int, str], Path] = {}
+    for folder, seed, rows in seasons:
+        for name in dict.fromkeys(r["strategy"] for r in rows if r["strategy"] in names):
+            if (seed, name) in whence:
+                parser.error(f"{name} of seed {seed} in two folders ({whence[seed, name]} and {folder}): give each strategy "
+                             "of a seed once (or leave it out of --names)")
+            whence[seed, name] = folder
+        runs.setdefault(seed, []).extend(r for r in rows if r["strategy"] in names)
     print(table(runs, names))
     if args.png:
         figure(runs, names, args.png)

@@ -38,3 +38,16 @@ def test_a_strategy_given_twice_for_one_seed_is_refused(tmp_path):
     done = tabulate(season(tmp_path / "a", 0, ["biomow"]), season(tmp_path / "b", 0, ["biomow", "oracle"]))
     assert done.returncode != 0
     assert "biomow of seed 0 in two folders" in done.stderr
+
+
+def test_a_strategy_twice_but_not_asked_for_is_left_out(tmp_path):
+    done = tabulate(season(tmp_path / "a", 0, ["biomow", "g0"]), season(tmp_path / "b", 0, ["oracle", "g0"]))
+    assert done.returncode == 0, done.stderr
+    assert "g0" not in done.stdout
+
+
+def test_a_folder_may_give_only_some_of_its_strategies(tmp_path):
+    old = season(tmp_path / "a", 0, ["biomow", "oracle"])  # an older oracle beside biomow
+    done = tabulate(Path(f"{old}:biomow"), season(tmp_path / "b", 0, ["oracle"]))
+    assert done.returncode == 0, done.stderr
+    assert "| oracle | 0 | 20.0–20.0 % |" in done.stdout  # the second folder's, not the first's (21.0)
