@@ -77,7 +77,8 @@ def figure(runs: dict[int, list[dict]], names: dict[str, str], path: Path) -> No
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.6))
-    colours = dict(zip(names, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    kinds = dict(zip(dict.fromkeys(names.values()), plt.rcParams["axes.prop_cycle"].by_key()["color"]))
+    colours = {name: kinds[label] for name, label in names.items()}  # one a label: a strategy named alike in other runs is one
     styles = ("-", "--", ":", "-.")
     for ax, (metric, label) in zip(axes, PANELS):
         for name in names:
@@ -88,11 +89,12 @@ def figure(runs: dict[int, list[dict]], names: dict[str, str], path: Path) -> No
                             color=colours[name], label=f"{names[name]}, seed {seed}")
         if metric == "objects":  # mow-all (and an oracle with objects = false) passes them by the dozen; a few must show
             ax.set_yscale("symlog", linthresh=1)
+            ax.set_ylim(-0.5, max(2.0, ax.get_ylim()[1]))  # none at all reads as 0, not as a scale of 10⁻²
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("week")
         ax.grid(alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()  # below the panels, not over the lines
-    fig.legend(handles, labels, loc="lower center", ncol=len(names), fontsize=7, frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=len(kinds), fontsize=7, frameon=False)
     fig.tight_layout(rect=(0, 0.04 * len(runs), 1, 1))
     fig.savefig(path, dpi=110)
 
