@@ -34,6 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from services.tools.demo.plan import DEMO_PLANNER, SUBSTEP_M  # noqa: E402
+from services.tools.season.perfect_map import truth_cells  # noqa: E402
 from services.tools.season.spots import oracle_stretch  # noqa: E402
 from shared.codec import decode  # noqa: E402
 from shared.density import limit_threads  # noqa: E402
@@ -141,18 +142,6 @@ def replay(lawn: Lawn, events: list[tuple], patches: PatchSettings, patrol_frame
 PERFECT = "perfect map"
 
 
-def truth_cells(lawn: Lawn, model: CameraModel, grid: tuple[int, int], pose: Pose) -> np.ndarray:
-    """(gh, gw) bool: the cells a perfect map spares at ``pose`` — those whose footprint (its centre ± 0.7 of its radius,
-    3 × 3 samples) touches an intact plant now. The best the map's grid can do: no grass cell spared, no plant missed."""
-    centres, radii = cell_grid(model, grid)
-    offsets = np.array([-0.7, 0.0, 0.7])
-    ox, oy = np.meshgrid(offsets, offsets)
-    ahead = centres[..., None, :] + np.stack([ox.ravel(), oy.ravel()], axis=-1) * radii[..., None, None]
-    rows, cols, inside = lawn.cell_at(to_lawn(ahead.reshape(-1, 2), pose).reshape(*grid, 9, 2))
-    intact = (lawn.kind > 0) & (lawn.state == CellState.INTACT)
-    return (intact[rows, cols] & inside).any(axis=-1)
-
-
 def replay_truth(lawn: Lawn, events: list[tuple], patrol_frames: int, model: CameraModel, width: float,
                  planner_settings: PlannerSettings, grid: tuple[int, int]) -> tuple[float, float]:
     """The planner and the disc as :func:`replay`, fed each mowing view's :func:`truth_cells`: where the map's grid, the
@@ -163,7 +152,7 @@ def replay_truth(lawn: Lawn, events: list[tuple], patrol_frames: int, model: Cam
         if kind == "embedding":
             t, seen = item.frame.seq / 10.0, seen + 1
             if seen > patrol_frames and frame_pose is not None:
-                spared = truth_cells(lawn, model, grid, frame_pose)
+                spared = truth_cells(lawn, *cell_grid(model, grid), frame_pose, objects=False)  # the season's perfect map
                 if spared.any():
                     planner.add_lawn(spots_of_cells(model, spared, frame_pose)[1], t)
         else:

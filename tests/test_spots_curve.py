@@ -11,9 +11,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
 
-from spots_curve import replay_truth, truth_cells  # noqa: E402
+from spots_curve import replay_truth  # noqa: E402
 
 from services.tools.demo.plan import DEMO_PLANNER  # noqa: E402
+from services.tools.season.perfect_map import truth_cells as season_truth_cells  # noqa: E402
+from shared.ground import cell_grid  # noqa: E402
 from shared.lawn import LawnSettings, PlantSettings, ViewSettings, camera_model  # noqa: E402
 from shared.lawn.lawn import CellState, Lawn  # noqa: E402
 from shared.lawn.robot import Pose  # noqa: E402
@@ -21,6 +23,11 @@ from shared.spots import PlannerSettings  # noqa: E402
 
 GRID = (14, 14)
 MODEL = camera_model(ViewSettings())
+
+
+def truth_cells(lawn: Lawn, model, grid: tuple[int, int], pose: Pose) -> np.ndarray:
+    """The bench's perfect map: the season's, plants only."""
+    return season_truth_cells(lawn, *cell_grid(model, grid), pose, objects=False)
 
 
 def _lawn() -> Lawn:

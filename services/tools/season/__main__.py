@@ -25,7 +25,8 @@ biomow (what biomow up ships: the blade lifts over the rarity map's spare spots,
 pose, and runs only on ground fresh views have shown), biomow-nopose (the same as time holds, without a pose), biomow-spots-visual (the spots placed
 with the camera's own visual odometry only, from each session's start), biomow-frame (the per-frame
 decision with its spare hold), biomow-v1, oracle (the ground truth: off exactly while the disc
-would touch a plant in flower or a hedgehog, toy, hose or apple), oracle-10cm. A TOML --config may change them or add more
+would touch a plant in flower or a hedgehog, toy, hose or apple), oracle-10cm, perfect-map (biomow's spots,
+planner and ground rule fed a perfect map from the ground truth: the best spots can do). A TOML --config may change them or add more
 (see docs/season.md).
 
 Writes to DIR: season.csv (one row per strategy x week), season.json (the rows, the settings, the

@@ -30,7 +30,10 @@ from shared.lawn import Lawn, SeasonMetrics, advance, season_metrics
 from shared.lawn.variety import PROTECTED
 
 from services.tools.season.session import SessionReport, drive_blind, drive_camera, week_robot
-from services.tools.season.settings import DensityStrategy, OracleStrategy, RewildingZoneStrategy, SeasonSettings, SpotsStrategy
+from services.tools.season.perfect_map import drive_perfect_map
+from services.tools.season.settings import (
+    DensityStrategy, OracleStrategy, PerfectMapStrategy, RewildingZoneStrategy, SeasonSettings, SpotsStrategy,
+)
 from services.tools.season.spots import SpotBlades, drive_oracle, drive_spots
 from services.tools.season.strategies import CameraBlades, Zone
 
@@ -181,6 +184,8 @@ def run_strategy(
                 report = drive_spots(lawn, robot, settings, backbone, spot_blades, progress, start_s)
         elif isinstance(strategy, OracleStrategy):
             report = drive_oracle(lawn, robot, settings, strategy, progress)
+        elif isinstance(strategy, PerfectMapStrategy):
+            report = drive_perfect_map(lawn, robot, settings, strategy, progress)
         else:
             report = drive_blind(lawn, robot, settings, zone, progress)
         t2 = time.perf_counter()

@@ -47,6 +47,7 @@ __all__ = [
     "DensityStrategy",
     "MowAllStrategy",
     "OracleStrategy",
+    "PerfectMapStrategy",
     "RENAMED",
     "RewildingZoneStrategy",
     "SeasonSettings",
@@ -119,6 +120,27 @@ class OracleStrategy(_Model):
     )
 
 
+class PerfectMapStrategy(_Model):
+    """Spots from a perfect rarity map: each view's cells touching a plant in flower (or, with ``objects``, a thing) are
+    spared, through the same planner, margins and ground rule as ``biomow`` (:mod:`services.tools.season.perfect_map`).
+
+    No camera, no τ: what spots can do at best with the map's grid, the spots' radii and the
+    planner's margins, between the oracle and any map (issue 33's targets against the oracle).
+    """
+
+    type: Literal["perfect-map"] = "perfect-map"
+    planner: PlannerSettings = Field(
+        default_factory=lambda: PlannerSettings(latency_s=0.0, relay_s=0.0, slack_m=0.01),
+        description="the spot planner, as the spots strategy's default (the sim's robot)",
+    )
+    ground: Annotated[GroundSettings | None, FALSE_IS_NONE] = Field(
+        default_factory=GroundSettings, description="the actuator's ground rule, as the spots strategy's default; false: off",
+    )
+    switch_m: float = Field(default=0.03, gt=0, le=0.5, description="travel between two checks of the planner")
+    grid: tuple[int, int] = Field(default=(14, 14), description="the map's cells, rows × columns (the default backbone's patch grid)")
+    objects: bool = Field(default=True, description="spare the things that are no plant as well (hedgehog, toy, hose, apple)")
+
+
 class SpotsStrategy(_Model):
     """The camera pipeline with the rarity map: the blade lifts only over the spare spots (issue 21).
 
@@ -170,7 +192,8 @@ class SpotsStrategy(_Model):
 CameraStrategy = DensityStrategy | SpotsStrategy
 
 Strategy = Annotated[
-    MowAllStrategy | RewildingZoneStrategy | DensityStrategy | OracleStrategy | SpotsStrategy, Field(discriminator="type")
+    MowAllStrategy | RewildingZoneStrategy | DensityStrategy | OracleStrategy | PerfectMapStrategy | SpotsStrategy,
+    Field(discriminator="type"),
 ]
 
 #: The density service's defaults before place-aware memory (issue 13): every decided embedding
@@ -202,6 +225,7 @@ BUILT_IN: dict[str, Strategy] = {
     "biomow-v1": BIOMOW_V1,
     "oracle": OracleStrategy(),
     "oracle-10cm": OracleStrategy(blade_width_m=0.1),
+    "perfect-map": PerfectMapStrategy(),
 }
 
 #: Names given up (issue 33: ``biomow`` is what ``biomow up`` ships, the spots) → what they are called now.
