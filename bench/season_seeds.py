@@ -23,10 +23,15 @@ PANELS = (("mown_share", "mown, % of the lawn"), ("flowers_kept", "flowers kept,
 OBJECTS = ("hedgehog", "toy", "hose", "apple")
 
 
-def load(folder: Path) -> tuple[int, list[dict]]:
-    """The seed and the week rows of one season's output folder."""
+#: settings that may differ between runs gathered for one seed (what was run, and how fast)
+PER_RUN = ("strategies", "compare", "jobs", "threads", "chunk")
+
+
+def load(folder: Path) -> tuple[int, list[dict], dict]:
+    """The seed, the week rows and the settings (less what may differ between runs) of one season's output folder."""
     doc = json.loads((folder / "season.json").read_text())
-    return int(doc["settings"]["seed"]), doc["rows"]
+    settings = {k: v for k, v in doc["settings"].items() if k not in PER_RUN}
+    return int(doc["settings"]["seed"]), doc["rows"], settings
 
 
 def value(row: dict, metric: str) -> float:
@@ -113,18 +118,26 @@ def main(argv: list[str] | None = None) -> int:
         folder = Path(folder)
         if not (folder / "season.json").is_file():
             parser.error(f"{folder} holds no season.json (an output folder of biomow season)")
-        seed, rows = load(folder)
+        seed, rows, settings = load(folder)
         if only:
+            held = {r["strategy"] for r in rows}
+            if missing := [n for n in only.split(",") if n not in held]:
+                parser.error(f"{folder} holds no strategy {', '.join(missing)} (it holds {', '.join(sorted(held))})")
             rows = [r for r in rows if r["strategy"] in only.split(",")]
-        seasons.append((folder, seed, rows))
-    strategies = list(dict.fromkeys(r["strategy"] for _, _, rows in seasons for r in rows))
+        for other, other_seed, _, other_settings in seasons:
+            if other_seed == seed and other_settings != settings:
+                differ = sorted(k for k in settings.keys() | other_settings.keys() if settings.get(k) != other_settings.get(k))
+                parser.error(f"seed {seed} ran with other settings in {other} and {folder} ({', '.join(differ)} differ): "
+                             "their weeks are not one season")
+        seasons.append((folder, seed, rows, settings))
+    strategies = list(dict.fromkeys(r["strategy"] for _, _, rows, _ in seasons for r in rows))
     pairs = [pair.partition("=") for pair in args.names.split(",") if pair]
     names = {name: label or name for name, _, label in pairs} or {s: s for s in strategies}
     if unknown := [n for n in names if n not in strategies]:
         parser.error(f"no such strategy in these seasons: {', '.join(unknown)} (they hold {', '.join(strategies)})")
     runs: dict[int, list[dict]] = {}  # a seed's strategies may come from several runs; those not asked for are left out
     whence: dict[tuple[int, str], Path] = {}
-    for folder, seed, rows in seasons:
+    for folder, seed, rows, _ in seasons:
         for name in dict.fromkeys(r["strategy"] for r in rows if r["strategy"] in names):
             if (seed, name) in whence:
                 parser.error(f"{name} of seed {seed} in two folders ({whence[seed, name]} and {folder}): give each strategy "

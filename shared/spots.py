@@ -178,7 +178,7 @@ class SpotPlanner:
             return float((np.hypot(dx, dy) - reach).min())
         fx, fy = np.cos(heading), np.sin(heading)
         along, side = dx * fx + dy * fy, np.abs(dx * fy - dy * fx)
-        ahead = (along > 0) & (side < reach)
+        ahead = (along > 0) & (side <= reach)  # a way that grazes a spot's slack is not clear of it
         lead = np.full(len(dx), math.inf)
         lead[ahead] = along[ahead] - np.sqrt(reach[ahead] ** 2 - side[ahead] ** 2)  # where the way first comes that near
         lead[np.hypot(dx, dy) <= reach] = 0.0  # already that near
@@ -266,6 +266,7 @@ class CutGround:
         self.way_m = 0.0  # the disc's way this session, as :meth:`drove` was told
         self.horizon_m = math.inf  # how far back in way a cut square still holds (the latest pose's drift)
         self._since_way_m = 0.0  # nothing cut before this way holds (a refused pose)
+        self._broken_at_m: float | None = None  # the way just after the last break
 
     def drove(self, a: tuple[float, float], b: tuple[float, float]) -> None:
         """The disc moved from lawn point ``a`` to ``b`` (blade on or off): the way that ages the cut ground."""
@@ -277,8 +278,10 @@ class CutGround:
 
     def distrust(self) -> None:
         """A pose was refused: the squares cut so far were placed on a track that now has a hole."""
+        if self._broken_at_m is not None and self.way_m <= self._broken_at_m:
+            return  # no way since the last break: nothing cut since (a stream of refused poses cannot run the way up)
         self.way_m += _BREAK_M  # the stamps after the break lie clear of those before it, at float32's resolution too
-        self._since_way_m = self.way_m - _BREAK_M / 2
+        self._since_way_m, self._broken_at_m = self.way_m - _BREAK_M / 2, self.way_m
 
     def cut(self, a: tuple[float, float], b: tuple[float, float]) -> None:
         """The disc ran with the blade on from lawn point ``a`` to ``b`` (a jump longer than ``max_step_m`` is no cut)."""
@@ -309,7 +312,7 @@ class CutGround:
 
     def forget(self) -> None:
         self._squares = _Squares()
-        self.way_m, self.horizon_m, self._since_way_m = 0.0, math.inf, 0.0
+        self.way_m, self.horizon_m, self._since_way_m, self._broken_at_m = 0.0, math.inf, 0.0, None
 
 
 def drift_horizon_m(sd_m: float, way_m: float, tolerance_m: float) -> float:

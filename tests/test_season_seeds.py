@@ -10,14 +10,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def season(folder: Path, seed: int, strategies: list[str]) -> Path:
+def season(folder: Path, seed: int, strategies: list[str], weeks: int = 2) -> Path:
     """A season.json of two weeks per strategy, the fields the tabulator reads."""
     rows = [{"strategy": name, "week": week, "mown_share": 0.1 * week + 0.01 * i, "flowers_kept": 0.9, "tall_grass_share": 0.05,
              "tall_grass_near_flower_share": 0.01, "tall_grass_near_object_share": 0.02,
              "flowers_by_kind": {"daisy": [10, 9]}, "run_over_by_kind": {"toy": 0}}
             for i, name in enumerate(strategies) for week in (1, 2)]
     folder.mkdir(parents=True)
-    (folder / "season.json").write_text(json.dumps({"settings": {"seed": seed}, "rows": rows}))
+    (folder / "season.json").write_text(json.dumps({"settings": {"seed": seed, "weeks": weeks, "jobs": len(strategies)}, "rows": rows}))
     return folder
 
 
@@ -51,3 +51,10 @@ def test_a_folder_may_give_only_some_of_its_strategies(tmp_path):
     done = tabulate(Path(f"{old}:biomow"), season(tmp_path / "b", 0, ["oracle"]))
     assert done.returncode == 0, done.stderr
     assert "| oracle | 0 | 20.0–20.0 % |" in done.stdout  # the second folder's, not the first's (21.0)
+
+
+def test_runs_of_one_seed_with_other_settings_are_refused_and_so_is_a_strategy_a_folder_lacks(tmp_path):
+    done = tabulate(season(tmp_path / "a", 0, ["biomow"]), season(tmp_path / "b", 0, ["oracle"], weeks=3))
+    assert done.returncode != 0 and "weeks differ" in done.stderr
+    done = tabulate(Path(f"{season(tmp_path / 'c', 1, ['biomow'])}:biomow,orcale"))
+    assert done.returncode != 0 and "holds no strategy orcale" in done.stderr

@@ -267,3 +267,29 @@ def test_a_pose_stream_slower_than_pose_max_age_is_told_apart_from_a_resting_cam
         guard.take_pose(pose(i, t, 1.0 + step_m * i, 1.0), t, blade_on=False)
         t += round(gap_s * NS)
     assert (guard.slow_gap_s == pytest.approx(gap_s)) if slow else guard.slow_gap_s is None
+
+
+def test_the_ground_a_step_cut_ages_from_the_steps_start():
+    """A 15 cm step cut with the blade on is stamped with the way at its start: it ages out a step sooner, never later."""
+    guard = SpotGuard(SpotSettings(pose=PoseChecks(max_speed_mps=None, max_turn_deg_s=None)))
+    drift = {"source": "visual", "quality": 0.9, "drift_sd_m": 0.0055, "drift_way_m": 0.4}
+    t = NS
+    for seq, x in enumerate([0.0, 0.15, *np.arange(0.18, 0.63, 0.03)]):
+        blade = seq == 1  # only the first step, 0 → 0.15 m, cuts
+        guard.take_pose(Pose(robot_id="mower", seq=seq, time_ns=t, mono_ns=t, x=float(x), y=1.0, heading=0.0, **drift), t, blade)
+        t += 100 * MS
+    ground = guard.planner.cut_ground
+    assert ground.horizon_m < ground.way_m - 0.02  # the start of the step lies beyond the horizon by now
+    assert not ground.holds(np.array([[0.02, 1.0]]))[0]
+    assert ground.holds(np.array([[0.02, 1.0]]), placed=False)[0]
+
+
+def test_a_spot_that_comes_between_two_poses_stops_the_blade_at_once():
+    """The clear way is cached per pose and spot set: a decision's new spot counts without waiting for a pose."""
+    guard = SpotGuard(SpotSettings())
+    t = 10 * NS
+    guard.take_pose(pose(0, t, 1.0, 1.0), t, blade_on=True)
+    assert guard.allows(t)
+    spot = np.array([[1.1, 1.0, 0.02]], np.float32)
+    guard.spotted(decision(0, t + 10 * MS, spot, spot), t + 10 * MS)
+    assert not guard.allows(t + 10 * MS)

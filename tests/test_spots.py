@@ -186,3 +186,36 @@ def test_the_drift_horizon_is_where_the_pose_error_reaches_the_tolerance_at_p95(
     assert P95_IN_PLANE * grown == pytest.approx(0.02, rel=1e-9)
     assert drift_horizon_m(0.0, way, 0.02) == math.inf
     assert drift_horizon_m(sd * 2, way, 0.02) < horizon  # a pose less sure keeps less
+
+
+def test_a_flood_of_refused_poses_does_not_run_the_way_up():
+    """Each break adds a metre of way (so stamps after it lie clear of those before, in float32): only after driving."""
+    ground = CutGround(0.1, 0.02, 0.15)
+    _cut_strip(ground, 0.0, 0.3)
+    ground.distrust()
+    way = ground.way_m
+    for _ in range(10_000):  # a stranger's refused poses, nothing driven in between
+        ground.distrust()
+    assert ground.way_m == way
+    assert not ground.holds(np.array([[0.15, 0.0]]))[0]
+
+
+def test_the_clear_way_is_the_old_check_and_a_way_that_grazes_a_spot_is_not_clear():
+    """clear_at is clear_lead_m against lead_m: the same verdict as sampling the disc's way, tangency included."""
+    s = PlannerSettings(blade_radius_m=0.1, slack_m=0.02, merge_m=0.0)
+    reach = s.blade_radius_m + s.slack_m + 0.02
+    graze = SpotPlanner(s)
+    graze.add_lawn(np.array([[0.03, reach, 0.02]]), t=0.0)  # the way along +x passes exactly at its slack
+    assert not graze.clear_at(0.0, 0.0, now=0.0, heading=0.0)
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        planner = SpotPlanner(s)
+        spots = np.column_stack([rng.uniform(-0.4, 0.4, 3), rng.uniform(-0.4, 0.4, 3), rng.uniform(0.005, 0.03, 3)])
+        planner.add_lawn(spots, t=0.0)
+        heading = float(rng.uniform(-math.pi, math.pi))
+        along = np.linspace(0.0, s.lead_m, 2001)  # the disc's way, every 0.03 mm
+        way = np.column_stack([along * math.cos(heading), along * math.sin(heading)])
+        gaps = np.hypot(way[:, None, 0] - spots[None, :, 0], way[:, None, 1] - spots[None, :, 1]) - spots[None, :, 2]
+        sampled = bool(gaps.min() > s.blade_radius_m + s.slack_m + 1e-4)
+        if abs(gaps.min() - s.blade_radius_m - s.slack_m) > 2e-4:  # away from the edge the sampling can miss
+            assert planner.clear_at(0.0, 0.0, now=0.0, heading=heading) == sampled

@@ -153,10 +153,12 @@ class SpotGuard:
         ground = self.planner.cut_ground
         ground.drift(pose.drift_sd_m, pose.drift_way_m)
         if self.pose is not None:
-            ground.drove(self._blade_at(self.pose), self._blade_at(pose))
+            a, b = self._blade_at(self.pose), self._blade_at(pose)
             if blade_on and self._fresh(rx_ns):
-                self.planner.cut(self._blade_at(self.pose), self._blade_at(pose))
+                self.planner.cut(a, b)  # stamped with the way at a: the step's squares age from its start
+            ground.drove(a, b)
         self.pose, self._pose_rx_ns = pose, rx_ns
+        self._clear = None  # the clear way is the new pose's
         self.too_fast_mps = self._too_fast(pose)
         self.slow_gap_s = self._slow(pose, rx_ns)
         return verdict

@@ -172,9 +172,9 @@ class SpotBlades(SessionCore):
         if not trusted:
             ground.distrust()
             return
-        ground.drove((a.x, a.y), (b.x, b.y))
         if on:
-            self.planner.cut((a.x, a.y), (b.x, b.y))
+            self.planner.cut((a.x, a.y), (b.x, b.y))  # stamped with the way at a, as the actuator's
+        ground.drove((a.x, a.y), (b.x, b.y))
 
     def _cut_cells(self, grid: tuple[int, int], pose: Pose) -> np.ndarray:
         """(gh, gw) bool: the view's cells on ground the disc cut this session."""
