@@ -79,6 +79,9 @@ PATHS: dict[str, dict[str, list[str]]] = {
     "noground": {"actuator": ["spots.ground=null"]},               # 2026-12-24: ground adds it to an older tree, noground takes it away)
     "frame": {"embedder": ["view=centre-crop", "patches=false"], "density": ["patches=false"], "actuator": ["spots=null"],
               "camera": ["publish_pose=off"]},
+    # the camera (its visual pose and frames) at 5 Hz, the planner's step for the disc's move between two poses at its
+    # speed_max_mps (0.4 m/s × 0.2 s): the pose stream's fan-out halved (issue 34 item 3)
+    "5hz": {"camera": ["fps=5"], "actuator": ["spots.planner.step_m=0.08"]},
 }
 
 
@@ -203,7 +206,6 @@ def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path 
     if name == "router":
         return []
     argv = ["--config", str(tree / "configs" / f"{name}.toml")]
-    argv += [arg for pair in PATHS[path].get(name, []) for arg in ("--set", pair)]
     if name == "actuator" and drive is not None and drive[1] > fitted_max(tree) and path != "frame":  # configured for its speed
         argv += ["--set", f"spots.planner.speed_max_mps={drive[1] * 4 / 3:g}"]
     if name == "density":
@@ -222,6 +224,7 @@ def service_args(name: str, work: Path, args: argparse.Namespace, weights: Path 
             argv += ["--set", f"source.width={args.frame[0]}", "--set", f"source.height={args.frame[1]}"]
     elif name == "embedder" and weights is not None:
         argv += ["--set", "backbone.type=plantnet-resnet50", "--set", f'backbone.weights="{weights}"']
+    argv += [arg for pair in PATHS[path].get(name, []) for arg in ("--set", pair)]  # last: the path's word wins
     return argv
 
 
@@ -407,7 +410,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="niceness of the services: all 0 (default), the systemd units' Nice= (deploy), or each row both ways")
     parser.add_argument("--path", default="shipped", help="decision paths, comma-separated: shipped (configs/ as they are), "
                         "ground (with the actuator's ground rule, shipped since 2026-12-24: for an older --baseline), noground (without "
-                        "it), frame (per-frame decisions, no pose) (default shipped)")
+                        "it), frame (per-frame decisions, no pose), 5hz (the camera and its visual pose at 5 Hz, the planner's "
+                        "step 8 cm) (default shipped)")
     parser.add_argument("--no-idle", action="store_true", help="skip the idle run")
     parser.add_argument("--idle-only", action="store_true", help="only the idle run(s)")
     parser.add_argument("--out", type=Path, help="write the Markdown table here")
