@@ -18,6 +18,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the repository, for the season's REFERENCE
+
 PANELS = (("mown_share", "mown, % of the lawn"), ("flowers_kept", "flowers kept, % of those passed over"),
           ("tall_grass_share", "tall grass, % of the lawn"), ("objects", "passes over hedgehog, toy, hose, apple"))
 OBJECTS = ("hedgehog", "toy", "hose", "apple")
@@ -82,8 +84,12 @@ def figure(runs: dict[int, list[dict]], names: dict[str, str], path: Path) -> No
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.6))
+    from services.tools.season.outputs import REFERENCE
+
     kinds = dict(zip(dict.fromkeys(names.values()), plt.rcParams["axes.prop_cycle"].by_key()["color"]))
     colours = {name: kinds[label] for name, label in names.items()}  # one a label: a strategy named alike in other runs is one
+    if REFERENCE in colours:
+        colours[REFERENCE] = "black"  # the reference line, as season.png draws it
     styles = ("-", "--", ":", "-.")
     for ax, (metric, label) in zip(axes, PANELS):
         for name in names:
@@ -107,7 +113,8 @@ def figure(runs: dict[int, list[dict]], names: dict[str, str], path: Path) -> No
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("folders", nargs="+", help="output folders of biomow season (a seed's strategies may come from "
-                        "several folders, each strategy of a seed once); FOLDER:a,b takes only strategies a and b from it")
+                        "several folders, each strategy of a seed once); FOLDER:a,b=c takes only strategies a and b from it, "
+                        "b under the name c")
     parser.add_argument("--png", type=Path, help="write the figure here")
     parser.add_argument("--names", default="", help="strategy=label pairs (or strategy names), comma-separated: which "
                         "strategies, in which order, and what to call them (default: every strategy by its name)")
@@ -119,11 +126,12 @@ def main(argv: list[str] | None = None) -> int:
         if not (folder / "season.json").is_file():
             parser.error(f"{folder} holds no season.json (an output folder of biomow season)")
         seed, rows, settings = load(folder)
-        if only:
+        if only:  # a,b=c: strategies a and b of this folder only, b called c (one run's name for another's strategy)
             held = {r["strategy"] for r in rows}
-            if missing := [n for n in only.split(",") if n not in held]:
+            picked = dict((name, new or name) for name, _, new in (entry.partition("=") for entry in only.split(",")))
+            if missing := [n for n in picked if n not in held]:
                 parser.error(f"{folder} holds no strategy {', '.join(missing)} (it holds {', '.join(sorted(held))})")
-            rows = [r for r in rows if r["strategy"] in only.split(",")]
+            rows = [{**r, "strategy": picked[r["strategy"]]} for r in rows if r["strategy"] in picked]
         for other, other_seed, _, other_settings in seasons:
             if other_seed == seed and other_settings != settings:
                 differ = sorted(k for k in settings.keys() | other_settings.keys() if settings.get(k) != other_settings.get(k))

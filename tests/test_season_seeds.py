@@ -58,3 +58,11 @@ def test_runs_of_one_seed_with_other_settings_are_refused_and_so_is_a_strategy_a
     assert done.returncode != 0 and "weeks differ" in done.stderr
     done = tabulate(Path(f"{season(tmp_path / 'c', 1, ['biomow'])}:biomow,orcale"))
     assert done.returncode != 0 and "holds no strategy orcale" in done.stderr
+
+
+def test_a_folder_may_name_its_strategy_as_another_run_does(tmp_path):
+    """One run called the shipped strategy g0 and the old one biomow; another called them biomow and before."""
+    first = season(tmp_path / "a", 0, ["biomow", "g0"])
+    done = tabulate(Path(f"{first}:biomow=before,g0=biomow"), season(tmp_path / "b", 1, ["oracle"]))
+    assert done.returncode == 0, done.stderr
+    assert "| biomow | 0 | 21.0–21.0 % |" in done.stdout  # g0's rows (the second strategy: 0.21 mown), as biomow

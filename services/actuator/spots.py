@@ -128,7 +128,7 @@ class SpotGuard:
         self._viewed = False  # the latest decision's view was placed on the lawn (the ground rule may be in force)
         self.relied = False  # the ground rule has been in force: from then on it fails closed (on_ground)
         self._cover_key: tuple | None = None
-        self._clear: tuple[tuple, float] | None = None  # (pose and spot set, the disc's clear way from that pose)
+        self._clear: tuple[int, float] | None = None  # (the planner's spot set, the disc's clear way from the pose)
         self._reach: Reach | None = None
         self._way: deque[tuple[int, float, float]] = deque()  # trusted poses, the newest half second's and one before
         self.too_fast_mps: float | None = None  # the speed the latest trusted pose shows, when above the planner's margins
@@ -290,11 +290,11 @@ class SpotGuard:
     def _clear_lead_m(self, now_ns: int) -> float:
         """How far the disc may move from its pose before it nears a spot (cached per pose and spot set)."""
         assert self.pose is not None
-        if self._clear is None or self._clear[0] != (self.pose.seq, self.pose.mono_ns, self.planner.version):
+        if self._clear is None or self._clear[0] != self.planner.version:  # take_pose resets it with each pose
             x, y = self._blade_at(self.pose)
             centred = self.settings.blade_offset_m == (0.0, 0.0)  # an offset disc swings round a pivot: margin all round
             clear = self.planner.clear_lead_m(x, y, now_ns / NS, self.pose.heading if centred else None)
-            self._clear = (self.pose.seq, self.pose.mono_ns, self.planner.version), clear  # after forget(): its version
+            self._clear = self.planner.version, clear  # after forget(): its version
         return self._clear[1]
 
     def _lead_m(self, now_ns: int) -> float:
@@ -308,7 +308,12 @@ class SpotGuard:
     def _pose_age_s(self, now_ns: int) -> float:
         if self.settings.answer_poses or self.pose is None or self._pose_rx_ns is None:
             return 0.0
-        return max(0.0, (now_ns - min(self.pose.mono_ns, self._pose_rx_ns)) / NS)
+        return max(0.0, (now_ns - self._pose_since_ns()) / NS)
+
+    def _pose_since_ns(self) -> int:
+        """Since when the trusted pose has aged: the older of its stamp and its arrival."""
+        assert self.pose is not None and self._pose_rx_ns is not None
+        return min(self.pose.mono_ns, self._pose_rx_ns)
 
     def next_change_ns(self, now_ns: int) -> int | None:
         """When :meth:`allows` may change with no input (a time window, a pose going stale)."""
@@ -321,12 +326,11 @@ class SpotGuard:
         if self.on_ground(now_ns):
             limits.append(self._ground_limit_ns(now_ns))
         if self._fresh(now_ns) and not self.settings.answer_poses:  # the lead grows with the pose's age: when it reaches a spot
-            assert self.pose is not None and self._pose_rx_ns is not None
             p = self.settings.planner
             clear = self._clear_lead_m(now_ns)
             if math.isfinite(clear):
-                age_s = p.latency_s + (clear - p.lead_m) / p.speed_max_mps
-                limits.append(min(self.pose.mono_ns, self._pose_rx_ns) + math.ceil(age_s * NS) + 1)
+                age_s = p.latency_s + (clear - p.lead_m) / p.speed_max_mps  # _lead_m's age at which it is ``clear``
+                limits.append(self._pose_since_ns() + math.ceil(age_s * NS) + 1)
         return min((t for t in limits if t > now_ns), default=None)
 
     def _fresh(self, now_ns: int) -> bool:

@@ -19,11 +19,11 @@ from shared.ground import cell_grid, spots_of_cells, to_lawn, view_on_lawn
 from shared.ground_cover import GroundCover
 from shared.lawn import Lawn, Pose, Robot, camera_model
 from shared.lawn.cutting import cut_along, stretches
-from shared.lawn.lawn import CellState
 from shared.spots import SpotPlanner
 
 from services.tools.season.session import Progress, SessionReport
 from services.tools.season.settings import PerfectMapStrategy, SeasonSettings
+from services.tools.season.spots import in_flower
 
 __all__ = ["drive_perfect_map", "truth_cells"]
 
@@ -36,13 +36,12 @@ def truth_cells(lawn: Lawn, centres: np.ndarray, radii: np.ndarray, pose: Pose, 
     (with ``objects``); ``centres``, ``radii``: :func:`shared.ground.cell_grid`'s for the view's camera and grid."""
     ox, oy = np.meshgrid(SAMPLES, SAMPLES)
     ahead = centres[..., None, :] + np.stack([ox.ravel(), oy.ravel()], axis=-1) * radii[..., None, None]
-    grid = radii.shape
-    rows, cols, inside = lawn.cell_at(to_lawn(ahead.reshape(-1, 2), (pose.x, pose.y, pose.heading)).reshape(*grid, 9, 2))
-    flowering = lawn.life.flowering if lawn.life is not None else True
-    keep = (lawn.kind > 0) & flowering & (lawn.state == CellState.INTACT)
+    points = to_lawn(ahead.reshape(-1, 2), (pose.x, pose.y, pose.heading))
+    keep = in_flower(lawn, points)
     if objects and lawn.objects is not None:
-        keep = keep | (lawn.objects.cell_id > 0)
-    return (keep[rows, cols] & inside).any(axis=-1)
+        rows, cols, inside = lawn.cell_at(points)
+        keep |= inside & (lawn.objects.cell_id[rows, cols] > 0)
+    return keep.reshape(*radii.shape, -1).any(axis=-1)
 
 
 def drive_perfect_map(lawn: Lawn, robot: Robot, season: SeasonSettings, strategy: PerfectMapStrategy,

@@ -101,6 +101,12 @@ class DensityStrategy(_Model):
     pose: bool = True
 
 
+def sim_planner() -> PlannerSettings:
+    """The spot planner of the sim's robot: its pose exact and its relay instant, so the margin is the step between checks
+    and a centimetre (a real robot adds its pose age, relay and spin-down)."""
+    return PlannerSettings(latency_s=0.0, relay_s=0.0, slack_m=0.01)
+
+
 class OracleStrategy(_Model):
     """The physical limit of one disc: it knows the ground truth and is off exactly while it would touch a plant in flower,
     or a thing that is no plant (``objects``: a hedgehog, a toy, the hose, an apple, which no strategy may run over).
@@ -129,10 +135,7 @@ class PerfectMapStrategy(_Model):
     """
 
     type: Literal["perfect-map"] = "perfect-map"
-    planner: PlannerSettings = Field(
-        default_factory=lambda: PlannerSettings(latency_s=0.0, relay_s=0.0, slack_m=0.01),
-        description="the spot planner, as the spots strategy's default (the sim's robot)",
-    )
+    planner: PlannerSettings = Field(default_factory=sim_planner, description="the spot planner, as the spots strategy's default")
     ground: Annotated[GroundSettings | None, FALSE_IS_NONE] = Field(
         default_factory=GroundSettings, description="the actuator's ground rule, as the spots strategy's default; false: off",
     )
@@ -161,7 +164,7 @@ class SpotsStrategy(_Model):
     )
     safety: SafetySettings = Field(default_factory=SafetySettings)
     planner: PlannerSettings = Field(
-        default_factory=lambda: PlannerSettings(latency_s=0.0, relay_s=0.0, slack_m=0.01),
+        default_factory=sim_planner,
         description="the spot planner; by default the sim's robot: the pose exact and the relay instant, so the margin is the "
         "step between checks and a centimetre (a real robot adds its pose age, relay and spin-down)",
     )
