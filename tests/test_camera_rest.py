@@ -117,7 +117,7 @@ def test_a_parked_camera_with_the_blade_off_looks_every_0_4_s_publishes_each_sec
     assert np.min(_gaps(resting)) > 0.9, np.round(_gaps(resting), 2)  # one each third look: 1.2 s
     assert rested.counters["rest_ticks"] >= 10  # ticks unread between the looks,
     assert rested.counters["rest_poses_held"] >= 6  # and looks every 0.4 s whose poses stayed in the camera
-    assert np.median(_gaps(awake)) < 0.15, np.round(_gaps(awake), 2)  # every tick again with the blade on
+    assert np.median(_gaps(awake)) < 0.25, np.round(_gaps(awake), 2)  # awake again with the blade on (each stride.max_s or tick)
 
 
 def test_a_parked_camera_that_hears_no_actuator_never_rests(bus, client):
@@ -128,4 +128,5 @@ def test_a_parked_camera_that_hears_no_actuator_never_rests(bus, client):
         got = poses.wait_for(35, timeout=30)
     finally:
         camera.shutdown()
-    assert np.median(_gaps(got[10:])) < 0.15  # the blade's state unknown: it may be on, every tick is registered
+    gaps = _gaps(got[10:])  # the blade's state unknown: it may be on, no rest (0.4 s looks): a look each tick or stride.max_s
+    assert np.median(gaps) < 0.25 and gaps.max() < 0.3, np.round(gaps, 2)

@@ -70,7 +70,7 @@ def test_wheel_odometry_from_the_source_is_fused_not_published(bus, client):
 
 
 def test_biomow_ups_synthetic_camera_publishes_visual_poses_the_spot_guard_trusts(bus, client):
-    """The default camera (real-time drive at 0.3 m/s, frames by travel): every tick registered and published, not only the frames sent.
+    """The default camera (real-time drive at 0.3 m/s, frames by travel): a pose each tick or two (stride.max_s), not only with the frames sent.
 
     Registering only the frames by travel (up to 11 cm apart: 9 cm rounded up to a tick) failed one step in two; and
     a pose only with each frame came 0.4 s apart, older than the actuator's pose_max_age_s (0.3 s) most of the time,
@@ -85,13 +85,14 @@ def test_biomow_ups_synthetic_camera_publishes_visual_poses_the_spot_guard_trust
     gate = PoseGate()
     trusted = [gate.judge_pose(p, p.mono_ns).use for p in got]
     assert {p.source for p in got} == {"visual"} and sum(trusted) >= 36, trusted
-    gaps = np.diff([p.mono_ns for p in got]) * 1e-9  # one a tick (0.1 s), the capture's clock
+    gaps = np.diff([p.mono_ns for p in got]) * 1e-9  # a tick or two apart (0.1-0.2 s), the capture's clock
     max_age = SpotSettings().pose_max_age_s  # the spot guard's: an older pose places no disc and ends the ground rule
-    assert np.median(gaps) <= max_age / 2 and np.mean(gaps <= max_age) >= 0.9, np.round(gaps, 3)
+    assert np.median(gaps) <= CameraSettings().visual.stride.max_s + 0.01 and np.mean(gaps <= max_age) >= 0.9, np.round(gaps, 3)
 
 
 def test_the_shipped_camera_publishes_its_visual_pose_within_the_actuators_pose_age():
-    """configs/: a pose each camera tick, so one lost on the bus still leaves the next within spots.pose_max_age_s."""
+    """configs/: a pose each camera tick while turning or faster than 0.33 m/s, so one lost on the bus still leaves the next
+    within spots.pose_max_age_s (at a tick in two, services/camera/stride.py, the blade stops for the gap)."""
     camera = load_settings(CameraSettings, "configs/camera.toml", environ={})
     actuator = load_settings(ActuatorSettings, "configs/actuator.toml", environ={})
     assert publishing(camera.publish_pose, camera.source.type, ViewModel()) == "visual"

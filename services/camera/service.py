@@ -10,8 +10,9 @@ the camera publishes its own, the visual odometry's on the raw frames (``publish
 frame (10 Hz: 3 cm at 0.3 m/s), not only the frames it publishes: frames by travel come a step
 of up to 11 cm apart (9 cm, rounded up to a tick), too little overlap with a 18 cm deep view to
 register, and none at all while standing with the blade off; the pacer takes that pose in
-process, not from the bus (the simulated lawn's own drive still paces its frames). Parked with the
-blade off, it registers every 0.4 s only and publishes about once a second (:mod:`services.camera.rest`).
+process, not from the bus (the simulated lawn's own drive still paces its frames). Driving slower than
+0.33 m/s it registers a tick in two, the step still registrable (:mod:`services.camera.stride`); parked with the
+blade off, every 0.4 s only, publishing about once a second (:mod:`services.camera.rest`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import cv2
 from services.camera.model import CameraDescription
 from services.camera.pacing import Pacer
 from services.camera.rest import Rest
+from services.camera.stride import Stride
 from services.camera.settings import CameraSettings
 from services.camera.sources import SourceError, SourceExhausted, make_source
 from services.camera.visual import VisualPose, publishing
@@ -86,12 +88,16 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
         pacer = Pacer(settings, source, rt, own_pose="visual" if visual is not None else None)
         every_tick = visual is not None and not source.frame_paced  # a frame by travel is too far from the last to register
         rest = Rest(settings.visual.rest) if every_tick and pacer.rests and settings.visual.rest.on else None
+        stride = Stride(settings.visual.stride, 1.0 / settings.fps) if every_tick and pacer.rests and settings.fps > 0 else None
         clock = RateClock(settings.fps)
         while clock.wait(stop):
             rt.beat()
             tick_s = time.monotonic()
             if rest is not None and rest.skip(tick_s, not pacer.resting_allowed(tick_s)):
                 rt.counters.inc("rest_ticks")  # parked, the blade off: this tick unread (services/camera/rest.py)
+                continue
+            if stride is not None and stride.skip(tick_s, visual.depth_m) and pacer.due(tick_s) is None:
+                rt.counters.inc("stride_ticks")  # driving: the step to the next tick still registers (services/camera/stride.py)
                 continue
             reason = None if every_tick else pacer.due(tick_s)
             if reason is None and not every_tick:
@@ -102,10 +108,14 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
                 own = _register(visual, image, capture_mono_ns, capture_ns, source.pose(), rt) if visual is not None else None
                 if own is not None:
                     pacer.take_own(own, capture_mono_ns)
+                    step = visual.last
+                    moved = None if step is None else (step.forward_m, step.right_m, step.turn_rad)
                     if rest is not None:
-                        step = visual.last
-                        rest.step(None if step is None else (step.forward_m, step.right_m, step.turn_rad),
-                                  0.0 if step is None else step.quality, tick_s, not pacer.resting_allowed(tick_s))
+                        rest.step(moved, 0.0 if step is None else step.quality, tick_s, not pacer.resting_allowed(tick_s))
+                    if stride is not None:
+                        stride.step(moved, 0.0 if step is None else step.quality, tick_s)
+                elif stride is not None:
+                    stride.wake()  # a frame the odometry could not take: every tick until a step is trusted
                 if every_tick:
                     reason = pacer.due(tick_s)
                 if own is not None:  # a frame that goes out takes its pose with it (and wakes a resting camera)

@@ -24,6 +24,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from services.camera.rest import RestSettings
+from services.camera.stride import StrideSettings
 from shared.ground import HomographyModel, ViewModel
 from shared.messages import POSE_VARIANCE_LIMIT, Pose
 from shared.pose_integrator import IntegratorSettings, PoseIntegrator, Step, fuse, wheel_step
@@ -43,6 +44,8 @@ class VisualPoseSettings(BaseModel):
     fuse_wheels: bool = Field(True, description="fuse the source's wheel odometry (the sim's pose = 'odometry') with the visual steps")
     rest: RestSettings = Field(default_factory=RestSettings, description="parked with the blade off, register every tick_s only "
                                "(services/camera/rest.py)")
+    stride: StrideSettings = Field(default_factory=StrideSettings, description="driving, leave a tick unread while the step "
+                                   "to the next stays registrable (services/camera/stride.py)")
 
 
 def publishing(choice: PosePublishing, source_type: str, model: ViewModel | HomographyModel | None) -> Literal["source", "visual", "off"]:
@@ -75,6 +78,12 @@ class VisualPose:
         self.untrusted = 0  # steps of quality 0 (the heartbeat counts them by reason too)
         self.step_ms = 0.0  # the last frame's registration, for the stats
         self.last: VisualStep | None = None  # the last frame's step (None: the first, or a frame it could not take)
+
+    @property
+    def depth_m(self) -> float | None:
+        """How deep the registered ground is along the heading (None before the first frame of a model without a frame size)."""
+        ground = self.odometry.ground
+        return None if ground is None else ground.shape[0] * ground.resolution_m
 
     def frame(self, image_bgr, mono_ns: int, time_ns: int, wheels: tuple[float, float, float] | None = None) -> tuple[Pose, str]:
         """The pose at this frame's capture, and why its step could not be trusted ("" when it could).

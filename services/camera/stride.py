@@ -1,0 +1,82 @@
+"""A driving camera registers by the way, not every tick: the visual pose's stride (issue 34, CPU per metre).
+
+A camera with a visual pose registers a frame every tick (10 Hz) so that consecutive views overlap
+enough to register: at 0.6 m/s a step of 6 cm. At 0.3 m/s, 3 cm a tick, half of those looks
+are more than the registration needs, and each costs a look (a render or a capture), a
+registration and a pose that the actuator, the density, the recorder and the router each take in
+— together most of what the spots' path costs over per-frame decisions (docs/bench-pipeline.md).
+
+So a tick goes unread when, at the last trusted step's speed and turn rate, the step to the next
+tick stays within ``share`` of the registered ground's depth (40 %: 7 cm of the shipped view's
+18 cm, where 9 cm, half, is what it registers in one step, tests/test_visual_odometry.py) and
+turns less than ``turn_deg``, and the pose is no older than ``max_s`` by then. Any tick that takes
+a frame is read (a frame goes out with a pose of its own capture). A step it cannot trust, or
+none yet, makes every tick a look again. A faster mower (0.33 m/s and up with the shipped view)
+is looked at every tick, as before.
+
+The actuator takes a pose up to ``spots.pose_max_age_s`` (0.3 s) old, and lays the way the disc
+may have driven since it over the spots (docs/spots.md); ``max_s`` 0.2 s keeps every pose within
+that. Unlike every tick's, a pose lost on the bus then leaves a gap past it: the blade stops
+until the next (the ground rule fails closed; docs/safety.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = ["Stride", "StrideSettings"]
+
+_LATE = 1.1  # a tick may come this much late: the step is sized for it
+
+
+class StrideSettings(BaseModel):
+    """When a driving camera may leave a tick unread."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    on: bool = Field(True, description="leave ticks unread while the step to the next stays registrable (false: every tick)")
+    share: float = Field(0.4, gt=0, le=0.5, allow_inf_nan=False, description="the longest step left to the next tick, as a "
+                         "share of the registered ground's depth (0.4: 7 cm of the shipped view's 18; half is the most it registers)")
+    turn_deg: float = Field(5.0, ge=0, le=15, allow_inf_nan=False, description="and turning at most this much")
+    max_s: float = Field(0.2, gt=0, le=0.3, allow_inf_nan=False, description="no pose older than this by the next tick: within "
+                         "the actuator's spots.pose_max_age_s (0.3 s)")
+
+
+class Stride:
+    """Tick by tick: may this tick go unread while driving? Fed each registered step (caller's clock, seconds).
+
+    Args:
+        settings: the stride's.
+        tick_s: the camera's tick (1 / fps).
+    """
+
+    def __init__(self, settings: StrideSettings, tick_s: float) -> None:
+        self.settings = settings
+        self.tick_s = tick_s
+        self._looked_s: float | None = None
+        self._rates: tuple[float, float] | None = None  # the last trusted step's speed (m/s) and turn rate (rad/s)
+
+    def skip(self, now_s: float, depth_m: float | None) -> bool:
+        """Whether the tick at ``now_s`` may go unread, the registered ground being ``depth_m`` deep (None: unknown, read)."""
+        s = self.settings
+        if not s.on or depth_m is None or self._rates is None or self._looked_s is None:
+            return False
+        if now_s + self.tick_s - self._looked_s > s.max_s + 1e-6:  # the next tick would be past max_s
+            return False
+        span = now_s + _LATE * self.tick_s - self._looked_s  # the step the next tick would register, were it late
+        speed, turn = self._rates
+        return speed * span <= s.share * depth_m and math.degrees(turn * span) <= s.turn_deg
+
+    def step(self, moved: tuple[float, float, float] | None, quality: float, now_s: float) -> None:
+        """A frame registered at ``now_s``: its step (forward m, right m, turn rad; None: the first) and quality."""
+        last, self._looked_s = self._looked_s, now_s
+        if moved is None or quality <= 0 or last is None or now_s <= last:
+            self._rates = None  # every tick until a step is trusted again
+            return
+        dt = now_s - last
+        self._rates = math.hypot(moved[0], moved[1]) / dt, abs(moved[2]) / dt
+
+    def wake(self) -> None:
+        """Read the next tick (a frame the odometry could not take)."""
+        self._rates = None
