@@ -114,3 +114,12 @@ def test_the_driving_camera_registers_a_tick_in_two_at_0_3_m_s_every_tick_at_0_6
     sent = [f for f in frames.messages if got[0].mono_ns <= f.capture_mono_ns <= got[-1].mono_ns]
     assert sent and all(f.capture_mono_ns in pose_times for f in sent)  # each frame with a pose of its own capture
     assert (beat.counters.get("stride_ticks", 0) > 0) == (speed_mps < 0.33)
+
+
+def test_a_tick_in_two_keeps_the_visual_pose_as_true_as_every_tick():
+    """bench/odometry_stride.py's drive, short: the simulated lawn at 0.3 m/s, every tick and by the stride."""
+    from bench.odometry_stride import drive
+
+    every, strided = (drive(seed=1, optics="easy", seconds=8.0, stride_on=on, speed_mps=0.3) for on in (False, True))
+    assert strided["looks"] <= 0.6 * every["looks"] and strided["untrusted"] == every["untrusted"] == 0
+    assert strided["worst_m"] <= max(0.01, 1.5 * every["worst_m"]) and strided["worst_deg"] <= max(0.5, 1.5 * every["worst_deg"])
