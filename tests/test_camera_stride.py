@@ -29,11 +29,13 @@ DEPTH_M = 0.18  # the shipped view's registered ground
 TICK_S = 0.1
 
 
-def _drive(stride: Stride, speed_mps: float, seconds: float, turn_deg_s: float = 0.0, quality: float = 1.0) -> list[float]:
-    """Tick at 10 Hz for ``seconds`` at a steady speed: the times it looked (each look's step as driven since the last)."""
+def _drive(stride: Stride, speed_mps: float, seconds: float, turn_deg_s: float = 0.0, quality: float = 1.0,
+           late_s: float = 0.0) -> list[float]:
+    """Tick at 10 Hz for ``seconds`` at a steady speed, each tick up to ``late_s`` late (seeded): the times it looked."""
     looked: list[float] = []
+    rng = np.random.default_rng(0)
     for i in range(round(seconds / TICK_S)):
-        t = i * TICK_S
+        t = i * TICK_S + rng.uniform(0.0, late_s)
         if stride.skip(t, DEPTH_M):
             continue
         dt = t - looked[-1] if looked else 0.0
@@ -46,6 +48,11 @@ def test_at_0_3_m_s_it_looks_a_tick_in_two_at_0_6_every_tick():
     looked = np.diff(_drive(Stride(StrideSettings(), TICK_S), 0.3, 3.0))
     assert np.allclose(looked[2:], 0.2)  # 6 cm a step: within 40 % of the 18 cm view
     assert np.allclose(np.diff(_drive(Stride(StrideSettings(), TICK_S), 0.6, 3.0)), 0.1)  # 6 cm a tick already
+
+
+def test_ticks_that_come_late_on_a_busy_board_still_leave_one_in_two_unread():
+    looked = np.diff(_drive(Stride(StrideSettings(), TICK_S), 0.3, 6.0, late_s=0.04))
+    assert np.median(looked) > 0.15 and looked.max() < 0.25 + 1e-9  # within the actuator's pose age (0.3 s)
 
 
 def test_a_slow_mower_is_looked_at_no_less_often_than_max_s():

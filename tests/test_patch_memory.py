@@ -9,7 +9,7 @@ import pytest
 
 from shared.density import BankTooSmall, EmbeddingRejected, NotCalibrated
 from shared.density.patch_store import PatchStore
-from shared.density.patches import PatchMemory, kcenter_greedy
+from shared.density.patches import PatchMemory, kcenter_greedy, knn_matmul
 from shared.density.settings import FixedRule, PatchSettings, PatchUpdateSettings, SpareShareRule
 
 GRID, C = (14, 14), 8
@@ -273,6 +273,24 @@ def test_the_matmul_knn_gives_faiss_densities():
     for flower in (False, True):
         view = low_rank(rng, mixing, flower)
         np.testing.assert_allclose(by_matmul.judge(view).density, by_faiss.judge(view).density, rtol=1e-3)
+
+
+@pytest.mark.parametrize("k", [1, 3, 12, 13, 40])
+def test_the_matmul_knns_few_smallest_are_the_partial_sorts_bit_for_bit(k):
+    """k argmin passes (k ≤ 12) or the partial sort: the same k smallest squared distances, ties and a memory of k included."""
+    rng = np.random.default_rng(k)
+    for m in (k, k + 1, 500):
+        q = rng.normal(size=(37, 20)).astype(np.float32)
+        mem = rng.normal(size=(m, 20)).astype(np.float32)
+        mem[: m // 3] = mem[0]  # a third of the memory one patch: ties among the nearest
+        sq = np.einsum("ij,ij->i", mem, mem)
+        d2 = q @ mem.T
+        d2 *= -2.0
+        d2 += sq
+        want = np.sort(d2, axis=1)[:, :k] + np.einsum("ij,ij->i", q, q)[:, None]
+        got, idx = knn_matmul(q, mem, sq, k, indices=False)
+        assert idx is None and got.shape == (37, k)
+        np.testing.assert_array_equal(got, want)
 
 
 @pytest.mark.parametrize("knn", ["faiss", "matmul"])

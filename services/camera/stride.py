@@ -29,6 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 __all__ = ["Stride", "StrideSettings"]
 
 _LATE = 1.1  # a tick may come this much late: the step is sized for it
+_JITTER = 0.5  # this tick may have come late by up to half a tick (a busy board): the next one is still due on time
 
 
 class StrideSettings(BaseModel):
@@ -62,7 +63,7 @@ class Stride:
         s = self.settings
         if not s.on or depth_m is None or self._rates is None or self._looked_s is None:
             return False
-        if now_s + self.tick_s - self._looked_s > s.max_s + 1e-6:  # the next tick would be past max_s
+        if now_s + self.tick_s - self._looked_s > s.max_s + _JITTER * self.tick_s:  # the next tick would be past max_s
             return False
         span = now_s + _LATE * self.tick_s - self._looked_s  # the step the next tick would register, were it late
         speed, turn = self._rates
