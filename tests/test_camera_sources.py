@@ -125,6 +125,23 @@ def test_missing_device_is_retried_not_fatal(caplog):
                 source.read()
 
 
+def test_a_device_that_keeps_its_own_frame_queue_is_read_and_said_to_lag(tmp_path, caplog):
+    """A capture that refuses a one-frame queue (here a video file opened as the device, OpenCV's FFmpeg backend; a V4L2
+    camera takes it) still gives its frames, and the log says their capture times may lag."""
+    import cv2
+
+    path = tmp_path / "drive.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48))
+    for i in range(3):
+        writer.write(np.full((48, 64, 3), 40 * i, np.uint8))
+    writer.release()
+    caplog.set_level(logging.WARNING)
+    with make_source(DeviceSettings(device=str(path))) as source:
+        frames = [source.read() for _ in range(3)]
+    assert [f.shape for f in frames] == [(48, 64, 3)] * 3
+    assert "keeps its own frame queue" in caplog.text
+
+
 @pytest.mark.parametrize("settings", [SyntheticSettings(width=32, height=32), _small_sim()], ids=["synthetic", "sim"])
 def test_source_cannot_be_reused_after_close(settings):
     source = make_source(settings)

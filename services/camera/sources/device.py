@@ -19,6 +19,13 @@ class DeviceSettings(SourceSettingsBase):
     device: int | str = Field(default=0, description="V4L2 index (0 → /dev/video0) or device path")
     width: int | None = None
     height: int | None = None
+    buffers: int | None = Field(
+        default=1, ge=1, le=32,
+        description="frames the driver queues: 1 (the default) hands each read a frame exposed after the read began, so "
+        "the time it is stamped with is its capture's; with OpenCV's own 4 a full queue hands each read the frame that "
+        "filled it three reads before (0.3 s at 10 reads a second: 9 cm of a mower's way at 0.3 m/s by which the pose "
+        "and the spots would lag; a resting or striding camera reads less often, so longer); None: the driver's default",
+    )
 
 
 class DeviceSource(CaptureSource):
@@ -38,6 +45,9 @@ class DeviceSource(CaptureSource):
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, s.width)
         if s.height:
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, s.height)
+        if s.buffers is not None and not cap.set(cv2.CAP_PROP_BUFFERSIZE, s.buffers):
+            log.warning("camera device %r keeps its own frame queue (buffers = %d refused): a frame read may have been "
+                        "captured up to that queue's length earlier than it is stamped", s.device, s.buffers)
         self._cap = cap
 
     def _open(self) -> None:
