@@ -142,6 +142,82 @@ def test_a_device_that_keeps_its_own_frame_queue_is_read_and_said_to_lag(tmp_pat
     assert "keeps its own frame queue" in caplog.text
 
 
+class _V4l2Queue:
+    """A V4L2 camera as OpenCV drives it, on a clock the test moves: the sensor exposes at 30 fps into the buffers queued to
+    it and drops frames while none is; grab() hands back a buffer it holds unretrieved and takes the oldest filled one
+    (waiting for the next exposure when none is), retrieve() hands its buffer back. A frame is its exposure time."""
+
+    PERIOD_S = 1 / 30
+
+    def __init__(self, *args) -> None:
+        self.now, self._exposed, self._count = 0.0, 0.0, 4
+        self._queued, self._filled, self._held = 0, [], None
+        self._started = False
+
+    def isOpened(self) -> bool:
+        return True
+
+    def set(self, prop, value) -> bool:
+        import cv2
+
+        if prop == cv2.CAP_PROP_BUFFERSIZE:
+            self._count = int(value)
+        return True
+
+    def get(self, prop) -> float:
+        return float(self._count)
+
+    def advance(self, s: float) -> None:
+        self.now += s
+        while self._started and self._exposed + self.PERIOD_S <= self.now:
+            self._exposed += self.PERIOD_S
+            if self._queued:
+                self._queued -= 1
+                self._filled.append(self._exposed)
+
+    def grab(self) -> bool:
+        if not self._started:
+            self._started, self._queued, self._exposed = True, self._count, self.now
+        if self._held is not None:
+            self._queued, self._held = self._queued + 1, None
+        if not self._filled:
+            self.advance(self._exposed + self.PERIOD_S - self.now)
+        self._held = self._filled.pop(0)
+        return True
+
+    def retrieve(self):
+        frame, self._held, self._queued = np.full((4, 4, 3), 0, np.uint8), None, self._queued + 1
+        self.last_exposure = self._held_exposure
+        return True, frame
+
+    def read(self):
+        self.grab()
+        self._held_exposure = self._held
+        return self.retrieve()
+
+    def release(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("buffers, fresh", [(1, True), (None, False)])
+def test_a_device_read_is_a_frame_exposed_after_the_read_began(monkeypatch, buffers, fresh):
+    """Read every 0.2 s (a striding camera): with a queue of one dropped first, each frame was exposed after its read began
+    (at most a camera period's wait); read as the driver's 4 buffers come, three reads old."""
+    cameras = []
+    monkeypatch.setattr("services.camera.sources.device.cv2.VideoCapture", lambda *a: cameras.append(_V4l2Queue()) or cameras[-1])
+    with make_source(DeviceSettings(device=0, buffers=buffers)) as source:
+        ages = []
+        for _ in range(12):
+            cameras[-1].advance(0.2)
+            began = cameras[-1].now
+            source.read()
+            ages.append(began - cameras[-1].last_exposure)
+    if fresh:
+        assert max(ages[2:]) <= 0.0 and cameras[-1].now - began <= _V4l2Queue.PERIOD_S + 1e-9
+    else:
+        assert min(ages[4:]) > 0.5  # three reads of 0.2 s before
+
+
 @pytest.mark.parametrize("settings", [SyntheticSettings(width=32, height=32), _small_sim()], ids=["synthetic", "sim"])
 def test_source_cannot_be_reused_after_close(settings):
     source = make_source(settings)

@@ -44,9 +44,22 @@ def _drive(stride: Stride, speed_mps: float, seconds: float, turn_deg_s: float =
     return looked
 
 
+def _looked_steps(x_at, ticks: int) -> tuple[np.ndarray, list[float]]:
+    """A drive along ``x_at(t)`` (metres) ticked at 10 Hz through the stride: the steps it registered and when it looked."""
+    stride, looks, way = Stride(StrideSettings(), TICK_S), [], []
+    for i in range(ticks):
+        t = i * TICK_S
+        if stride.skip(t, DEPTH_M):
+            continue
+        stride.step((x_at(t) - way[-1], 0.0, 0.0) if way else None, 1.0, t)
+        looks.append(t)
+        way.append(x_at(t))
+    return np.diff(way), looks
+
+
 def test_at_0_3_m_s_it_looks_a_tick_in_two_at_0_6_every_tick():
     looked = np.diff(_drive(Stride(StrideSettings(), TICK_S), 0.3, 3.0))
-    assert np.allclose(looked[2:], 0.2)  # 6 cm a step: within 40 % of the 18 cm view
+    assert np.allclose(looked[3:], 0.2)  # 6 cm a step (+ 2 cm, had it sped up): within half the 18 cm view
     assert np.allclose(np.diff(_drive(Stride(StrideSettings(), TICK_S), 0.6, 3.0)), 0.1)  # 6 cm a tick already
 
 
@@ -68,9 +81,11 @@ def test_a_turn_a_step_it_cannot_trust_and_the_first_frame_are_looked_at_every_t
     stride.step(None, 0.0, 0.0)
     assert not stride.skip(0.1, DEPTH_M)  # the first frame: no step to go by
     stride.step((0.03, 0.0, 0.0), 1.0, 0.1)
-    assert stride.skip(0.2, DEPTH_M)
+    assert not stride.skip(0.2, DEPTH_M)  # one step: no telling yet whether it speeds up
+    stride.step((0.03, 0.0, 0.0), 1.0, 0.2)
+    assert stride.skip(0.3, DEPTH_M)
     stride.wake()  # a frame the odometry could not take
-    assert not stride.skip(0.2, DEPTH_M)
+    assert not stride.skip(0.3, DEPTH_M)
 
 
 def test_off_or_without_the_grounds_depth_it_looks_every_tick():
@@ -78,7 +93,34 @@ def test_off_or_without_the_grounds_depth_it_looks_every_tick():
     stride = Stride(StrideSettings(), TICK_S)
     stride.step(None, 0.0, 0.0)
     stride.step((0.03, 0.0, 0.0), 1.0, 0.1)
-    assert not stride.skip(0.2, None) and stride.skip(0.2, DEPTH_M)
+    stride.step((0.03, 0.0, 0.0), 1.0, 0.2)
+    assert not stride.skip(0.3, None) and stride.skip(0.3, DEPTH_M)
+
+
+@pytest.mark.parametrize("accel_mps2, top_mps", [(0.6, 0.6), (1.0, 0.6), (1.5, 0.6), (1.0, 0.5), (1.0, 0.34), (1.0, 0.32), (1.5, 0.3)])
+def test_a_mower_setting_off_is_looked_at_often_enough_to_register_every_step(accel_mps2, top_mps):
+    """From standing (a row's end) to its speed at up to 1.5 m/s², at every phase of the ticks: no step beyond 9 cm (what
+    the shipped view registers; 10 cm does not), and the camera strides again once the speed holds."""
+    worst, strided = 0.0, 0
+    for phase in np.linspace(0.0, TICK_S, 10, endpoint=False):
+        def x(t: float) -> float:
+            moving = max(0.0, t - 1.0 - phase)  # stands for a second, then sets off
+            ramp = min(moving, top_mps / accel_mps2)
+            return 0.5 * accel_mps2 * ramp**2 + top_mps * (moving - ramp)
+
+        steps, looks = _looked_steps(x, 60)
+        worst = max(worst, steps.max())
+        strided += sum(1 for a, b in zip(looks, looks[1:]) if b - a > 1.5 * TICK_S and a > 2.0 + phase + top_mps / accel_mps2)
+    assert worst <= 0.09 + 1e-9, worst  # the shipped view registers 9 cm, not 10
+    span = 2.1 * TICK_S  # two ticks, the second late
+    assert (strided > 0) == (top_mps * span + 0.5 * span**2 <= 0.5 * DEPTH_M)  # it strides where its top speed allows
+
+
+def test_a_resting_cameras_long_look_is_no_speed_to_stride_by():
+    stride = Stride(StrideSettings(), TICK_S)
+    for t in (0.0, 0.4, 0.8):  # looks 0.4 s apart: a camera resting, the blade off
+        stride.step(None if t == 0 else (0.0, 0.0, 0.0), 1.0, t)
+    assert not stride.skip(0.9, DEPTH_M)  # the blade may be on: it wakes, and reads until two short steps hold
 
 
 def test_the_shipped_strides_poses_stay_within_the_actuators_pose_age():
@@ -130,3 +172,15 @@ def test_a_tick_in_two_keeps_the_visual_pose_as_true_as_every_tick():
     every, strided = (drive(seed=1, optics="easy", seconds=8.0, stride_on=on, speed_mps=0.3) for on in (False, True))
     assert strided["looks"] <= 0.6 * every["looks"] and strided["untrusted"] == every["untrusted"] == 0
     assert strided["worst_m"] <= max(0.01, 1.5 * every["worst_m"]) and strided["worst_deg"] <= max(0.5, 1.5 * every["worst_deg"])
+
+
+def test_a_mower_that_speeds_up_just_after_an_unread_tick_still_registers():
+    """Cruising at 0.32 m/s (about the fastest that strides), then 1 m/s² to 0.6 m/s, at every phase: each step within 9 cm."""
+    worst = 0.0
+    for phase in np.linspace(0.0, 2 * TICK_S, 20, endpoint=False):
+        def x(t: float) -> float:
+            faster = min(max(0.0, t - 2.0 - phase), 0.28)  # speeding up from t = 2 s + phase, 0.28 s to 0.6 m/s
+            return 0.32 * t + 0.5 * faster**2 + 0.28 * max(0.0, t - 2.0 - phase - 0.28)
+
+        worst = max(worst, _looked_steps(x, 50)[0].max())
+    assert worst <= 0.09 + 1e-9, worst  # the shipped view registers 9 cm, not 10

@@ -392,3 +392,21 @@ def test_the_rare_tail_holds_what_the_map_spares_on_the_patrol_too():
     assert 89 + 300 < len(rare) < 89 + 500
     without_share = patrolled(settings.model_copy(update={"tau": SpareShareRule(share=0.001)}), flowers_every=20)
     assert len(without_share.state().rare) < 89 + 20  # τ spares almost nothing: the rarest patches alone
+
+
+def test_a_memory_patch_not_finite_is_refused_and_the_store_moves_it_aside(tmp_path):
+    """A corrupt snapshot's NaN patch would be every cell's nearest (the kNN's argmin passes take NaN first): ρ NaN, nothing
+    spared, the flowers cut. The memory is refused and the patrol starts over."""
+    settings = PatchSettings(memory=800, tau=SpareShareRule(share=0.05), leave_out=0.1)
+    state = patrolled(settings, flowers_every=4).state()
+    bad = state.memory.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(ValueError, match="memory patches"):
+        PatchMemory.from_state(replace(state, memory=bad), settings)
+    PatchStore(tmp_path).snapshot(PatchMemory.from_state(state, settings), {})
+    with np.load(tmp_path / "memory.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["memory"][0, 0] = np.inf
+    np.savez(tmp_path / "memory.npz", **arrays)
+    found = PatchStore(tmp_path).restore(settings)
+    assert found.memory is None and any("memory patches" in p for p in found.problems)

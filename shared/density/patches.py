@@ -346,6 +346,8 @@ class PatchMemory:
         if state.memory_view.shape != (len(state.memory),) or len(state.patrol) != cells * len(state.patrol_view):
             raise ValueError("patch state: memory, patrol and their view numbers do not match")
         mem._memory = np.ascontiguousarray(state.memory, np.float32)
+        if not np.all(np.isfinite(mem._memory)):  # one NaN patch would be every cell's nearest: ρ NaN, nothing spared
+            raise ValueError("patch state: memory patches hold NaN or inf")
         mem._memory_view = np.asarray(state.memory_view, np.int64)
         blocks = np.asarray(state.patrol, np.float16).reshape(-1, cells, mem.dim)
         mem._patrol, mem._patrol_view = list(blocks), [int(v) for v in state.patrol_view]

@@ -20,11 +20,12 @@ class DeviceSettings(SourceSettingsBase):
     width: int | None = None
     height: int | None = None
     buffers: int | None = Field(
-        default=1, ge=1, le=32,
-        description="frames the driver queues: 1 (the default) hands each read a frame exposed after the read began, so "
-        "the time it is stamped with is its capture's; with OpenCV's own 4 a full queue hands each read the frame that "
-        "filled it three reads before (0.3 s at 10 reads a second: 9 cm of a mower's way at 0.3 m/s by which the pose "
-        "and the spots would lag; a resting or striding camera reads less often, so longer); None: the driver's default",
+        default=1, ge=1, le=10,
+        description="frames the driver queues (OpenCV's V4L2 allows 1-10), each dropped before a read so that the read "
+        "waits for a frame exposed after it began (at most a camera period) and is stamped at its capture; OpenCV's "
+        "own 4, read as they came, handed each read the frame that filled its buffer three reads before (0.3 s at 10 "
+        "reads a second, 9 cm of a mower's way at 0.3 m/s by which the pose and the spots lag; longer for a resting or "
+        "striding camera); None: the driver's queue, read as it comes",
     )
 
 
@@ -34,6 +35,7 @@ class DeviceSource(CaptureSource):
     def __init__(self, settings: DeviceSettings) -> None:
         super().__init__()
         self.settings = settings
+        self._stale = 0  # frames the driver may hold from before a read: dropped first
 
     def _connect(self) -> None:
         s = self.settings
@@ -45,9 +47,16 @@ class DeviceSource(CaptureSource):
             cap.set(cv2.CAP_PROP_FRAME_WIDTH, s.width)
         if s.height:
             cap.set(cv2.CAP_PROP_FRAME_HEIGHT, s.height)
-        if s.buffers is not None and not cap.set(cv2.CAP_PROP_BUFFERSIZE, s.buffers):
-            log.warning("camera device %r keeps its own frame queue (buffers = %d refused): a frame read may have been "
-                        "captured up to that queue's length earlier than it is stamped", s.device, s.buffers)
+        self._stale = 0
+        if s.buffers is not None:
+            if cap.set(cv2.CAP_PROP_BUFFERSIZE, s.buffers):
+                self._stale = max(1, int(cap.get(cv2.CAP_PROP_BUFFERSIZE)) or s.buffers)  # a driver may raise it to its minimum
+                if self._stale != s.buffers:
+                    log.info("camera device %r queues %d frames (buffers = %d asked): each read drops them first",
+                             s.device, self._stale, s.buffers)
+            else:
+                log.warning("camera device %r keeps its own frame queue (buffers = %d refused): a frame read may have been "
+                            "captured up to that queue's length earlier than it is stamped", s.device, s.buffers)
         self._cap = cap
 
     def _open(self) -> None:
@@ -60,6 +69,8 @@ class DeviceSource(CaptureSource):
         if self._cap is None:
             self._connect()
         assert self._cap is not None
+        for _ in range(self._stale):  # filled since the last read (the driver refills a buffer as soon as it is handed
+            self._cap.grab()          # back): dropped, so the read waits for the next frame exposed
         ok, frame = self._cap.read()
         if not ok:
             self._close()
