@@ -186,20 +186,19 @@ class _V4l2Queue:
         return True
 
     def retrieve(self):
-        frame, self._held, self._queued = np.full((4, 4, 3), 0, np.uint8), None, self._queued + 1
-        self.last_exposure = self._held_exposure
-        return True, frame
+        self._held, self._queued = None, self._queued + 1
+        return True, np.zeros((4, 4, 3), np.uint8)
 
     def read(self):
         self.grab()
-        self._held_exposure = self._held
+        self.last_exposure = self._held
         return self.retrieve()
 
     def release(self) -> None:
         pass
 
 
-@pytest.mark.parametrize("buffers, fresh", [(1, True), (None, False)])
+@pytest.mark.parametrize("buffers, fresh", [(1, True), (2, True), (None, False)])
 def test_a_device_read_is_a_frame_exposed_after_the_read_began(monkeypatch, buffers, fresh):
     """Read every 0.2 s (a striding camera): with a queue of one dropped first, each frame was exposed after its read began
     (at most a camera period's wait); read as the driver's 4 buffers come, three reads old."""

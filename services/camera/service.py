@@ -11,7 +11,7 @@ frame (10 Hz: 3 cm at 0.3 m/s), not only the frames it publishes: frames by trav
 of up to 11 cm apart (9 cm, rounded up to a tick), too little overlap with a 18 cm deep view to
 register, and none at all while standing with the blade off; the pacer takes that pose in
 process, not from the bus (the simulated lawn's own drive still paces its frames). Driving slower than
-0.33 m/s it registers a tick in two, the step still registrable (:mod:`services.camera.stride`); parked with the
+0.32 m/s it registers a tick in two, the step still registrable (:mod:`services.camera.stride`); parked with the
 blade off, every 0.4 s only, publishing about once a second (:mod:`services.camera.rest`).
 """
 
@@ -110,10 +110,11 @@ def main(settings: CameraSettings, stop: threading.Event | None = None) -> int:
                     pacer.take_own(own, capture_mono_ns)
                     step = visual.last
                     moved = None if step is None else (step.forward_m, step.right_m, step.turn_rad)
+                    quality = 0.0 if step is None else step.quality
                     if rest is not None:
-                        rest.step(moved, 0.0 if step is None else step.quality, tick_s, not pacer.resting_allowed(tick_s))
+                        rest.step(moved, quality, tick_s, not pacer.resting_allowed(tick_s))
                     if stride is not None:
-                        stride.step(moved, 0.0 if step is None else step.quality, tick_s)
+                        stride.step(moved, quality, tick_s)
                 elif stride is not None:
                     stride.wake()  # a frame the odometry could not take: every tick until a step is trusted
                 if every_tick:

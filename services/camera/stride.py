@@ -12,7 +12,7 @@ of the registered ground's depth (half: 9 cm of the shipped view's 18 cm registe
 10 cm does not, tests/test_visual_odometry.py), it turns less than ``turn_deg``, the pose is no
 older than ``max_s`` by then, and the last step was no faster than the one before it (a mower
 speeding up harder is looked at every tick until its speed holds). At 0.3 m/s: 6.3 + 2.2 cm
-≤ 9 cm, a tick in two; from ~0.33 m/s every tick. Any tick that takes
+≤ 9 cm, a tick in two; from ~0.32 m/s every tick. Any tick that takes
 a frame is read (a frame goes out with a pose of its own capture). A step it cannot trust, none
 yet, or one longer than ``max_s`` (a resting camera's look) makes every tick a look until two
 short steps are trusted again. A faster mower is looked at every tick, as before.

@@ -50,6 +50,9 @@ def knn_matmul(q: np.ndarray, mem: np.ndarray, mem_sq: np.ndarray, k: int, indic
     return np.take_along_axis(part, order, 1) + q_sq, np.take_along_axis(idx, order, 1).astype(np.int64)
 
 
+_FEW = 12  # up to this k the argmin passes beat the partial sort
+
+
 def _smallest(d: np.ndarray, k: int) -> np.ndarray:
     """(n, k) the ``k`` smallest of each row of ``d`` (n, m), ascending; ``d`` is overwritten.
 
@@ -67,9 +70,6 @@ def _smallest(d: np.ndarray, k: int) -> np.ndarray:
         out[:, j] = d[rows, at]
         d[rows, at] = np.inf
     return out
-
-
-_FEW = 12  # up to this k the argmin passes beat the partial sort
 
 
 def kcenter_greedy(x: np.ndarray, m: int, seed: int = _SEED, dim: int = 64) -> np.ndarray:
