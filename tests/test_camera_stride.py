@@ -184,3 +184,13 @@ def test_a_mower_that_speeds_up_just_after_an_unread_tick_still_registers():
 
         worst = max(worst, _looked_steps(x, 50)[0].max())
     assert worst <= 0.09 + 1e-9, worst  # the shipped view registers 9 cm, not 10
+
+
+@pytest.mark.parametrize("moved, quality", [((math.nan, 0.0, 0.0), 1.0), ((math.inf, 0.0, 0.0), 1.0), ((0.01, 0.0, 1e6), 1.0),
+                                             ((0.01, 0.0, 0.0), math.nan)])
+def test_a_step_of_nonsense_never_leaves_a_tick_unread(moved, quality):
+    stride = Stride(StrideSettings(), TICK_S)
+    stride.step(None, 0.0, 0.0)
+    stride.step((0.03, 0.0, 0.0), 1.0, 0.1)
+    stride.step(moved, quality, 0.2)
+    assert not stride.skip(0.3, DEPTH_M)

@@ -84,7 +84,7 @@ class Stride:
         """A frame registered at ``now_s``: its step (forward m, right m, turn rad; None: the first) and quality."""
         last, self._looked_s = self._looked_s, now_s
         dt = now_s - last if last is not None else 0.0
-        if moved is None or quality <= 0 or dt <= 0 or dt > self.settings.max_s + _JITTER * self.tick_s:
+        if moved is None or not quality > 0 or not dt > 0 or dt > self.settings.max_s + _JITTER * self.tick_s:  # NaN: untrusted
             self.wake()  # every tick until two short steps are trusted again (a rest's 0.4 s look is no speed to go by)
             return
         self._speed_before = None if self._rates is None else self._rates[0]
